@@ -1,0 +1,35 @@
+# One-command set-up: the first target that needs the environment creates it.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+
+.PHONY: demo test lint venv clean models
+
+$(STAMP): pyproject.toml
+	test -d $(VENV) || $(PY) -m venv $(VENV)
+	$(BIN)/pip install --upgrade pip
+	# CPU build of torch (lies on this disk); an open range would pull a CUDA build of several GB.
+	$(BIN)/pip install torch==2.13.0
+	$(BIN)/pip install -e ".[all,dev]"
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/python -m legs_f2f.sim
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check . && $(BIN)/ruff format --check .
+
+models: $(STAMP)
+	$(BIN)/python -m legs_f2f.models.build
+
+clean:
+	rm -rf $(VENV) out

@@ -1,0 +1,1 @@
+"""Whole-body controller side of legs_f2f: numpy, pinocchio and placo only; runs on the robot."""
