@@ -31,7 +31,7 @@ class LowState:
         q: (nj,) joint positions [rad] or [m].
         dq: (nj,) joint velocities [rad/s] or [m/s].
         tau: (nj,) measured (applied) joint torques [N·m] or [N].
-        imu_quat: (4,) IMU orientation wxyz in the world-aligned IMU frame (identity on a fixed base).
+        imu_quat: (4,) IMU orientation wxyz, world-aligned (identity on a fixed base).
         gyro: (3,) angular velocity in the IMU frame [rad/s].
         accel: (3,) specific force in the IMU frame [m/s²] (reads +g up when at rest).
     """

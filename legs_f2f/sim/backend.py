@@ -31,8 +31,7 @@ class MujocoRobot:
         self._act = np.array([model.actuator(j).id for j in joint_names])
         self._limit = np.array([model.actuator(j).ctrlrange[1] for j in joint_names])
         self._tau = np.zeros(len(joint_names))
-        self._cmd = LowCmd.zeros(self._names)
-        self._cmd_idx = np.arange(len(joint_names))
+        self.write(LowCmd.zeros(self._names))
         self._has_imu = model.sensor_adr.size > 0 and _sensor(model, "imu_quat") is not None
         if self._has_imu:
             self._s_quat = _sensor(model, "imu_quat")
@@ -64,13 +63,18 @@ class MujocoRobot:
             raise ProtocolError(f"LowCmd names unknown joints {unknown}; robot joints are "
                                 f"{', '.join(self._names)}")
         idx = np.array([self._names.index(j) for j in cmd.joint_names], dtype=int)
-        self._cmd, self._cmd_idx = cmd, idx
+        n = len(self._names)
+        full = {k: np.zeros(n) for k in ("q_des", "dq_des", "kp", "kd", "tau_ff")}
+        for k, a in full.items():  # joints the command does not name get zero torque
+            a[idx] = getattr(cmd, k)
+        self._cmd = cmd
+        self._full = full
 
     def apply(self) -> None:
         """Compute and set the motor torques for the coming physics step (called by the sim)."""
-        d, c, i = self._d, self._cmd, self._cmd_idx
-        tau = np.zeros(len(self._names))
-        tau[i] = c.torque(d.qpos[self._qadr[i]], d.qvel[self._vadr[i]])
+        d, c = self._d, self._full
+        tau = c["tau_ff"] + c["kp"] * (c["q_des"] - d.qpos[self._qadr]) + c["kd"] * (
+            c["dq_des"] - d.qvel[self._vadr])
         np.clip(tau, -self._limit, self._limit, out=tau)
         self._tau = tau
         d.ctrl[self._act] = tau

@@ -21,7 +21,10 @@ from wbc.robots import ROBOTS, robot_spec
 EMBODIMENTS = ROBOTS + ("gripper",)
 TABLE_HEIGHT = 0.75  # [m] table top under the UR5e and the arm scenes
 TABLE_HALF = (0.6, 0.8, 0.025)  # [m] table top half extents
-UR5E_BASE_POS = (-0.45, 0.0, TABLE_HEIGHT)  # [m] UR5e base on the table, facing +x
+UR5E_BASE_POS = (-0.45, 0.0, TABLE_HEIGHT)  # [m] UR5e base on the table
+# The UR5e's base x axis points away from its workspace (DH convention), so the base is turned
+# by π about z to reach over the table towards +x.
+UR5E_BASE_QUAT = (0.0, 0.0, 0.0, 1.0)
 GRIPPER_START = (0.0, 0.0, 1.0)  # [m] floating gripper's initial position
 
 
@@ -158,6 +161,7 @@ def compose(embodiment: str, objects: tuple[ObjectSpec, ...] = (), *,
                             contype=0, conaffinity=0)
     if embodiment == "ur5e":
         spec.body(root_body).pos = list(UR5E_BASE_POS)
+        spec.body(root_body).quat = list(UR5E_BASE_QUAT)
     if embodiment == "gripper":
         target = world.add_body(name="gripper_target", mocap=True, pos=list(GRIPPER_START))
         target.add_site(name="gripper_target_site", size=[0.005] * 3, rgba=[0, 1, 0, 0])
@@ -168,10 +172,10 @@ def compose(embodiment: str, objects: tuple[ObjectSpec, ...] = (), *,
     for o in objects:
         _add_object(world, o)
     # Third-person camera looking at the workspace.
-    look = np.array([0.3, 0.0, 0.35]) if embodiment == "go2_saber" else np.array(
-        [0.1, 0.0, TABLE_HEIGHT + 0.15])
-    eye = look + np.array([0.9, -1.3, 0.6])
-    world.add_camera(name="scene_cam", pos=eye.tolist(), xyaxes=_xyaxes(eye, look), fovy=50.0)
+    look = np.array([0.25, 0.0, 0.3]) if embodiment == "go2_saber" else np.array(
+        [0.0, 0.0, TABLE_HEIGHT + 0.2])
+    eye = look + np.array([0.75, -1.0, 0.5])
+    world.add_camera(name="scene_cam", pos=eye.tolist(), xyaxes=_xyaxes(eye, look), fovy=45.0)
     model = spec.compile()
     object_geoms = {
         o: np.array([g for g in range(model.ngeom) if model.geom_bodyid[g] == model.body(o).id])

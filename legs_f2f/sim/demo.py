@@ -1,7 +1,7 @@
 """The built-in demo: the Go2 + Saber stands and the UR5e holds its pose under joint PD.
 
-Writes ``DIR/stand.mp4`` (third-person view beside the wrist view of each robot, stacked)
-and ``DIR/summary.json`` with trunk height, UR5e TCP drift and the real-time factor.
+Writes ``DIR/stand.mp4`` (third-person view beside the wrist view of each robot, stacked),
+its last frame ``DIR/stand.png`` and ``DIR/summary.json`` with trunk height, UR5e TCP drift and the real-time factor.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import imageio.v2 as imageio
 import mujoco
 import numpy as np
 
@@ -67,7 +68,7 @@ def arm_gravity(sim: Simulation, spec: RobotSpec) -> np.ndarray:
 class DemoConfig:
     duration_s: float = 4.0
     fps: int = 10
-    view_size: tuple[int, int] = (240, 320)
+    view_size: tuple[int, int] = (240, 320)  # (height, width) [px] of each view
 
     def __post_init__(self) -> None:
         if not 0.0 < self.duration_s <= 600.0:
@@ -77,7 +78,7 @@ class DemoConfig:
 
 
 def _marker() -> ObjectSpec:
-    return ObjectSpec(name="marker", shape="box", size=(0.03, 0.03, 0.03), pos=(0.6, 0.0, 0.78),
+    return ObjectSpec(name="marker", shape="box", size=(0.03, 0.03, 0.03), pos=(0.1, 0.0, 0.78),
                       rgba=(0.95, 0.45, 0.1, 1.0), mass=0.2)
 
 
@@ -111,11 +112,13 @@ def run_demo(out: Path, config: DemoConfig | None = None, progress=None) -> dict
                 tcp_drift.append(float(np.linalg.norm(d)))
             rows.append(side_by_side(sim.render("scene_cam", config.view_size),
                                      sim.render("wrist_cam", config.view_size)))
-        video.add(np.concatenate(rows, axis=0))
+        frame = np.concatenate(rows, axis=0)
+        video.add(frame)
         if progress is not None:
             progress.update(1)
     wall = time.perf_counter() - t0
     video.close()
+    imageio.imwrite(out / "stand.png", frame)  # the last frame, for the README
     for _, sim in sims.values():
         sim.close()
     summary = {
