@@ -1,7 +1,8 @@
 """The built-in demo: the Go2 + Saber stands and the UR5e holds its pose under joint PD.
 
 Writes ``DIR/stand.mp4`` (third-person view beside the wrist view of each robot, stacked),
-its last frame ``DIR/stand.png`` and ``DIR/summary.json`` with trunk height, UR5e TCP drift and the real-time factor.
+its last frame ``DIR/stand.png`` and ``DIR/summary.json`` (trunk height, UR5e TCP drift,
+real-time factor).
 """
 
 from __future__ import annotations
