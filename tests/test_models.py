@@ -184,3 +184,20 @@ def test_ur5e_dh_kinematics():
         expected = t[:3, 3] + t[:3, 2] * gripper.TCP_OFFSET
         np.testing.assert_allclose(tcp.translation, expected, atol=1e-9)
         np.testing.assert_allclose(tcp.rotation[:, 2], t[:3, 2], atol=1e-9)
+
+
+@pytest.mark.parametrize("name", sorted(ROBOTS))
+def test_placo_loads_the_urdf(name):
+    import placo
+
+    spec = robot_spec(name)
+    robot = placo.RobotWrapper(str(spec.urdf), placo.Flags.ignore_collisions)
+    assert tuple(robot.joint_names()) == spec.joint_names
+    robot.update_kinematics()
+    _, _, pm = _models(name)
+    pdata = pm.createData()
+    q = pin.neutral(pm)
+    pin.framesForwardKinematics(pm, pdata, q)
+    tcp = pdata.oMf[pm.getFrameId("tcp")].homogeneous
+    # PlaCo puts a free-flyer (at the identity here) under fixed-base robots too.
+    np.testing.assert_allclose(robot.get_T_world_frame("tcp"), tcp, atol=1e-9)
