@@ -30,6 +30,7 @@ from wbc.se3 import inv_T, make_T, rot_z, so3_exp
 __all__ = ["PoseSensor", "PoseSensorConfig", "PoseSensorError"]
 
 _DRIFT_DT = 0.01  # [s] grid of the drift random walk (linear in between)
+_DRIFT_BLOCK = 1024  # grid points drawn at a time: same numbers whatever the query order
 _TIME_EPS = 1e-9  # [s] tolerance on schedule comparisons (float sums of periods)
 
 
@@ -112,13 +113,12 @@ class PoseSensor:
         if not (np.isfinite(t) and t >= 0.0):
             raise PoseSensorError(f"drift is defined for finite t >= 0, got {t}")
         k = int(t // _DRIFT_DT)
-        need = k + 2 - len(self._drift)
-        if need > 0:
+        while k + 2 > len(self._drift):
             c = self.config
             sd = np.sqrt(_DRIFT_DT) * np.array(
                 [c.drift_pos_m_per_sqrt_s, c.drift_pos_m_per_sqrt_s, c.drift_yaw_rad_per_sqrt_s]
             )
-            steps = self._rng_drift.standard_normal((need, 3)) * sd
+            steps = self._rng_drift.standard_normal((_DRIFT_BLOCK, 3)) * sd
             self._drift = np.vstack([self._drift, self._drift[-1] + np.cumsum(steps, axis=0)])
         s = t / _DRIFT_DT - k
         return (1.0 - s) * self._drift[k] + s * self._drift[k + 1]
@@ -175,6 +175,4 @@ class PoseSensor:
         noise = self._rng_noise.standard_normal(6)
         T[:3, 3] += c.pos_noise_m * noise[:3]
         T[:3, :3] = T[:3, :3] @ so3_exp(c.rot_noise_rad * noise[3:])
-        self._pending.append(
-            PoseMeasurement(t_capture=t, t_arrival=t + c.latency_s, T_odom_base=T)
-        )
+        self._pending.append(PoseMeasurement(t_capture=t, t_arrival=t + c.latency_s, T_odom_base=T))

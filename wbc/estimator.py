@@ -1,0 +1,383 @@
+"""Base state estimation in the odometry frame: IMU + leg kinematics + a delayed pose sensor.
+
+Each control tick :meth:`StateEstimator.update` takes a :class:`~wbc.protocol.LowState` and
+the pose measurements that arrived since the last tick and returns a :class:`BaseEstimate`.
+
+How the parts are fused (floating base):
+
+- **Orientation**: roll and pitch come straight from the IMU quaternion (gravity-referenced).
+  Odom yaw drifts against the IMU's (and the IMU's own yaw drifts on hardware), so
+  ``R_odom_base = Rz(δ) @ R_imu_world_base`` with a yaw offset ``δ`` set at the first update
+  from :meth:`~StateEstimator.reset` and pulled towards each pose measurement.
+- **Angular velocity**: the gyro, rotated into the base frame.
+- **Linear velocity**: legs first. Stance feet are assumed static, so each gives
+  ``v_base = −(J_foot dq + w × p_foot)`` (base frame), averaged over the feet in contact. A
+  foot is in contact when it lies within ``contact_height_m`` of the lowest foot along
+  gravity (standing: all four; one lifted foot drops out). This is blended with the
+  integrated IMU acceleration by a first-order complementary filter at the IMU point,
+  ``v ← v + a dt; v ← v + dt/(τ + dt) · (v_legs − v)``: the legs give the low frequencies
+  (no drift), the accelerometer the high ones (impacts, slips, joint-velocity noise).
+- **Position**: the velocity integrated in odom, corrected by the delayed pose sensor.
+  Latency is handled by *innovation against the stored estimate*: a ring buffer keeps
+  ``(t, p_odom, R_imu_world_base)`` for ``history_s``; a measurement captured at ``t_c``
+  is compared with the entry nearest ``t_c`` and a fraction of that innovation is added to
+  the current estimate **and** to every stored entry. For the additive position state this
+  is exactly what re-propagating from ``t_c`` would give; for yaw it neglects the rotation
+  of the velocity integrated since ``t_c`` (second order: latency × speed × yaw step).
+
+Fixed base (UR5e): :meth:`~StateEstimator.update` returns the ``T_odom_base`` given at reset
+with zero velocity; pose measurements are ignored.
+
+Cost: about 15–25 µs per update on the Go2 + Saber (see tests/test_estimator.py).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wbc.frames import RobotFrames
+from wbc.protocol import LowState
+from wbc.robots import RobotSpec
+
+__all__ = [
+    "BaseEstimate",
+    "EstimatorConfig",
+    "EstimatorError",
+    "PoseMeasurement",
+    "StateEstimator",
+]
+
+
+class EstimatorError(ValueError):
+    """Bad estimator settings, inputs that do not match the robot, or time running backwards."""
+
+
+def _check_T(t: np.ndarray, what: str) -> np.ndarray:
+    t = np.array(t, dtype=float)
+    if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+        raise EstimatorError(f"{what} must be a finite (4, 4) transform, got shape {t.shape}")
+    r = t[:3, :3]
+    if np.abs(r.T @ r - np.eye(3)).max() > 1e-6 or np.linalg.det(r) < 0.0:
+        raise EstimatorError(f"{what} has a rotation part that is not a proper rotation")
+    if np.abs(t[3] - np.array([0.0, 0.0, 0.0, 1.0])).max() > 1e-12:
+        raise EstimatorError(f"{what} last row must be [0, 0, 0, 1]")
+    return t
+
+
+@dataclass(frozen=True, kw_only=True)
+class PoseMeasurement:
+    """One pose-sensor reading of the base in odom.
+
+    Attributes:
+        t_capture: robot clock at which the pose was true [s].
+        t_arrival: robot clock at which it reached the controller [s], >= ``t_capture``.
+        T_odom_base: (4, 4) measured base pose in odom.
+    """
+
+    t_capture: float
+    t_arrival: float
+    T_odom_base: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.t_capture) and math.isfinite(self.t_arrival)):
+            raise EstimatorError("PoseMeasurement times must be finite")
+        if self.t_arrival < self.t_capture:
+            raise EstimatorError(
+                f"PoseMeasurement arrives ({self.t_arrival} s) before its capture "
+                f"({self.t_capture} s)"
+            )
+        object.__setattr__(self, "T_odom_base", _check_T(self.T_odom_base, "T_odom_base"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class BaseEstimate:
+    """The estimated base state.
+
+    Attributes:
+        t: robot clock [s].
+        T_odom_base: (4, 4) base pose in odom.
+        v_base: (3,) base-origin linear velocity in the base frame [m/s].
+        w_base: (3,) angular velocity in the base frame [rad/s].
+    """
+
+    t: float
+    T_odom_base: np.ndarray
+    v_base: np.ndarray
+    w_base: np.ndarray
+
+
+@dataclass(frozen=True, kw_only=True)
+class EstimatorConfig:
+    """Settings of :class:`StateEstimator`.
+
+    Attributes:
+        gravity: [m/s²], along −z of odom (gravity-aligned by construction).
+        vel_time_constant_s: complementary-filter time constant τ [s] of the leg velocity
+            against integrated acceleration; smaller trusts the legs more.
+        contact_height_m: a foot within this height [m] of the lowest foot (along gravity)
+            is taken as a static stance foot.
+        pose_pos_gain: fraction of a position innovation applied per measurement [-] (0.1 at
+            60 Hz is a time constant of ≈ 0.16 s).
+        pose_yaw_gain: fraction of a yaw innovation applied per measurement [-].
+        history_s: how far back measurements can be matched [s]; must exceed the latency.
+        max_dt_s: a gap between updates longer than this is integrated as this [s].
+    """
+
+    gravity: float = 9.81
+    vel_time_constant_s: float = 0.02
+    contact_height_m: float = 0.03
+    pose_pos_gain: float = 0.1
+    pose_yaw_gain: float = 0.05
+    history_s: float = 0.5
+    max_dt_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("gravity", "vel_time_constant_s", "contact_height_m", "history_s", "max_dt_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise EstimatorError(f"EstimatorConfig.{name} must be finite and > 0, got {v}")
+        for name in ("pose_pos_gain", "pose_yaw_gain"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                raise EstimatorError(f"EstimatorConfig.{name} must be in [0, 1], got {v}")
+
+
+def _quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion wxyz (4,) -> (3, 3), scalar arithmetic (a few µs cheaper than se3's)."""
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (n > 0.0 and math.isfinite(n)):
+        raise EstimatorError("LowState.imu_quat is zero or not finite")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(3,) x (3,) -> (3,); ``np.cross`` costs ≈ 20 µs in this loop, this ≈ 1 µs."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass
+class _History:
+    """Ring buffer of past estimates, for matching delayed measurements."""
+
+    n: int
+    t: np.ndarray = field(init=False)
+    p: np.ndarray = field(init=False)  # (n, 3) position in odom
+    R: np.ndarray = field(init=False)  # (n, 3, 3) IMU-world base orientation (before yaw fix)
+    count: int = 0
+    head: int = 0
+
+    def __post_init__(self) -> None:
+        self.t = np.full(self.n, -np.inf)
+        self.p = np.zeros((self.n, 3))
+        self.R = np.zeros((self.n, 3, 3))
+
+    def clear(self) -> None:
+        self.t[:] = -np.inf
+        self.count = 0
+        self.head = 0
+
+    def push(self, t: float, p: np.ndarray, R: np.ndarray) -> None:
+        i = self.head
+        self.t[i] = t
+        self.p[i] = p
+        self.R[i] = R
+        self.head = (i + 1) % self.n
+        self.count = min(self.count + 1, self.n)
+
+    def nearest(self, t: float) -> int:
+        return int(np.argmin(np.abs(self.t - t)))
+
+
+class StateEstimator:
+    """Base pose and twist in odom, from ``LowState`` and delayed pose measurements.
+
+    Args:
+        spec: the robot.
+        config: settings (defaults when None).
+
+    Usage::
+
+        est = StateEstimator(spec, EstimatorConfig())
+        est.reset(T_odom_base0)
+        each tick: estimate = est.update(low_state, pose_sensor_measurements)
+    """
+
+    def __init__(self, spec: RobotSpec, config: EstimatorConfig | None = None) -> None:
+        self.spec = spec
+        self.config = config if config is not None else EstimatorConfig()
+        self.frames = RobotFrames(spec)
+        self._names = tuple(spec.joint_names)
+        T_bi = self.frames.T_base_imu
+        self._R_bi = np.array(T_bi[:3, :3])
+        self._R_ib = self._R_bi.T.copy()
+        self._imu_is_base = bool(np.allclose(self._R_bi, np.eye(3), atol=1e-12))
+        self._r_imu = np.array(T_bi[:3, 3])  # (3,) IMU position in the base frame [m]
+        self._g = np.array([0.0, 0.0, -self.config.gravity])
+        # Sized for a 1 kHz tick; a slower tick only looks further back.
+        self._hist = _History(n=int(math.ceil(self.config.history_s * 1000.0)) + 1)
+        self._T0: np.ndarray | None = None
+        self.n_measurements_used = 0
+        self.n_measurements_dropped = 0
+        self._contacts = np.zeros(len(spec.feet), dtype=bool)
+
+    @property
+    def contacts(self) -> np.ndarray:
+        """(n_feet,) bool: the feet taken as static stance feet at the last update."""
+        return self._contacts.copy()
+
+    @property
+    def yaw_offset(self) -> float:
+        """δ [rad]: odom yaw minus the IMU's world yaw."""
+        return self._yaw
+
+    def reset(self, T_odom_base: np.ndarray) -> None:
+        """Start from ``T_odom_base`` (4, 4) at rest; the next update defines the yaw offset.
+
+        Roll and pitch of ``T_odom_base`` are replaced by the IMU's at the first update (odom
+        is gravity-aligned); its yaw and position are kept.
+        """
+        self._T0 = _check_T(T_odom_base, "T_odom_base")
+        self._p = self._T0[:3, 3].copy()
+        self._v_imu = np.zeros(3)  # IMU-point velocity in odom [m/s]
+        self._yaw = 0.0
+        self._cy, self._sy = 1.0, 0.0
+        self._t: float | None = None
+        self._hist.clear()
+        self._contacts[:] = False
+
+    def update(
+        self, low_state: LowState, pose_measurements: Sequence[PoseMeasurement] = ()
+    ) -> BaseEstimate:
+        """One tick of estimation.
+
+        Args:
+            low_state: this tick's state; its joints must be ``spec.joint_names`` in order.
+            pose_measurements: measurements that arrived since the last update (any order).
+
+        Returns:
+            The estimate at ``low_state.t``.
+
+        Raises:
+            EstimatorError: before :meth:`reset`, for joints that do not match the robot,
+                non-finite readings, time running backwards, or a measurement captured after
+                ``low_state.t``.
+        """
+        if self._T0 is None:
+            raise EstimatorError("StateEstimator.update called before reset(T_odom_base)")
+        if low_state.joint_names != self._names:
+            raise EstimatorError(
+                f"LowState joints {low_state.joint_names} do not match {self.spec.name}'s "
+                f"{self._names}"
+            )
+        t = float(low_state.t)
+        if not math.isfinite(t) or (self._t is not None and t < self._t):
+            raise EstimatorError(f"LowState.t must be finite and non-decreasing, got {t}")
+        if not self.spec.floating:
+            self._t = t
+            return BaseEstimate(
+                t=t, T_odom_base=self._T0.copy(), v_base=np.zeros(3), w_base=np.zeros(3)
+            )
+        gyro = np.asarray(low_state.gyro, dtype=float)
+        accel = np.asarray(low_state.accel, dtype=float)
+        q, dq = low_state.q, low_state.dq
+        # A dot product is NaN / inf as soon as one entry is (cheaper than isfinite().all()).
+        if not math.isfinite(float(gyro @ gyro + accel @ accel + q @ q + dq @ dq)):
+            raise EstimatorError("LowState q, dq, gyro or accel has non-finite values")
+
+        # Orientation: IMU-world base orientation, then the odom yaw offset.
+        R_wi = _quat_to_mat(low_state.imu_quat)
+        R_wb = R_wi if self._imu_is_base else R_wi @ self._R_ib
+        first = self._t is None
+        if first:
+            m = self._T0[:3, :3] @ R_wb.T
+            self._set_yaw(math.atan2(m[1, 0] - m[0, 1], m[0, 0] + m[1, 1]))
+        R_ob = self._Rz @ R_wb
+        w_b = gyro if self._imu_is_base else self._R_bi @ gyro
+
+        # Legs: stance feet static -> base velocity in the base frame.
+        p_f, v_rel = self.frames.feet_kinematics_base(q, dq, w_b)
+        h = p_f @ R_ob[2]  # (n_feet,) height along gravity, relative to the base [m]
+        c = h < h.min() + self.config.contact_height_m
+        self._contacts = c
+        cf = c.astype(float)
+        v_leg_b = (cf @ v_rel) * (-1.0 / cf.sum())
+        lever = _cross(w_b, self._r_imu)  # IMU-point velocity minus base-origin, base frame
+        v_imu_leg = R_ob @ (v_leg_b + lever)
+
+        # Complementary filter at the IMU point, in odom.
+        if first:
+            dt = 0.0
+            self._v_imu = v_imu_leg
+        else:
+            dt = min(t - self._t, self.config.max_dt_s)
+            R_oi = R_ob if self._imu_is_base else self._Rz @ R_wi
+            v_pred = self._v_imu + (R_oi @ accel + self._g) * dt
+            alpha = dt / (self.config.vel_time_constant_s + dt)
+            self._v_imu = v_pred + alpha * (v_imu_leg - v_pred)
+        v_base_o = self._v_imu - R_ob @ lever
+        self._p = self._p + v_base_o * dt
+        self._t = t
+        self._hist.push(t, self._p, R_wb)
+
+        if pose_measurements:
+            for m in pose_measurements:
+                self._correct(m, t)
+            R_ob = self._Rz @ R_wb
+        T = np.zeros((4, 4))
+        T[:3, :3] = R_ob
+        T[:3, 3] = self._p
+        T[3, 3] = 1.0
+        return BaseEstimate(t=t, T_odom_base=T, v_base=v_base_o @ R_ob, w_base=w_b)
+
+    # --- internals ----------------------------------------------------------------------
+
+    def _set_yaw(self, yaw: float) -> None:
+        self._yaw = _wrap(yaw)
+        self._cy, self._sy = math.cos(self._yaw), math.sin(self._yaw)
+        self._Rz = np.array([[self._cy, -self._sy, 0.0], [self._sy, self._cy, 0.0], [0, 0, 1.0]])
+
+    def _correct(self, m: PoseMeasurement, t_now: float) -> None:
+        if not isinstance(m, PoseMeasurement):
+            raise EstimatorError(f"pose measurements must be PoseMeasurement, got {type(m)}")
+        if m.t_capture > t_now + 1e-9:
+            raise EstimatorError(
+                f"pose measurement captured at {m.t_capture} s, after the current time {t_now} s"
+            )
+        h = self._hist
+        i = h.nearest(m.t_capture)
+        if m.t_capture < t_now - self.config.history_s or not math.isfinite(h.t[i]):
+            self.n_measurements_dropped += 1
+            return
+        cfg = self.config
+        # Position: innovation against the stored estimate, applied now and to the history.
+        dp = cfg.pose_pos_gain * (m.T_odom_base[:3, 3] - h.p[i])
+        self._p = self._p + dp
+        h.p += dp
+        # Yaw: offset implied by the measurement against the stored IMU orientation.
+        M = m.T_odom_base[:3, :3] @ h.R[i].T
+        yaw_meas = math.atan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1])
+        dyaw = cfg.pose_yaw_gain * _wrap(yaw_meas - self._yaw)
+        if dyaw != 0.0:
+            c, s = math.cos(dyaw), math.sin(dyaw)
+            rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            self._v_imu = rz @ self._v_imu  # keep the world velocity consistent with odom
+            self._set_yaw(self._yaw + dyaw)
+        self.n_measurements_used += 1
