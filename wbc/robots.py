@@ -93,8 +93,14 @@ def _nominal(name: str, joint: str) -> float:
             return GO2_STANCE[joint.split("_")[1]]
         return SABER_STOW[int(joint[5]) - 1]
     return UR5E_HOME[
-        ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
-         "wrist_2_joint", "wrist_3_joint").index(joint)
+        (
+            "shoulder_pan_joint",
+            "shoulder_lift_joint",
+            "elbow_joint",
+            "wrist_1_joint",
+            "wrist_2_joint",
+            "wrist_3_joint",
+        ).index(joint)
     ]
 
 
@@ -122,10 +128,18 @@ def robot_spec(name: str, robots_dir_override: Path | str | None = None) -> Robo
     joint_names = tuple(names)
     arm = tuple(n for n in joint_names if n not in FINGER_JOINTS and not n.startswith(LEGS))
     return RobotSpec(
-        name=name, urdf=urdf, mjcf=mjcf, floating=floating,
+        name=name,
+        urdf=urdf,
+        mjcf=mjcf,
+        floating=floating,
         root_body=root.find("link").get("name"),
-        joint_names=joint_names, position_limits=np.array(lim), effort_limits=np.array(eff),
-        velocity_limits=np.array(vel), feet=FEET if floating else (), arm_joints=arm,
-        gripper_joints=FINGER_JOINTS, frames=tuple(frames),
+        joint_names=joint_names,
+        position_limits=np.array(lim),
+        effort_limits=np.array(eff),
+        velocity_limits=np.array(vel),
+        feet=FEET if floating else (),
+        arm_joints=arm,
+        gripper_joints=FINGER_JOINTS,
+        frames=tuple(frames),
         nominal_q=np.array([_nominal(name, n) for n in joint_names]),
     )

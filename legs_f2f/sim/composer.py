@@ -7,6 +7,7 @@ UMI gripper of the demonstrations, a free body pulled by a mocap target through 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import mujoco
@@ -100,7 +101,8 @@ def _add_object(world: mujoco.MjsBody, obj: ObjectSpec) -> None:
 
 
 def compose(embodiment: str, objects: tuple[ObjectSpec, ...] = (), *,
-            config: SimConfig | None = None, table: bool | None = None) -> ComposedScene:
+            config: SimConfig | None = None, table: bool | None = None,
+            extend: Callable[[mujoco.MjSpec], None] | None = None) -> ComposedScene:
     """Build the MuJoCo model of a scene.
 
     Args:
@@ -108,6 +110,9 @@ def compose(embodiment: str, objects: tuple[ObjectSpec, ...] = (), *,
         objects: the scene's objects.
         config: rates and image size (defaults to :class:`SimConfig`).
         table: add the table (default: for the UR5e and the floating gripper).
+        extend: called with the spec after the objects are added and before compiling, for
+            what an :class:`ObjectSpec` cannot say (extra geoms on an object's body, a
+            human hand, equality constraints, static fixtures).
 
     Returns:
         The compiled scene.
@@ -171,6 +176,8 @@ def compose(embodiment: str, objects: tuple[ObjectSpec, ...] = (), *,
                           solref=[0.01, 1.0], data=[0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0])
     for o in objects:
         _add_object(world, o)
+    if extend is not None:
+        extend(spec)
     # Third-person camera looking at the workspace.
     look = np.array([0.25, 0.0, 0.3]) if embodiment == "go2_saber" else np.array(
         [0.0, 0.0, TABLE_HEIGHT + 0.2])

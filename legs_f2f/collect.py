@@ -1,0 +1,226 @@
+"""``python -m legs_f2f.collect SCENE --episodes N --out PATH``: record expert demonstrations.
+
+The floating UMI gripper, driven by the scene's privileged expert, is recorded at ``--fps``
+(10 Hz) from its wrist camera at ``--size``² (224²) into a zarr replay buffer in UMI's layout
+(:mod:`legs_f2f.data.recorder` lists the arrays), with ground-truth flow labels computed per
+episode before it is committed. Episode i uses seed S + i; every episode is kept, and
+``meta/episode_seed``, ``meta/episode_success`` and ``meta/episode_execution_time_s`` (NaN
+unless successful) say how it went. ``--resume`` continues after the last complete episode
+of an existing buffer (its collection settings must match); a crash loses at most the
+episode that was being recorded. A summary is written to ``PATH/collect_summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+# the settings stored in the buffer's attributes; --resume refuses a mismatch
+_SETTINGS = ("scene", "robot", "fps", "size", "seed", "camera", "flow_horizon")
+
+
+class CollectError(ValueError):
+    """Bad collection settings or a buffer they do not match."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class CollectConfig:
+    """What to collect.
+
+    Attributes:
+        scene: registered scene name.
+        episodes: total episodes the buffer should hold when done.
+        out: the buffer's directory.
+        fps: camera / recording rate [Hz]; its period must be a whole number of control ticks.
+        size: square image side [px].
+        seed: S; episode i uses seed S + i.
+        camera: the recorded camera (UMI's camera0 is the wrist camera).
+        flow_horizon: H of the flow labels [frames].
+        resume: append to an existing buffer.
+        overwrite: replace an existing buffer.
+    """
+
+    scene: str
+    episodes: int
+    out: Path
+    fps: float = 10.0
+    size: int = 224
+    seed: int = 0
+    camera: str = "wrist_cam"
+    flow_horizon: int = 4
+    resume: bool = False
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise CollectError(f"--episodes must be >= 1, got {self.episodes}")
+        if not 0.5 <= self.fps <= 100.0:
+            raise CollectError(f"--fps must be in [0.5, 100] Hz, got {self.fps}")
+        if not 16 <= self.size <= 1024:
+            raise CollectError(f"--size must be in [16, 1024] px, got {self.size}")
+        if self.seed < 0:
+            raise CollectError(f"--seed must be >= 0, got {self.seed}")
+        if self.flow_horizon < 1:
+            raise CollectError(f"--horizon must be >= 1, got {self.flow_horizon}")
+        if self.resume and self.overwrite:
+            raise CollectError("--resume and --overwrite exclude each other")
+
+    def settings(self) -> dict:
+        """The settings a resumed collection must share (JSON)."""
+        d = asdict(self) | {"robot": "gripper"}
+        return {k: d[k] for k in _SETTINGS}
+
+
+def _open_buffer(cfg: CollectConfig):  # noqa: ANN202
+    from legs_f2f.data import ReplayBuffer
+
+    if cfg.resume:
+        if not cfg.out.exists():
+            raise CollectError(f"--resume: no buffer at {cfg.out}")
+        buf = ReplayBuffer.open(cfg.out, mode="a")
+        stored = {k: buf.attrs.get("collect", {}).get(k) for k in _SETTINGS}
+        want = cfg.settings()
+        diff = {k: (stored[k], want[k]) for k in _SETTINGS if stored[k] != want[k]}
+        if diff:
+            raise CollectError(
+                f"--resume: {cfg.out} was collected with other settings "
+                + ", ".join(f"{k}: stored {a!r} vs asked {b!r}" for k, (a, b) in diff.items())
+            )
+        if buf.n_episodes:
+            last = int(buf.get_meta("episode_seed")[-1])
+            if last != cfg.seed + buf.n_episodes - 1:
+                raise CollectError(
+                    f"--resume: last stored seed {last} does not follow "
+                    f"seed {cfg.seed} + episode index"
+                )
+        return buf
+    if cfg.out.exists() and not cfg.overwrite:
+        raise CollectError(f"{cfg.out} exists; pass --resume to continue it or --overwrite")
+    buf = ReplayBuffer.create(cfg.out, overwrite=cfg.overwrite)
+    buf.set_attrs(collect=cfg.settings())
+    return buf
+
+
+def collect(cfg: CollectConfig, *, progress: bool = True) -> dict:
+    """Record episodes into the buffer until it holds ``cfg.episodes``.
+
+    Returns:
+        The summary (also written to ``out/collect_summary.json``).
+    """
+    from tqdm import tqdm
+
+    from legs_f2f.data.episode_runner import EpisodeRunner
+    from legs_f2f.scenes import SCENES
+
+    if cfg.scene not in SCENES:
+        raise CollectError(f"unknown scene {cfg.scene!r}; valid scenes: {', '.join(SCENES)}")
+    if "gripper" not in SCENES[cfg.scene].robots:
+        raise CollectError(f"scene {cfg.scene!r} has no floating-gripper version")
+    buf = _open_buffer(cfg)
+    if buf.repaired["steps"] or buf.repaired["episode_ends"]:
+        print(f"removed {buf.repaired['steps']} uncommitted steps left by an interrupted run")
+    start = buf.n_episodes
+    runner = EpisodeRunner(
+        cfg.scene, fps=cfg.fps, size=cfg.size, camera=cfg.camera, flow_horizon=cfg.flow_horizon
+    )
+    results, t0 = [], time.perf_counter()
+    try:
+        bar = tqdm(
+            range(start, cfg.episodes),
+            desc=f"collect {cfg.scene}",
+            unit="ep",
+            disable=not progress,
+            initial=start,
+            total=cfg.episodes,
+        )
+        for i in bar:
+            seed = cfg.seed + i
+            episode, ev = runner.run(seed)
+            buf.add_episode(
+                episode,
+                {
+                    "episode_seed": np.int64(seed),
+                    "episode_success": np.bool_(ev.success),
+                    "episode_execution_time_s": np.float64(
+                        np.nan if ev.execution_time_s is None else ev.execution_time_s
+                    ),
+                },
+            )
+            results.append(ev.success)
+            bar.set_postfix(success=f"{np.mean(results):.0%}", frames=len(episode["timestamp"]))
+    finally:
+        runner.close()
+    wall = time.perf_counter() - t0
+    success = buf.get_meta("episode_success") if buf.n_episodes else np.zeros(0, bool)
+    valid = buf.get("flow_valid") if buf.n_episodes else np.zeros((0, 4), bool)
+    summary = {
+        **cfg.settings(),
+        "out": str(cfg.out),
+        "episodes": buf.n_episodes,
+        "recorded_now": len(results),
+        "steps": buf.n_steps,
+        "success_rate": float(success.mean()) if success.size else None,
+        "flow_valid_fraction": float(valid.mean()) if valid.size else None,
+        "wall_s": round(wall, 2),
+        "episodes_per_minute": round(60.0 * len(results) / wall, 2) if results else None,
+    }
+    (cfg.out / "collect_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    ap = argparse.ArgumentParser(
+        prog="python -m legs_f2f.collect", description=__doc__.splitlines()[0]
+    )
+    ap.add_argument("scene", help="registered scene name")
+    ap.add_argument("--episodes", type=int, required=True, help="episodes the buffer should hold")
+    ap.add_argument("--out", type=Path, required=True, help="buffer directory (.zarr)")
+    ap.add_argument("--fps", type=float, default=10.0, help="recording rate [Hz]")
+    ap.add_argument("--size", type=int, default=224, help="image side [px]")
+    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i")
+    ap.add_argument("--camera", default="wrist_cam", help="recorded camera")
+    ap.add_argument("--horizon", type=int, default=4, help="flow label horizon H [frames]")
+    ap.add_argument("--resume", action="store_true", help="continue an existing buffer")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing buffer")
+    args = ap.parse_args(argv)
+    from legs_f2f.data import ReplayBufferError
+    from legs_f2f.scenes import SceneConfigError
+
+    try:
+        cfg = CollectConfig(
+            scene=args.scene,
+            episodes=args.episodes,
+            out=args.out,
+            fps=args.fps,
+            size=args.size,
+            seed=args.seed,
+            camera=args.camera,
+            flow_horizon=args.horizon,
+            resume=args.resume,
+            overwrite=args.overwrite,
+        )
+        s = collect(cfg)
+    except (CollectError, ReplayBufferError, SceneConfigError, FileExistsError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    rate = "n/a" if s["success_rate"] is None else f"{s['success_rate']:.0%}"
+    print(
+        f"{s['scene']}: {s['recorded_now']} episodes recorded now, {s['episodes']} in "
+        f"{s['out']} ({s['steps']} frames at {s['fps']:g} Hz, {s['size']}²); expert success "
+        f"{rate}; flow labels valid {s['flow_valid_fraction'] or 0:.0%}; "
+        f"{s['episodes_per_minute'] or 0} episodes/min"
+    )
+    print(f"wrote {cfg.out / 'collect_summary.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

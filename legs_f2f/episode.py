@@ -1,0 +1,182 @@
+"""Run one episode: a scene, an embodiment and a policy, to a verdict.
+
+The loop, on the simulation clock (control period 2 ms, policy period 0.1 s)::
+
+    reset(seed) ─┬─ every policy period: chunk = policy.act(t) -> embodiment (first one marks
+                 │   the scene's "first action")
+                 ├─ every control tick: embodiment follows its trajectory, scene.step()
+                 ├─ every camera period: on_frame(scene), video frame (scene view | wrist view)
+                 └─ verdict -> tail_s more for the video -> EpisodeResult
+
+Embodiments: the floating gripper follows the chunks through
+:class:`~legs_f2f.floating_gripper.FloatingGripperDriver`; ``go2_saber`` and ``ur5e`` need
+the whole-body controller (``wbc.controller``), and say so clearly while it is missing.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from legs_f2f.floating_gripper import FloatingGripperDriver
+from legs_f2f.scenes.base import VIEW_CAMERA, Evaluation, Scene
+from legs_f2f.sim.video import side_by_side
+from wbc.messages import EEChunk
+
+
+class EpisodeError(RuntimeError):
+    """The episode cannot run (e.g. an embodiment without its controller)."""
+
+
+class Policy(Protocol):
+    """What the episode runner needs of a policy (the experts satisfy it)."""
+
+    @property
+    def period_s(self) -> float: ...
+
+    def reset(self, scene: Scene) -> None: ...
+
+    def act(self, t: float) -> EEChunk: ...
+
+
+@dataclass(frozen=True, kw_only=True)
+class EpisodeConfig:
+    """Settings of :func:`run_episode`.
+
+    Attributes:
+        record_video: keep a video frame (third-person | wrist) every camera period.
+        view_size: (height, width) of each of the two views [px].
+        tail_s: simulated time kept after the verdict, for the video [s].
+    """
+
+    record_video: bool = True
+    view_size: tuple[int, int] = (240, 320)
+    tail_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        h, w = self.view_size
+        if not (16 <= h <= 2048 and 16 <= w <= 2048):
+            raise ValueError(f"view_size must be within 16..2048 px, got {self.view_size}")
+        if not 0.0 <= self.tail_s <= 10.0:
+            raise ValueError(f"tail_s must be in [0, 10] s, got {self.tail_s}")
+
+
+@dataclass(kw_only=True)
+class EpisodeResult:
+    """One episode's outcome.
+
+    Attributes:
+        seed: the scene's seed.
+        evaluation: the scene's verdict.
+        duration_s: simulated time run [s].
+        chunks: number of chunks the policy produced.
+        frames: video frames (H, 2W, 3) uint8 (empty unless recorded).
+    """
+
+    seed: int
+    evaluation: Evaluation
+    duration_s: float
+    chunks: int
+    frames: list[np.ndarray] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """``{"seed", "success", "execution_time_s", "failure"}`` as in ``summary.json``."""
+        ev = self.evaluation
+        exe = None if ev.execution_time_s is None else round(float(ev.execution_time_s), 3)
+        return {
+            "seed": self.seed,
+            "success": bool(ev.success),
+            "execution_time_s": exe,
+            "failure": ev.failure,
+        }
+
+
+def _driver(scene: Scene) -> FloatingGripperDriver:
+    if scene.robot == "gripper":
+        return FloatingGripperDriver(scene.sim)
+    if importlib.util.find_spec("wbc.controller") is None:
+        raise EpisodeError(
+            f"robot {scene.robot!r} needs the whole-body controller (wbc/controller.py), which "
+            f"is not available yet; run the scene with --robot gripper"
+        )
+    raise EpisodeError(
+        f"robot {scene.robot!r}: driving it through wbc.controller is not wired into "
+        f"legs_f2f.episode yet; run the scene with --robot gripper"
+    )
+
+
+def run_episode(
+    scene: Scene,
+    policy: Policy,
+    seed: int,
+    config: EpisodeConfig | None = None,
+    on_frame: Callable[[Scene], None] | None = None,
+) -> EpisodeResult:
+    """Run ``policy`` on ``scene`` from ``reset(seed)`` to the verdict (plus ``tail_s``).
+
+    Args:
+        scene: the scene (any registered one, any of its robots).
+        policy: gives a chunk every ``period_s``.
+        seed: episode seed (>= 0); same seed, same episode.
+        config: video and tail settings.
+        on_frame: called with the scene after each camera period (10 Hz by default), e.g. to
+            record a dataset frame; it must not change the simulation.
+
+    Returns:
+        The episode's result (its frames if ``config.record_video``).
+
+    Raises:
+        EpisodeError: if the embodiment cannot be driven.
+    """
+    config = EpisodeConfig() if config is None else config
+    sc = scene.config.sim
+    ticks_policy = round(policy.period_s / sc.control_dt)
+    if ticks_policy < 1 or abs(ticks_policy * sc.control_dt - policy.period_s) > 1e-9:
+        raise EpisodeError(
+            f"policy period {policy.period_s} s is not a whole number of "
+            f"control periods ({sc.control_dt} s)"
+        )
+    ticks_frame = sc.steps_per_frame // sc.steps_per_control
+    driver = _driver(scene)
+    scene.reset(seed)
+    driver.reset()
+    policy.reset(scene)
+    frames: list[np.ndarray] = []
+    chunks = 0
+    tick = 0
+    t_end: float | None = None
+    max_ticks = int(np.ceil((scene.config.timeout_s + config.tail_s + 1.0) / sc.control_dt))
+    while tick < max_ticks:
+        t = scene.time
+        if tick % ticks_policy == 0 and t_end is None:
+            driver.add(policy.act(t), t)
+            scene.mark_action(t)
+            chunks += 1
+        driver.tick(t)
+        ev = scene.step()
+        tick += 1
+        if tick % ticks_frame == 0:
+            if on_frame is not None:
+                on_frame(scene)
+            if config.record_video:
+                frames.append(
+                    side_by_side(
+                        scene.sim.render(VIEW_CAMERA, config.view_size),
+                        scene.sim.render("wrist_cam", config.view_size),
+                    )
+                )
+        if ev.done and t_end is None:
+            t_end = scene.time
+        if t_end is not None and scene.time >= t_end + config.tail_s:
+            break
+    return EpisodeResult(
+        seed=int(seed),
+        evaluation=scene.evaluate(),
+        duration_s=scene.time,
+        chunks=chunks,
+        frames=frames,
+    )

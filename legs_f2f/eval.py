@@ -1,0 +1,377 @@
+"""``python -m legs_f2f.eval``: scenes × modes × latencies × seeds through the async runtime.
+
+Example (the paper's latency, then a sweep of the total latency)::
+
+    python -m legs_f2f.eval --scene carrot_handover --modes sync,naive_async,vlash,f2f,oracle \\
+        --policy expert --latency 0.125,0.2,0.05 --episodes 50 --seed 0 --out DIR
+    python -m legs_f2f.eval ... --sweep-total 0.1,0.2,0.4,0.6,0.8 --out DIR
+
+Episode i of every mode and latency uses seed S + i (a paired comparison). Every finished
+episode is appended to ``DIR/episodes.jsonl`` at once, so a killed run resumes from what it
+wrote; after each cell ``DIR/results.json`` (one entry per scene, robot, policy, mode and
+latency), ``DIR/results.md`` and, for a sweep, ``DIR/success_vs_latency.png`` are rewritten.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+POLICIES = ("expert",)
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvalConfig:
+    """One evaluation run.
+
+    Attributes:
+        scenes: scene names.
+        robot: embodiment, or None for each scene's own robot.
+        modes: inference modes.
+        policy: one of :data:`POLICIES`.
+        latencies: latency models to run (the given one, or the sweep).
+        episodes: episodes per cell.
+        seed: seed of episode 0.
+        clock: ``sim`` or ``wall``.
+        aggregation: for the naive modes.
+        dt: action interval [s].
+        chunk_len: actions per chunk.
+    """
+
+    scenes: tuple[str, ...]
+    robot: str | None
+    modes: tuple[str, ...]
+    policy: str
+    latencies: tuple  # tuple[LatencyModel, ...]
+    episodes: int
+    seed: int
+    clock: str = "sim"
+    aggregation: str = "latest"
+    dt: float = 0.1
+    chunk_len: int = 16
+
+    def __post_init__(self) -> None:
+        from legs_f2f.runtime.modes import MODES
+        from legs_f2f.scenes import SCENES
+
+        for s in self.scenes:
+            if s not in SCENES:
+                raise ValueError(f"unknown scene {s!r}; valid scenes: {', '.join(SCENES)}")
+        for m in self.modes:
+            if m not in MODES:
+                raise ValueError(f"unknown mode {m!r}; valid modes: {', '.join(MODES)}")
+        if not self.modes or not self.scenes or not self.latencies:
+            raise ValueError("need at least one scene, mode and latency")
+        if self.policy not in POLICIES:
+            raise ValueError(f"unknown policy {self.policy!r}; valid: {', '.join(POLICIES)}")
+        if not (isinstance(self.episodes, int) and 1 <= self.episodes <= 100000):
+            raise ValueError(f"episodes must be an int >= 1, got {self.episodes!r}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
+
+
+def _key(rec: dict) -> tuple:
+    lat = rec["latency_s"]
+    return (
+        rec["scene"],
+        rec["robot"],
+        rec["policy"],
+        rec["mode"],
+        lat["obs"],
+        lat["inference"],
+        lat["controller"],
+        rec.get("latency_spec", ""),
+    )
+
+
+def _load(path: Path) -> dict[tuple, dict]:
+    """Episode records already written, by cell key + seed. A torn last line (a run killed
+    mid-write) is cut off the file, so appending goes on from a clean line."""
+    done: dict[tuple, dict] = {}
+    if not path.exists():
+        return done
+    good: list[str] = []
+    text = path.read_text()
+    for line in text.splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        good.append(line)
+        done[(*_key(rec), rec["seed"])] = rec
+    clean = "".join(x + "\n" for x in good)
+    if clean != text:
+        _write_atomic(path, clean)
+    return done
+
+
+def summarise(records: list[dict]) -> list[dict]:
+    """One results.json entry per cell, in the order cells first appear."""
+    cells: dict[tuple, list[dict]] = {}
+    for r in records:
+        cells.setdefault(_key(r), []).append(r)
+    out = []
+    for recs in cells.values():
+        r0 = recs[0]
+        ok = [r for r in recs if r["success"]]
+        fails: dict[str, int] = {}
+        for r in recs:
+            if not r["success"]:
+                fails[r["failure"] or "unknown"] = fails.get(r["failure"] or "unknown", 0) + 1
+        exe = [r["execution_time_s"] for r in ok if r["execution_time_s"] is not None]
+        out.append(
+            {
+                "scene": r0["scene"],
+                "robot": r0["robot"],
+                "policy": r0["policy"],
+                "mode": r0["mode"],
+                "latency_s": r0["latency_s"],
+                "H": r0["H"],
+                "episodes": len(recs),
+                "success_rate": round(len(ok) / len(recs), 4),
+                "mean_execution_time_s": round(float(np.mean(exe)), 3) if exe else None,
+                "failures": fails,
+                "stale_actions_per_chunk": round(
+                    float(
+                        np.mean(
+                            [
+                                r["runtime"]["actions_stale"] / max(1, r["runtime"]["chunks"])
+                                for r in recs
+                            ]
+                        )
+                    ),
+                    2,
+                ),
+                "seeds": [min(r["seed"] for r in recs), max(r["seed"] for r in recs)],
+            }
+        )
+    return out
+
+
+def markdown(results: list[dict]) -> str:
+    """A table: one row per scene / robot / latency / mode."""
+    lines = [
+        "| scene | robot | Δ total [s] | H | mode | success | exec. time [s] | failures |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in sorted(results, key=lambda r: (r["scene"], r["robot"], sum(r["latency_s"].values()))):
+        tot = sum(r["latency_s"].values())
+        exe = "–" if r["mean_execution_time_s"] is None else f"{r['mean_execution_time_s']:.2f}"
+        f = ", ".join(f"{k} {v}" for k, v in sorted(r["failures"].items())) or "–"
+        lines.append(
+            f"| {r['scene']} | {r['robot']} | {tot:.3f} | {r['H']} | {r['mode']} | "
+            f"{r['success_rate']:.2f} ({r['episodes']}) | {exe} | {f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot(results: list[dict], path: Path) -> bool:
+    """Success rate against total latency, one panel per scene; False without matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    scenes = sorted({(r["scene"], r["robot"]) for r in results})
+    fig, axes = plt.subplots(1, len(scenes), figsize=(5 * len(scenes), 3.8), squeeze=False)
+    for ax, (sc, rb) in zip(axes[0], scenes, strict=True):
+        rows = [r for r in results if r["scene"] == sc and r["robot"] == rb]
+        for m in dict.fromkeys(r["mode"] for r in rows):
+            pts = sorted(
+                (sum(r["latency_s"].values()), r["success_rate"]) for r in rows if r["mode"] == m
+            )
+            ax.plot(*zip(*pts, strict=True), marker="o", label=m)
+        ax.set(
+            title=f"{sc} ({rb})",
+            xlabel="total latency Δ [s]",
+            ylabel="success rate",
+            ylim=(-0.05, 1.05),
+        )
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def run_eval(cfg: EvalConfig, out: Path, progress: bool = True) -> list[dict]:
+    """Run (or resume) every cell of ``cfg``; returns the results.json entries."""
+    from tqdm import tqdm
+
+    from legs_f2f.runtime.modes import Mode, ModeConfig
+    from legs_f2f.runtime.planners import make_planner, make_provider
+    from legs_f2f.runtime.runner import AsyncRunner, RunnerConfig
+    from legs_f2f.scenes import make_scene
+
+    out.mkdir(parents=True, exist_ok=True)
+    ep_path = out / "episodes.jsonl"
+    done = _load(ep_path)
+    if done:
+        print(f"resuming: {len(done)} episodes already in {ep_path}")
+    total = len(cfg.scenes) * len(cfg.modes) * len(cfg.latencies) * cfg.episodes
+    bar = tqdm(total=total, desc="eval", unit="ep", disable=not progress)
+    records: list[dict] = []
+    with ep_path.open("a") as log:
+        for scene_name in cfg.scenes:
+            scene = make_scene(scene_name, robot=cfg.robot)
+            try:
+                for lat in cfg.latencies:
+                    for m in cfg.modes:
+                        agg = cfg.aggregation if m in ("naive_async", "mf_umi") else "latest"
+                        mode = Mode(
+                            ModeConfig(name=m, dt=cfg.dt, chunk_len=cfg.chunk_len, aggregation=agg),
+                            lat,
+                            make_provider(m),
+                        )
+                        runner = None
+                        for i in range(cfg.episodes):
+                            seed = cfg.seed + i
+                            rec = {
+                                "scene": scene_name,
+                                "robot": scene.robot,
+                                "policy": cfg.policy,
+                                "mode": m,
+                                "latency_s": lat.as_dict(),
+                                "latency_spec": str(lat),
+                                "H": mode.H,
+                                "seed": seed,
+                            }
+                            k = (*_key(rec), seed)
+                            if k in done:
+                                records.append(done[k])
+                                bar.update(1)
+                                continue
+                            if runner is None:
+                                pol = make_planner(scene, m, dt=cfg.dt, horizon=cfg.chunk_len)
+                                runner = AsyncRunner(
+                                    scene, pol, mode, RunnerConfig(clock=cfg.clock)
+                                )
+                            rec.update(runner.run(seed).to_dict())
+                            log.write(json.dumps(rec) + "\n")
+                            log.flush()
+                            records.append(rec)
+                            bar.update(1)
+                            bar.set_postfix_str(f"{scene_name} {m} Δ={lat.total:.3f}")
+                        results = summarise(records)
+                        _write_atomic(out / "results.json", json.dumps(results, indent=1) + "\n")
+                        _write_atomic(out / "results.md", markdown(results))
+            finally:
+                scene.close()
+    bar.close()
+    results = summarise(records)
+    if len(cfg.latencies) > 1:
+        plot(results, out / "success_vs_latency.png")
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from legs_f2f.runtime.latency import LatencyError, parse_latency
+    from legs_f2f.runtime.modes import MODES
+
+    ap = argparse.ArgumentParser(
+        prog="python -m legs_f2f.eval", description=__doc__.splitlines()[0]
+    )
+    ap.add_argument("--scene", default="carrot_handover", help="scene name(s), comma-separated")
+    ap.add_argument("--robot", default=None, help="embodiment (default: each scene's own robot)")
+    ap.add_argument(
+        "--modes",
+        default="sync,naive_async,vlash,f2f,oracle",
+        help=f"comma-separated, from: {', '.join(MODES)}",
+    )
+    ap.add_argument("--policy", default="expert", help=f"one of: {', '.join(POLICIES)}")
+    ap.add_argument(
+        "--latency",
+        default="0.125,0.2,0.05",
+        help="OBS,INFERENCE,CONTROLLER [s]; jitter as 0.2+-0.05 or 0.2~0.05",
+    )
+    ap.add_argument(
+        "--sweep-total",
+        default=None,
+        help="total latencies [s] to sweep, split in the --latency proportions",
+    )
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed S + i")
+    ap.add_argument("--clock", default="sim", choices=("sim", "wall"))
+    ap.add_argument(
+        "--aggregation",
+        default="latest",
+        choices=("latest", "weighted"),
+        help="chunk aggregation of the naive modes",
+    )
+    ap.add_argument("--out", type=Path, default=Path("out/eval"))
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    try:
+        base = parse_latency(a.latency)
+        lats = [base]
+        if a.sweep_total:
+            try:
+                totals = [float(x) for x in a.sweep_total.split(",")]
+            except ValueError:
+                raise LatencyError(
+                    f"bad --sweep-total {a.sweep_total!r}: expected seconds such as 0.1,0.2,0.4"
+                ) from None
+            lats = [base.scaled_to_total(x) for x in totals]
+        cfg = EvalConfig(
+            scenes=tuple(a.scene.split(",")),
+            robot=a.robot,
+            modes=tuple(a.modes.split(",")),
+            policy=a.policy,
+            latencies=tuple(lats),
+            episodes=a.episodes,
+            seed=a.seed,
+            clock=a.clock,
+            aggregation=a.aggregation,
+        )
+        from legs_f2f.scenes import make_scene
+
+        for s in cfg.scenes:  # fail on a robot / expert mismatch before running anything
+            from legs_f2f.experts import EXPERTS
+
+            if s not in EXPERTS:
+                raise ValueError(f"scene {s!r} has no expert yet; experts: {', '.join(EXPERTS)}")
+            make_scene(s, robot=cfg.robot).close()
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    n = len(cfg.scenes) * len(cfg.modes) * len(cfg.latencies) * cfg.episodes
+    print(
+        f"evaluating {n} episodes: scenes {','.join(cfg.scenes)}, modes {','.join(cfg.modes)}, "
+        f"latencies {'; '.join(str(x) for x in cfg.latencies)} s, seeds {cfg.seed}.."
+        f"{cfg.seed + cfg.episodes - 1}, clock {cfg.clock} -> {a.out}"
+    )
+    try:
+        results = run_eval(cfg, a.out, progress=not a.no_progress)
+    except Exception as e:  # an embodiment that cannot be driven yet, etc.
+        from legs_f2f.episode import EpisodeError
+
+        if isinstance(e, EpisodeError):
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        raise
+    print(markdown(results), end="")
+    print(
+        f"wrote {a.out / 'results.json'}, {a.out / 'results.md'}, {a.out / 'episodes.jsonl'}"
+        + (f", {a.out / 'success_vs_latency.png'}" if len(cfg.latencies) > 1 else "")
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,168 @@
+"""The privileged expert interface: true object state in, EE pose chunks out.
+
+An expert is reset with the scene it plays (it may read anything in it: object poses and
+velocities, the human's plan) and, every ``period_s`` (10 Hz), returns an
+:class:`~wbc.messages.EEChunk` of ``horizon`` points stamped ``t, t + period_s, …`` in the
+odom frame, with gripper widths. It has no latency: the chunk computed at ``t`` is meant
+to be executed from ``t``. Timing::
+
+    t            t+0.1        t+0.2   …   t+(horizon-1)·0.1
+    act(t) ──>   [p0,          p1,     …   p_{N-1}]      (then act(t+0.1) replaces it)
+
+Subclasses implement :meth:`ExpertPolicy._plan`, which returns world-frame targets; the base
+class maps them to odom (``T_odom_world``, identity for the floating gripper) and packs them.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from legs_f2f.scenes.base import Scene
+from wbc.messages import EEChunk
+
+
+class ExpertConfigError(ValueError):
+    """Invalid expert settings or an expert / scene mismatch."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExpertConfig:
+    """Settings shared by the experts.
+
+    Attributes:
+        period_s: time between chunks and between points of a chunk [s] (10 Hz).
+        horizon: points per chunk.
+        max_speed: TCP speed limit of the plans [m/s].
+        reach_margin: how far inside the workspace box the plans stay [m].
+    """
+
+    period_s: float = 0.1
+    horizon: int = 10
+    max_speed: float = 0.8
+    reach_margin: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.01 <= self.period_s <= 1.0:
+            raise ExpertConfigError(f"period_s must be in [0.01, 1] s, got {self.period_s}")
+        if (
+            isinstance(self.horizon, bool)
+            or not isinstance(self.horizon, int)
+            or not (2 <= self.horizon <= 64)
+        ):
+            raise ExpertConfigError(f"horizon must be an int in [2, 64], got {self.horizon!r}")
+        if not 0.05 <= self.max_speed <= 3.0:
+            raise ExpertConfigError(f"max_speed must be in [0.05, 3] m/s, got {self.max_speed}")
+        if not 0.0 <= self.reach_margin <= 0.2:
+            raise ExpertConfigError(f"reach_margin must be in [0, 0.2] m, got {self.reach_margin}")
+
+
+class ExpertPolicy(ABC):
+    """A scripted privileged expert for one scene.
+
+    Args:
+        config: shared settings (default :class:`ExpertConfig`).
+    """
+
+    scene_name: ClassVar[str]
+
+    def __init__(self, config: ExpertConfig | None = None) -> None:
+        self.config = ExpertConfig() if config is None else config
+        if not isinstance(self.config, ExpertConfig):
+            raise ExpertConfigError(
+                f"config must be an ExpertConfig, got {type(self.config).__name__}"
+            )
+        self.scene: Scene | None = None
+        self.T_odom_world = np.eye(4)
+        self._seq = 0
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # (times (N,), pos (N, 3))
+
+    @property
+    def period_s(self) -> float:
+        """Time between chunks [s]."""
+        return self.config.period_s
+
+    def reset(self, scene: Scene, T_odom_world: np.ndarray | None = None) -> None:
+        """Start an episode of ``scene`` (already reset).
+
+        Args:
+            scene: the scene to play; must be the expert's scene.
+            T_odom_world: (4, 4) where the robot's odom frame puts the world (identity when
+                odom and world agree, as for the floating gripper).
+        """
+        if scene.name != self.scene_name:
+            raise ExpertConfigError(
+                f"{type(self).__name__} plays {self.scene_name!r}, not {scene.name!r}"
+            )
+        self.scene = scene
+        self.T_odom_world = np.eye(4) if T_odom_world is None else np.asarray(T_odom_world)
+        self._seq = 0
+        self._last = None
+        self._reset()
+
+    def _reset(self) -> None:
+        """Per-episode state of the subclass."""
+        return None
+
+    def act(self, t: float) -> EEChunk:
+        """The chunk to execute from ``t`` on.
+
+        Args:
+            t: robot time [s].
+
+        Returns:
+            ``horizon`` points at ``t + k·period_s``: T_odom_tcp (N, 4, 4), widths (N,) [m].
+        """
+        if self.scene is None:
+            raise ExpertConfigError("call reset(scene) before act(t)")
+        times = t + self.config.period_s * np.arange(self.config.horizon)
+        pos, rot, width = self._plan(t, times)
+        n = len(times)
+        rot = np.broadcast_to(rot, (n, 3, 3))
+        T_world = np.zeros((n, 4, 4))
+        T_world[:, :3, :3] = rot
+        T_world[:, :3, 3] = pos
+        T_world[:, 3, 3] = 1.0
+        self._last = (times, np.asarray(pos, float).copy())
+        chunk = EEChunk(
+            seq=self._seq,
+            timestamps=times,
+            T_odom_tcp=self.T_odom_world @ T_world,
+            gripper_width=np.broadcast_to(np.asarray(width, float), (n,)).copy(),
+        )
+        self._seq += 1
+        return chunk
+
+    def commanded_position(self, t: float) -> np.ndarray:
+        """(3,) where the last chunk put the TCP at ``t`` (linear between its points), or the
+        measured TCP before the first chunk [m, world]."""
+        if self._last is None:
+            return self.scene.tcp_pose()[:3, 3].copy()
+        times, pos = self._last
+        return np.array([np.interp(t, times, pos[:, i]) for i in range(3)])
+
+    def pursue(
+        self, t: float, times: np.ndarray, goal, max_speed: float | None = None
+    ) -> np.ndarray:
+        """(N, 3) positions that start where the TCP is commanded to be at ``t`` and move
+        towards ``goal(t_k)`` (a (3,) position for each time) at most ``max_speed`` [m/s]."""
+        vmax = self.config.max_speed if max_speed is None else max_speed
+        p = self.commanded_position(t)
+        out = np.zeros((len(times), 3))
+        out[0] = p
+        for k in range(1, len(times)):
+            d = np.asarray(goal(times[k])) - out[k - 1]
+            step = vmax * (times[k] - times[k - 1])
+            n = float(np.linalg.norm(d))
+            out[k] = out[k - 1] + (d if n <= step else d * (step / n))
+        return out
+
+    @abstractmethod
+    def _plan(
+        self, t: float, times: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | float]:
+        """World-frame targets at ``times`` (N,): positions (N, 3) [m], rotations (3, 3) or
+        (N, 3, 3), gripper widths (N,) or a scalar [m]."""

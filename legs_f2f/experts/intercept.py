@@ -1,0 +1,112 @@
+"""The top-down interception strategy shared by the table experts (car, banana, bottle).
+
+Phases (``predict(t, tk)`` says where the object will be at ``tk``, from its true state)::
+
+    hover    pursue a point HOVER above the predicted grasp point (clipped to the reach
+             box), fingers open; go on once aligned over it and the object is in reach
+    descend  pursue the predicted grasp point itself, still open
+    close    fingers shut (width 0) while following it, for CLOSE_S
+    after    the subclass's task (lift; carry to the bin and let go; …)
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+
+from legs_f2f.experts.base import ExpertPolicy
+from legs_f2f.models.gripper import STROKE
+from legs_f2f.scenes.base import R_TOP_DOWN
+from legs_f2f.sim.composer import TABLE_HEIGHT
+from wbc.se3 import rot_z
+
+# Reach box of the UR5e's TCP over the table (base at x -0.45 m) [m].
+REACH_LO = np.array([-0.25, -0.45, TABLE_HEIGHT + 0.015])
+REACH_HI = np.array([0.35, 0.45, TABLE_HEIGHT + 0.5])
+HOVER = 0.07  # [m] above the grasp point while matching the object
+ALIGN = 0.008  # [m] horizontal error under which the descent starts
+DOWN = 0.01  # [m] distance to the grasp point under which the fingers close
+CLOSE_S = 0.12  # [s] fingers closing before the task goes on
+SPEED = 1.0  # [m/s] pursuit speed
+
+
+class Phase(enum.Enum):
+    HOVER = "hover"
+    DESCEND = "descend"
+    CLOSE = "close"
+    AFTER = "after"
+
+
+def top_down_across(axis_world: np.ndarray) -> np.ndarray:
+    """(3, 3) top-down TCP rotation whose fingers open across the horizontal ``axis_world``
+    (3,) (the object's long axis), with the fingers' x axis pointing to −x world or, for an
+    axis along x, to −y."""
+    yaw = float(np.arctan2(axis_world[1], axis_world[0]))
+    R = rot_z(yaw) @ R_TOP_DOWN  # R_TOP_DOWN opens along -y: across an axis along +x
+    if R[0, 0] > 1e-6 or (abs(R[0, 0]) <= 1e-6 and R[1, 0] > 0.0):
+        R = rot_z(np.pi) @ R
+    return R
+
+
+class InterceptExpert(ExpertPolicy):
+    """Intercepts a moving object on the table from above (subclasses give the motion)."""
+
+    hover = HOVER
+    align = ALIGN
+
+    def _reset(self) -> None:
+        self.phase = Phase.HOVER
+        self._t_phase = 0.0
+        self.rotation = self.grasp_rotation()
+
+    def grasp_rotation(self) -> np.ndarray:
+        """(3, 3) the TCP rotation of the grasp (fixed for the episode)."""
+        raise NotImplementedError
+
+    def grasp_now(self) -> np.ndarray:
+        """(3,) the TCP position that grasps the object as it is now [m]."""
+        raise NotImplementedError
+
+    def predict(self, t: float, tk: float) -> np.ndarray:
+        """(3,) the grasp point predicted at ``tk`` from the state at ``t`` [m]."""
+        raise NotImplementedError
+
+    def _after(self, t: float, times: np.ndarray):
+        """The plan once the object is clamped."""
+        raise NotImplementedError
+
+    def _plan(self, t: float, times: np.ndarray):
+        s = self.scene
+        tcp = s.tcp_pose()[:3, 3]
+        g = self.grasp_now()
+        up = np.array([0.0, 0.0, self.hover])
+
+        def hover(tk: float) -> np.ndarray:
+            return np.clip(self.predict(t, tk) + up, REACH_LO, REACH_HI)
+
+        def grasp(tk: float) -> np.ndarray:
+            return np.clip(self.predict(t, tk), REACH_LO, REACH_HI)
+
+        inside = bool(np.all(g >= REACH_LO) and np.all(g <= REACH_HI))
+        h = hover(t)
+        if (
+            self.phase == Phase.HOVER
+            and inside
+            and np.linalg.norm((tcp - h)[:2]) < self.align
+            and abs(tcp[2] - h[2]) < 0.02
+        ):
+            self.phase = Phase.DESCEND
+        if self.phase == Phase.DESCEND and not inside:
+            self.phase = Phase.HOVER
+        if self.phase == Phase.DESCEND and np.linalg.norm(tcp - g) < DOWN:
+            self.phase, self._t_phase = Phase.CLOSE, t
+        if self.phase == Phase.CLOSE and t - self._t_phase >= CLOSE_S:
+            self.phase, self._t_phase = Phase.AFTER, t
+        if self.phase == Phase.HOVER:
+            return self.pursue(t, times, hover, SPEED), self.rotation, STROKE
+        if self.phase == Phase.DESCEND:
+            return self.pursue(t, times, grasp, SPEED), self.rotation, STROKE
+        if self.phase == Phase.CLOSE:
+            return self.pursue(t, times, grasp, SPEED), self.rotation, 0.0
+        return self._after(t, times)

@@ -1,0 +1,47 @@
+"""The privileged expert of ``pullback_car``: hover over the car, match its motion, drop
+onto the cabin, clamp, lift.
+
+The car's future is predicted from its true pose and the motor's decay law
+(``p(t+Δ) = p(t) + dir · v0·tau·(e^{−(t−t_l)/tau} − e^{−(t+Δ−t_l)/tau})``), refreshed every
+chunk, so the fingers arrive around the cabin while it moves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from legs_f2f.experts.intercept import InterceptExpert, top_down_across
+
+LIFT = 0.15  # [m]
+
+
+class PullbackCarExpert(InterceptExpert):
+    """Intercepts the toy car from above."""
+
+    scene_name = "pullback_car"
+
+    def grasp_rotation(self) -> np.ndarray:
+        return top_down_across(self.scene.target_pose()[:3, 0])
+
+    def grasp_now(self) -> np.ndarray:
+        return self.scene.target_pose()[:3, 3]
+
+    def predict(self, t: float, tk: float) -> np.ndarray:
+        s = self.scene
+        T = s.target_pose()
+        if s.holding():
+            return T[:3, 3]
+        fwd = T[:3, 0].copy()
+        fwd[2] = 0.0
+        fwd /= max(np.linalg.norm(fwd), 1e-9)
+
+        def dist(x: float) -> float:  # distance driven from the launch to time x
+            u = max(x - s.t_launch, 0.0)
+            return s.v0 * s.tau * (1.0 - np.exp(-u / s.tau))
+
+        return T[:3, 3] + fwd * (dist(tk) - dist(t))
+
+    def _after(self, t: float, times: np.ndarray):
+        if self._t_phase == t:
+            self._lift_to = self.commanded_position(t) + np.array([0.0, 0.0, LIFT])
+        return self.pursue(t, times, lambda tk: self._lift_to, 0.4), self.rotation, 0.0

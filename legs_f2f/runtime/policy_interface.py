@@ -1,0 +1,161 @@
+"""The one policy interface every inference mode drives.
+
+A policy maps what the mode gives it to a chunk of tcp poses and gripper widths::
+
+    PolicyInput                                        ActionChunk
+      obs: ObservationWindow  (T frames, t_obs = newest)    T_odom_tcp     (N, 4, 4)
+      t_anchor, anchor pose / width (the mode's anchor)  ─▶ gripper_width  (N,) [m]
+      future: FutureObservation | None  (f2f, oracle)       a_k is the target at
+      guidance: Guidance | None         (rtc)               t_anchor + k·δt
+
+The runtime stamps the chunk on the robot clock (``t_k = t_obs + (k + offset)·δt``, see
+:mod:`legs_f2f.runtime.action_queue`); the policy never sees the clock it will run on, only
+``t_anchor``, the time it is asked to plan from.
+
+Anchors per mode (H = ceil(Δ/δt)):
+
+    sync, naive_async, mf_umi, rtc   t_anchor = t_obs        anchor = robot state in o(t)
+    vlash, f2f, oracle               t_anchor = t_obs + H·δt anchor = s(t+H) from the queue
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from legs_f2f.runtime.obs_buffer import ObservationWindow
+
+
+class PolicyOutputError(ValueError):
+    """A policy returned something that is not a valid chunk."""
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64, copy=True)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, kw_only=True)
+class ActionChunk:
+    """A policy's output, unstamped.
+
+    Attributes:
+        T_odom_tcp: (N, 4, 4) target tcp poses in odom; a_k is for t_anchor + k·δt.
+        gripper_width: (N,) target widths [m], >= 0.
+    """
+
+    T_odom_tcp: np.ndarray
+    gripper_width: np.ndarray
+
+    def __post_init__(self) -> None:
+        tf, g = _ro(self.T_odom_tcp), _ro(self.gripper_width)
+        n = g.shape[0] if g.ndim == 1 else -1
+        if n < 1 or tf.shape != (n, 4, 4):
+            raise PolicyOutputError(
+                f"chunk must be T_odom_tcp (N, 4, 4) and gripper_width (N,) "
+                f"with N >= 1, got {tf.shape} and {g.shape}"
+            )
+        if not (np.all(np.isfinite(tf)) and np.all(np.isfinite(g))):
+            raise PolicyOutputError("chunk has non-finite values")
+        if np.any(g < 0.0):
+            raise PolicyOutputError(f"gripper widths must be >= 0, min is {g.min():.4g}")
+        object.__setattr__(self, "T_odom_tcp", tf)
+        object.__setattr__(self, "gripper_width", g)
+
+    def __len__(self) -> int:
+        return int(self.gripper_width.shape[0])
+
+
+@dataclass(frozen=True, kw_only=True)
+class FutureObservation:
+    """ô(t+H): what the future-observation provider says the world will look like at ``t``.
+
+    Attributes:
+        t: the future time t_obs + H·δt [s].
+        source: ``"predicted"`` (a provider's guess) or ``"true"`` (the oracle).
+        image: (H, W, 3) uint8 future image (F2F paints flow on o(t)), or None.
+        objects: privileged, name -> (4, 4) object pose in odom at ``t``.
+        object_vel: privileged, name -> (6,) velocity [m/s, rad/s] in odom at ``t``.
+        privileged: other privileged state at ``t`` (only the oracle knows it).
+    """
+
+    t: float
+    source: str
+    image: np.ndarray | None = None
+    objects: Mapping[str, np.ndarray] = field(default_factory=dict)
+    object_vel: Mapping[str, np.ndarray] = field(default_factory=dict)
+    privileged: Mapping[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.source not in ("predicted", "true"):
+            raise ValueError(f"source must be 'predicted' or 'true', got {self.source!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Guidance:
+    """RTC guidance: the running chunk at the new chunk's stamps, with soft prefix weights.
+
+    Attributes:
+        T_odom_tcp: (N, 4, 4) the queued (running) targets at t_anchor + k·δt.
+        gripper_width: (N,) [m].
+        weights: (N,) in [0, 1]; 1 freezes the action to the running chunk, 0 leaves it free.
+    """
+
+    T_odom_tcp: np.ndarray
+    gripper_width: np.ndarray
+    weights: np.ndarray
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolicyInput:
+    """Everything a policy may read for one inference.
+
+    Attributes:
+        mode: the inference mode's name.
+        obs: the observation window (t_obs = ``obs.t``).
+        dt: action interval δt [s].
+        horizon: H, the latency in action steps.
+        chunk_len: N, the number of actions wanted.
+        t_anchor: the time action 0 is for [s].
+        anchor_T_odom_tcp: (4, 4) tcp pose the chunk starts from.
+        anchor_gripper_width: width the chunk starts from [m].
+        future: ô(t+H) for ``f2f`` and ``oracle``, else None.
+        guidance: for ``rtc``, else None.
+    """
+
+    mode: str
+    obs: ObservationWindow
+    dt: float
+    horizon: int
+    chunk_len: int
+    t_anchor: float
+    anchor_T_odom_tcp: np.ndarray
+    anchor_gripper_width: float
+    future: FutureObservation | None = None
+    guidance: Guidance | None = None
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """A chunking policy (learned, or a privileged planner)."""
+
+    def reset(self, seed: int) -> None:
+        """Start an episode (clear internal state; any randomness from ``seed``)."""
+
+    def __call__(self, inp: PolicyInput) -> ActionChunk:
+        """Plan ``inp.chunk_len`` actions from ``inp.t_anchor`` on."""
+
+
+@runtime_checkable
+class FutureObservationProvider(Protocol):
+    """Turns the frame history into ô(t+H) (the Flow2Future module fills this in)."""
+
+    n_frames: int
+    """Frames of history it wants (the paper's T_pred = 6)."""
+
+    def __call__(self, window: ObservationWindow, t_future: float) -> FutureObservation:
+        """Predict the observation at ``t_future`` from ``window``."""

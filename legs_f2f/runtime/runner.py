@@ -1,0 +1,404 @@
+"""Drives a scene episode through an inference mode, on the simulation clock or the wall clock.
+
+Per control tick (2 ms) at robot time ``t``, in this order::
+
+    1 camera period?   capture Frame(t_c = t) -> ObservationBuffer, arriving at t_c + Δo
+    2 job to compute?  build PolicyInput (mode) -> policy -> stamped chunk
+                       (oracle: computed at t_obs + H·δt with the true observation then)
+    3 job ready?       insert into the ActionQueue with now = t_effect (stale actions dropped);
+                       the policy side knows the chunk from here on (s(t+H), RTC guidance)
+    4 update due?      t >= t_effect: the EEChunk goes to the embodiment's trajectory buffer
+    5 policy idle?     request: async: a frame not used yet (>= replan_steps·δt newer);
+                       sync: the last chunk played out and a frame captured since
+    6 embodiment tick, scene.step()
+
+    capture t_c ──Δo──▶ start ──Δi──▶ ready ──Δc──▶ effect      (one job)
+
+With the simulation clock every delay is exact and drawn from the episode's generator, so
+the same seed and mode give the same trajectory however slow the machine is. With the wall
+clock the policy runs in a worker thread, the simulation is paced to real time, and Δi is
+what the call really took (``oracle`` needs the simulation clock).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from legs_f2f.episode import _driver as make_driver
+from legs_f2f.runtime.latency import LatencyModel
+from legs_f2f.runtime.modes import Mode
+from legs_f2f.runtime.obs_buffer import Frame, ObservationBuffer, ObservationWindow
+from legs_f2f.runtime.policy_interface import ActionChunk, FutureObservation, Policy, PolicyInput
+from legs_f2f.scenes.base import Evaluation, Scene
+from wbc.messages import ChunkError, EEChunk
+
+CLOCKS = ("sim", "wall")
+_TOL = 1e-6  # [s] events closer than this to a tick happen at that tick
+
+
+class RunnerError(ValueError):
+    """Bad runner settings, or a mode the clock cannot run."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunnerConfig:
+    """Settings of :class:`AsyncRunner`.
+
+    Attributes:
+        clock: ``sim`` (exact, deterministic; the default) or ``wall`` (threaded inference).
+        render: render the wrist camera into each frame (learned policies need it).
+        camera: the camera rendered when ``render``.
+        image_size: (height, width) of rendered frames [px], None for the scene's.
+        tail_s: simulated time run after the verdict [s].
+        record: keep the commanded and measured tcp trajectory (for tests and plots).
+    """
+
+    clock: str = "sim"
+    render: bool = False
+    camera: str = "wrist_cam"
+    image_size: tuple[int, int] | None = None
+    tail_s: float = 0.0
+    record: bool = False
+
+    def __post_init__(self) -> None:
+        if self.clock not in CLOCKS:
+            raise RunnerError(f"unknown clock {self.clock!r}; valid: {', '.join(CLOCKS)}")
+        if not (isinstance(self.tail_s, int | float) and 0.0 <= self.tail_s <= 10.0):
+            raise RunnerError(f"tail_s must be in [0, 10] s, got {self.tail_s!r}")
+
+
+@dataclass(kw_only=True)
+class RunStats:
+    """What the runtime did in one episode.
+
+    Attributes:
+        chunks: chunks computed.
+        updates: updates handed to the controller.
+        actions_received: actions in all chunks.
+        actions_stale: actions dropped because their time had passed.
+        fully_stale: chunks with no action left.
+        obs_age_s: age of t_obs when each job started [s].
+        inference_s: Δi of each job [s] (measured with the wall clock).
+        delay_s: effect time − t_obs of each chunk [s].
+        refused: updates the trajectory buffer refused.
+    """
+
+    chunks: int = 0
+    updates: int = 0
+    actions_received: int = 0
+    actions_stale: int = 0
+    fully_stale: int = 0
+    obs_age_s: list[float] = field(default_factory=list)
+    inference_s: list[float] = field(default_factory=list)
+    delay_s: list[float] = field(default_factory=list)
+    refused: int = 0
+
+    def to_dict(self) -> dict:
+        def med(x: list[float]) -> float | None:
+            return None if not x else round(float(np.median(x)), 4)
+
+        return {
+            "chunks": self.chunks,
+            "updates": self.updates,
+            "actions_received": self.actions_received,
+            "actions_stale": self.actions_stale,
+            "fully_stale": self.fully_stale,
+            "median_obs_age_s": med(self.obs_age_s),
+            "median_inference_s": med(self.inference_s),
+            "median_delay_s": med(self.delay_s),
+            "refused": self.refused,
+        }
+
+
+@dataclass(kw_only=True)
+class RunResult:
+    """One episode through the runtime.
+
+    Attributes:
+        seed: the episode seed.
+        evaluation: the scene's verdict.
+        stats: runtime figures.
+        log_t: (K,) tick times [s] (empty unless ``record``).
+        log_tcp: (K, 3) measured tcp position in world [m].
+        log_sent: every update sent: (effect time, timestamps (n,)).
+    """
+
+    seed: int
+    evaluation: Evaluation
+    stats: RunStats
+    log_t: np.ndarray
+    log_tcp: np.ndarray
+    log_sent: list[tuple[float, np.ndarray]]
+
+    def to_dict(self) -> dict:
+        ev = self.evaluation
+        exe = None if ev.execution_time_s is None else round(float(ev.execution_time_s), 3)
+        return {
+            "seed": self.seed,
+            "success": bool(ev.success),
+            "execution_time_s": exe,
+            "failure": ev.failure,
+            "runtime": self.stats.to_dict(),
+        }
+
+
+@dataclass(kw_only=True)
+class _Job:
+    t_start: float
+    window: ObservationWindow
+    t_compute: float
+    dt_i: float
+    dt_c: float
+    chunk: ActionChunk | None = None
+    future: Future | None = None
+    t_ready: float | None = None
+    stamps: np.ndarray | None = None
+    inserted: bool = False
+
+
+def _odom_world(driver: object) -> np.ndarray:
+    T_world_odom = getattr(driver, "T_world_odom", None)
+    return np.eye(4) if T_world_odom is None else np.linalg.inv(T_world_odom)
+
+
+class AsyncRunner:
+    """Runs episodes of ``scene`` with ``policy`` through ``mode``.
+
+    Args:
+        scene: a registered scene (any robot it supports).
+        policy: the policy (its ``reset(seed)`` is called after the scene's reset).
+        mode: the mode logic (with its latency model).
+        config: clock and recording settings.
+
+    Raises:
+        RunnerError: ``oracle`` on the wall clock.
+    """
+
+    def __init__(
+        self, scene: Scene, policy: Policy, mode: Mode, config: RunnerConfig | None = None
+    ) -> None:
+        self.scene, self.policy, self.mode = scene, policy, mode
+        self.config = RunnerConfig() if config is None else config
+        if self.config.clock == "wall" and mode.name == "oracle":
+            raise RunnerError(
+                "mode 'oracle' needs the simulation clock (it waits for the true "
+                "future); use clock='sim'"
+            )
+        sc = scene.config.sim
+        self._ticks_frame = sc.steps_per_frame // sc.steps_per_control
+        self._control_dt = sc.control_dt
+
+    @property
+    def latency(self) -> LatencyModel:
+        return self.mode.latency
+
+    # --- observation ----------------------------------------------------------------------
+
+    def _capture(self, driver: object, t: float, t_arrival: float) -> Frame:
+        s = self.scene
+        T_ow = self._T_odom_world
+        truth = s.sim.truth()
+        tcp = T_ow @ truth.T_world_tcp
+        width = float(driver.width()) if hasattr(driver, "width") else 0.0
+        rs = getattr(driver, "robot_state", None)
+        if callable(rs):  # the whole-body controller's estimate, when the driver has one
+            st = rs()
+            tcp, width = np.asarray(st.T_odom_tcp), float(st.gripper_width)
+        objects, vel = {}, {}
+        R = T_ow[:3, :3]
+        for name, T in truth.objects.items():
+            objects[name] = T_ow @ T
+            v = truth.object_vel[name]
+            vel[name] = np.concatenate([R @ v[:3], R @ v[3:]])
+        hand = getattr(s, "hand", None)
+        privileged: dict[str, object] = {"holding": bool(s.holding())}
+        if hand is not None:
+            privileged["hand_phase"] = hand.phase
+        image = None
+        if self.config.render:
+            image = s.sim.render(self.config.camera, self.config.image_size)
+        return Frame(
+            t_capture=t,
+            t_arrival=t_arrival,
+            T_odom_tcp=tcp,
+            gripper_width=width,
+            image=image,
+            objects=objects,
+            object_vel=vel,
+            privileged=privileged,
+        )
+
+    def _true_future(self, driver: object, t: float) -> FutureObservation:
+        f = self._capture(driver, t, t)
+        return FutureObservation(
+            t=t,
+            source="true",
+            image=f.image,
+            objects=f.objects,
+            object_vel=f.object_vel,
+            privileged=f.privileged,
+        )
+
+    # --- the loop -------------------------------------------------------------------------
+
+    def run(self, seed: int) -> RunResult:
+        """One episode from ``scene.reset(seed)`` to the verdict (plus ``tail_s``).
+
+        Latency draws come from ``default_rng([seed, 1])``, separate from the scene's own
+        generator, so a mode with fixed delays and one with jitter see the same world.
+        """
+        s, mode, cfg = self.scene, self.mode, self.config
+        c = mode.config
+        driver = make_driver(s)
+        s.reset(seed)
+        driver.reset()
+        self._T_odom_world = _odom_world(driver)
+        self.policy.reset(seed)
+        rng = np.random.default_rng([int(seed), 1])
+        obs = ObservationBuffer(capacity=max(64, 2 * mode.n_obs_steps))
+        queue = mode.make_queue()
+        stats = RunStats()
+        jobs: list[_Job] = []
+        updates: list[tuple[float, EEChunk]] = []
+        t_free = -math.inf  # when the policy can start the next inference
+        last_obs_t = -math.inf
+        play_until = -math.inf  # sync: the last stamp of the last update
+        marked = False
+        log_t: list[float] = []
+        log_tcp: list[np.ndarray] = []
+        wall = cfg.clock == "wall"
+        pool = ThreadPoolExecutor(max_workers=1) if wall else None
+        wall0, sim0 = time.perf_counter(), s.time
+        max_ticks = int(math.ceil((s.config.timeout_s + cfg.tail_s + 1.0) / self._control_dt))
+        t_end: float | None = None
+        try:
+            for tick in range(max_ticks):
+                t = s.time
+                # 1 camera
+                if tick % self._ticks_frame == 0:
+                    obs.push(self._capture(driver, t, t + self.latency.obs.sample(rng)))
+                # 2 compute
+                for j in jobs:
+                    if j.chunk is None and j.future is None and j.t_compute <= t + _TOL:
+                        true_future = None
+                        if mode.name == "oracle":
+                            true_future = self._true_future(driver, t)
+                        inp = mode.build_input(j.window, queue, true_future)
+                        if wall:
+                            j.future = pool.submit(_timed_call, self.policy, inp)
+                        else:
+                            j.chunk = _checked(self.policy(inp), inp)
+                            j.t_ready = max(j.t_start + j.dt_i, j.t_compute)
+                    if j.future is not None and j.chunk is None and j.future.done():
+                        chunk, took = j.future.result()
+                        j.chunk = _checked(chunk, None)
+                        j.dt_i = took
+                        j.t_ready = max(j.t_start + took, t)
+                        t_free = j.t_ready
+                # 3 ready -> queue
+                for j in jobs:
+                    if j.chunk is not None and not j.inserted and j.t_ready <= t + _TOL:
+                        t_eff = j.t_ready + j.dt_c
+                        if mode.name == "oracle":
+                            t_eff = max(j.t_start + j.dt_i + j.dt_c, j.t_compute)
+                        j.stamps = mode.stamps(j.window.t, len(j.chunk), t_resume=t_eff)
+                        n = len(j.stamps)
+                        rep = queue.insert(
+                            j.stamps, j.chunk.T_odom_tcp[:n], j.chunk.gripper_width[:n], now=t_eff
+                        )
+                        j.inserted = True
+                        stats.chunks += 1
+                        stats.actions_received += rep.received
+                        stats.actions_stale += rep.stale
+                        stats.fully_stale += rep.chunk is None
+                        stats.inference_s.append(j.dt_i)
+                        stats.delay_s.append(t_eff - j.window.t)
+                        if rep.chunk is not None:
+                            updates.append((t_eff, rep.chunk))
+                            play_until = max(play_until, rep.chunk.t_end)
+                jobs = [j for j in jobs if not j.inserted]
+                # 4 updates due
+                while updates and updates[0][0] <= t + _TOL:
+                    _, ch = updates.pop(0)
+                    try:
+                        driver.add(ch, t)
+                        stats.updates += 1
+                    except ChunkError:
+                        stats.refused += 1
+                    if not marked:
+                        s.mark_action(t)
+                        marked = True
+                # 5 request
+                idle = t + _TOL >= t_free and (not c.blocking or not jobs)
+                if t_end is None and idle:
+                    got = obs.arrived(t)
+                    if got:
+                        f = got[-1]
+                        if c.blocking:
+                            ok = not updates and f.t_capture >= play_until - _TOL
+                        else:
+                            ok = f.t_capture >= last_obs_t + c.replan_steps * c.dt - _TOL
+                        if ok:
+                            t_start = max(f.t_arrival, t_free)
+                            window = obs.window(t_start, mode.n_obs_steps)
+                            dt_i = self.latency.inference.sample(rng)
+                            dt_c = self.latency.controller.sample(rng)
+                            t_compute = t_start
+                            if mode.name == "oracle":
+                                t_compute = window.t + mode.H * c.dt
+                            jobs.append(
+                                _Job(
+                                    t_start=t_start,
+                                    window=window,
+                                    t_compute=t_compute,
+                                    dt_i=dt_i,
+                                    dt_c=dt_c,
+                                )
+                            )
+                            stats.obs_age_s.append(t_start - window.t)
+                            last_obs_t = f.t_capture
+                            t_free = math.inf if wall else t_start + dt_i
+                # 6 act
+                driver.tick(t)
+                ev = s.step()
+                if cfg.record:
+                    log_t.append(s.time)
+                    log_tcp.append(s.sim.truth().T_world_tcp[:3, 3].copy())
+                if wall:
+                    ahead = (s.time - sim0) - (time.perf_counter() - wall0)
+                    if ahead > 0.0:
+                        time.sleep(ahead)
+                if ev.done and t_end is None:
+                    t_end = s.time
+                if t_end is not None and s.time >= t_end + cfg.tail_s:
+                    break
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
+        return RunResult(
+            seed=int(seed),
+            evaluation=s.evaluate(),
+            stats=stats,
+            log_t=np.array(log_t),
+            log_tcp=np.array(log_tcp).reshape(-1, 3),
+            log_sent=list(queue.sent),
+        )
+
+
+def _timed_call(policy: Policy, inp: PolicyInput) -> tuple[ActionChunk, float]:
+    t0 = time.perf_counter()
+    out = policy(inp)
+    return out, time.perf_counter() - t0
+
+
+def _checked(chunk: object, inp: PolicyInput | None) -> ActionChunk:
+    if not isinstance(chunk, ActionChunk):
+        raise RunnerError(f"policy returned a {type(chunk).__name__}, expected an ActionChunk")
+    if inp is not None and len(chunk) < 1:
+        raise RunnerError("policy returned an empty chunk")
+    return chunk

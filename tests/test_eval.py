@@ -1,0 +1,102 @@
+"""legs_f2f.eval: results.json format, paired seeds, resume, table, plot, clear errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from legs_f2f.eval import main
+
+
+def _run(out: Path, *extra: str) -> int:
+    return main(
+        [
+            "--scene",
+            "carrot_handover",
+            "--robot",
+            "gripper",
+            "--modes",
+            "naive_async,vlash",
+            "--policy",
+            "expert",
+            "--seed",
+            "3",
+            "--out",
+            str(out),
+            "--no-progress",
+            *extra,
+        ]
+    )
+
+
+def test_eval_writes_results_and_resumes(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "ev"
+    assert _run(out, "--episodes", "1", "--sweep-total", "0.2,0.6") == 0
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 4
+    # a run killed mid-write leaves a torn line: it is ignored, and the resumed run adds the
+    # missing episodes only
+    with (out / "episodes.jsonl").open("a") as f:
+        f.write('{"scene": "carrot_ha')
+    assert _run(out, "--episodes", "2", "--sweep-total", "0.2,0.6") == 0
+    assert "resuming: 4 episodes" in capsys.readouterr().out
+    recs = [
+        json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines() if x.endswith("}")
+    ]
+    assert len(recs) == 8
+    # paired: every cell has seeds 3 and 4
+    cells: dict[tuple, set] = {}
+    for r in recs:
+        cells.setdefault((r["mode"], r["latency_spec"]), set()).add(r["seed"])
+    assert all(v == {3, 4} for v in cells.values()) and len(cells) == 4
+    res = json.loads((out / "results.json").read_text())
+    assert len(res) == 4
+    r0 = res[0]
+    assert set(r0) >= {
+        "scene",
+        "robot",
+        "policy",
+        "mode",
+        "latency_s",
+        "H",
+        "episodes",
+        "success_rate",
+        "mean_execution_time_s",
+        "failures",
+    }
+    assert r0["scene"] == "carrot_handover" and r0["robot"] == "gripper"
+    assert r0["episodes"] == 2 and 0.0 <= r0["success_rate"] <= 1.0
+    assert set(r0["latency_s"]) == {"obs", "inference", "controller"}
+    assert sum(r0["latency_s"].values()) == pytest.approx(0.2)
+    assert {r["H"] for r in res} == {2, 6}
+    assert "| carrot_handover | gripper |" in (out / "results.md").read_text()
+    assert (out / "success_vs_latency.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    ("args", "msg"),
+    [
+        (["--modes", "sync,warp"], "unknown mode 'warp'"),
+        (["--scene", "nope"], "unknown scene 'nope'; valid scenes"),
+        (["--latency", "0.1,0.2"], "three comma-separated delays"),
+        (["--sweep-total", "0.1,x"], "bad --sweep-total"),
+        (["--policy", "learned"], "unknown policy 'learned'"),
+    ],
+)
+def test_eval_bad_input_is_a_clear_error(tmp_path: Path, capsys, args: list[str], msg: str) -> None:
+    argv = [
+        "--scene",
+        "carrot_handover",
+        "--robot",
+        "gripper",
+        "--episodes",
+        "1",
+        "--out",
+        str(tmp_path),
+        "--no-progress",
+        *args,
+    ]
+    assert main(argv) == 2
+    assert msg in capsys.readouterr().err

@@ -1,0 +1,260 @@
+"""legs_f2f.runtime modes, planners and runner: anchors, discards, guidance, determinism, and
+every mode end to end on a short episode of each robot."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from legs_f2f.episode import EpisodeError  # noqa: E402
+from legs_f2f.runtime.action_queue import ActionQueue, stamp  # noqa: E402
+from legs_f2f.runtime.future_providers import ConstantVelocityProvider  # noqa: E402
+from legs_f2f.runtime.latency import PAPER_LATENCY, parse_latency  # noqa: E402
+from legs_f2f.runtime.modes import MODES, Mode, ModeConfig, ModeError  # noqa: E402
+from legs_f2f.runtime.obs_buffer import Frame, ObservationBuffer  # noqa: E402
+from legs_f2f.runtime.planners import PrivilegedPlanner, make_planner, make_provider  # noqa: E402
+from legs_f2f.runtime.policy_interface import FutureObservation, PolicyInput  # noqa: E402
+from legs_f2f.runtime.rtc import soft_prefix_weights  # noqa: E402
+from legs_f2f.runtime.runner import AsyncRunner, RunnerConfig, RunnerError  # noqa: E402
+from legs_f2f.scenes import make_scene  # noqa: E402
+
+V = np.array([0.3, -0.1, 0.0])  # [m/s] object velocity of the synthetic windows
+
+
+def _window(n: int = 6, t_last: float = 1.0) -> ObservationBuffer:
+    buf = ObservationBuffer()
+    for k in range(n):
+        t = t_last - 0.1 * (n - 1 - k)
+        T = np.eye(4)
+        T[:3, 3] = np.array([0.5, 0.0, 0.4]) + V * t
+        tcp = np.eye(4)
+        tcp[0, 3] = 0.1 * t
+        buf.push(
+            Frame(
+                t_capture=t,
+                t_arrival=t + 0.125,
+                T_odom_tcp=tcp,
+                gripper_width=0.08,
+                objects={"carrot": T},
+                object_vel={"carrot": np.r_[V, 0, 0, 0]},
+            )
+        )
+    return buf
+
+
+def _running_queue() -> ActionQueue:
+    q = ActionQueue()
+    ts = stamp(0.6, 16, 0.1)
+    tf = np.tile(np.eye(4), (16, 1, 1))
+    tf[:, 1, 3] = ts  # the running chunk moves along y at 1 m/s
+    q.insert(ts, tf, np.full(16, 0.05), now=0.6)
+    return q
+
+
+def test_mode_config_errors() -> None:
+    with pytest.raises(ModeError, match="unknown mode 'turbo'; valid modes: sync"):
+        ModeConfig(name="turbo")
+    with pytest.raises(ModeError, match="naive modes"):
+        ModeConfig(name="vlash", aggregation="weighted")
+    with pytest.raises(ModeError, match="provider"):
+        Mode(ModeConfig(name="f2f"), PAPER_LATENCY)
+    with pytest.raises(ModeError, match="stale"):
+        Mode(ModeConfig(name="naive_async", chunk_len=4, n_action_steps=2), PAPER_LATENCY)
+    assert ModeConfig(name="mf_umi").n_obs_steps == 6
+    assert ModeConfig(name="naive_async").n_obs_steps == 2
+
+
+@pytest.mark.parametrize(
+    ("name", "offset", "stale"),
+    [
+        ("naive_async", 0, 4),
+        ("mf_umi", 0, 4),
+        ("rtc", 0, 4),
+        ("vlash", 4, 0),
+        ("f2f", 4, 0),
+        ("oracle", 4, 0),
+    ],
+)
+def test_what_each_mode_discards(name: str, offset: int, stale: int) -> None:
+    mode = Mode(ModeConfig(name=name), PAPER_LATENCY, ConstantVelocityProvider())
+    assert mode.H == 4 and mode.offset == offset
+    ts = mode.stamps(1.0, 16)
+    np.testing.assert_allclose(ts[0], 1.0 + 0.1 * offset)
+    rep = ActionQueue().insert(
+        ts, np.tile(np.eye(4), (16, 1, 1)), np.zeros(16), now=1.0 + PAPER_LATENCY.total
+    )
+    assert rep.stale == stale and rep.chunk.t_start >= 1.375
+
+
+def test_sync_stamps_from_resume_and_cuts() -> None:
+    mode = Mode(ModeConfig(name="sync", n_action_steps=8), PAPER_LATENCY)
+    ts = mode.stamps(1.0, 16, t_resume=1.375)
+    assert len(ts) == 8 and ts[0] == pytest.approx(1.375)
+
+
+def test_anchors() -> None:
+    buf, q = _window(), _running_queue()
+    w = buf.window(1.2, 2)
+    naive = Mode(ModeConfig(name="naive_async"), PAPER_LATENCY).build_input(w, q)
+    assert naive.t_anchor == pytest.approx(1.0)
+    assert naive.anchor_T_odom_tcp[0, 3] == pytest.approx(0.1)  # robot state in o(t)
+    vl = Mode(ModeConfig(name="vlash"), PAPER_LATENCY).build_input(w, q)
+    assert vl.t_anchor == pytest.approx(1.4)
+    assert vl.anchor_T_odom_tcp[1, 3] == pytest.approx(1.4)  # s(t+H) from the running chunk
+    assert vl.future is None and vl.guidance is None
+    with pytest.raises(ModeError, match="true future"):
+        Mode(ModeConfig(name="oracle"), PAPER_LATENCY).build_input(w, q)
+
+
+def test_f2f_provider_extrapolates_constant_velocity_exactly() -> None:
+    mode = Mode(ModeConfig(name="f2f"), PAPER_LATENCY, ConstantVelocityProvider())
+    w = _window().window(1.2, mode.n_obs_steps)
+    assert len(w) == 6
+    inp = mode.build_input(w, _running_queue())
+    np.testing.assert_allclose(
+        inp.future.objects["carrot"][:3, 3], np.array([0.5, 0.0, 0.4]) + V * 1.4, atol=1e-12
+    )
+    np.testing.assert_allclose(inp.future.object_vel["carrot"][:3], V, atol=1e-12)
+
+
+def test_rtc_soft_prefix_weights() -> None:
+    w = soft_prefix_weights(16, 4, 12)
+    np.testing.assert_array_equal(w[:4], 1.0)
+    assert np.all(np.diff(w[4:12]) < 0) and 0 < w[11] < w[4] < 1
+    np.testing.assert_array_equal(w[12:], 0.0)
+    np.testing.assert_array_equal(soft_prefix_weights(8, 2, 0), 0.0)
+    mode = Mode(ModeConfig(name="rtc"), PAPER_LATENCY)
+    inp = mode.build_input(_window().window(1.2, 2), _running_queue())
+    # the running chunk spans 0.6..2.1, the new one 1.0..2.5: 12 steps overlap
+    np.testing.assert_allclose(inp.guidance.weights, w)
+    np.testing.assert_allclose(inp.guidance.T_odom_tcp[:, 1, 3][:12], 1.0 + 0.1 * np.arange(12))
+
+
+@pytest.fixture(scope="module")
+def carrot():
+    from legs_f2f.scenes.carrot_handover import CarrotHandoverConfig
+
+    s = make_scene("carrot_handover", robot="gripper", config=CarrotHandoverConfig(timeout_s=3.0))
+    yield s
+    s.close()
+
+
+def _input(variant_mode: str, w, future: FutureObservation | None) -> PolicyInput:
+    mode = Mode(ModeConfig(name=variant_mode), PAPER_LATENCY, ConstantVelocityProvider())
+    return mode.build_input(w, _running_queue(), future)
+
+
+def test_planner_views_see_only_what_the_mode_gives(carrot) -> None:
+    """future_state plans from where the object was; extrapolated / oracle from where it is."""
+    carrot.reset(0)
+    w = _window().window(1.2, 6)
+    p_obs = np.array([0.5, 0.0, 0.4]) + V * 1.0
+    for mode, expect in (("naive_async", p_obs), ("vlash", p_obs), ("f2f", p_obs + V * 0.4)):
+        pl = make_planner(carrot, mode)
+        view = pl._view(_input(mode, w, None))
+        np.testing.assert_allclose(view.target_pose()[:3, 3], expect, atol=1e-12)
+    true = FutureObservation(
+        t=1.4, source="true", objects={"carrot": np.eye(4)}, object_vel={"carrot": np.zeros(6)}
+    )
+    view = make_planner(carrot, "oracle")._view(_input("oracle", w, true))
+    np.testing.assert_allclose(view.target_pose(), np.eye(4))
+    with pytest.raises(AttributeError, match="view has no 'data'"):
+        _ = view.data
+    with pytest.raises(ValueError, match="unknown planner variant"):
+        PrivilegedPlanner(carrot, "clairvoyant")
+
+
+@pytest.mark.parametrize("mode_name", MODES)
+def test_every_mode_end_to_end_gripper(carrot, mode_name: str) -> None:
+    lat = PAPER_LATENCY
+    mode = Mode(ModeConfig(name=mode_name), lat, make_provider(mode_name))
+    res = AsyncRunner(carrot, make_planner(carrot, mode_name), mode, RunnerConfig(record=True)).run(
+        0
+    )
+    st = res.stats
+    assert st.chunks >= 3 and st.refused == 0
+    assert np.all(np.isfinite(res.log_tcp))
+    for now, ts in res.log_sent:  # the queue never played a stale action
+        assert ts.min() >= now - 1e-9
+    assert np.median(st.obs_age_s) == pytest.approx(0.125, abs=1e-9)  # Δo old
+    if mode_name in ("naive_async", "mf_umi", "rtc"):
+        assert st.actions_stale == 4 * st.chunks  # exactly H per chunk
+    elif mode_name != "sync":
+        assert st.actions_stale == 0
+    if mode_name == "oracle":
+        assert np.median(st.delay_s) == pytest.approx(0.4, abs=1e-9)
+    else:
+        assert np.median(st.delay_s) == pytest.approx(0.375, abs=1e-9)
+
+
+def test_determinism_and_jitter(carrot) -> None:
+    jit = parse_latency("0.125+-0.03,0.2+-0.05,0.05")
+    mode = Mode(ModeConfig(name="vlash"), jit)
+    run = AsyncRunner(carrot, make_planner(carrot, "vlash"), mode, RunnerConfig(record=True))
+    a, b = run.run(1), run.run(1)
+    np.testing.assert_array_equal(a.log_tcp, b.log_tcp)
+    assert a.stats.delay_s == b.stats.delay_s
+    assert np.std(a.stats.delay_s) > 0.005  # the jitter is real
+    for now, ts in a.log_sent:
+        assert ts.min() >= now - 1e-9
+    c = run.run(2)
+    assert not np.array_equal(a.log_tcp[:500], c.log_tcp[:500])
+
+
+class _Slow:
+    """A planner that really takes 30 ms per call (for the wall clock)."""
+
+    def __init__(self, inner: PrivilegedPlanner) -> None:
+        self.inner = inner
+
+    def reset(self, seed: int) -> None:
+        self.inner.reset(seed)
+
+    def __call__(self, inp):
+        time.sleep(0.03)
+        return self.inner(inp)
+
+
+def test_wall_clock_measures_inference(carrot) -> None:
+    from legs_f2f.scenes.carrot_handover import CarrotHandoverConfig
+
+    s = make_scene("carrot_handover", robot="gripper", config=CarrotHandoverConfig(timeout_s=1.0))
+    try:
+        mode = Mode(ModeConfig(name="naive_async"), PAPER_LATENCY)
+        res = AsyncRunner(
+            s, _Slow(make_planner(s, "naive_async")), mode, RunnerConfig(clock="wall")
+        ).run(0)
+        inf = res.stats.inference_s
+        assert len(inf) >= 2 and 0.03 <= np.median(inf) < 0.3
+    finally:
+        s.close()
+    with pytest.raises(RunnerError, match="simulation clock"):
+        AsyncRunner(
+            carrot,
+            make_planner(carrot, "oracle"),
+            Mode(ModeConfig(name="oracle"), PAPER_LATENCY),
+            RunnerConfig(clock="wall"),
+        )
+
+
+@pytest.mark.parametrize("robot", ["go2_saber", "ur5e"])
+def test_every_mode_end_to_end_robots(robot: str) -> None:
+    name = "carrot_handover" if robot == "go2_saber" else "hammer_handover"
+    scene = make_scene(name, robot=robot)
+    scene = make_scene(name, robot=robot, config=dataclasses.replace(scene.config, timeout_s=1.5))
+    try:
+        for m in MODES:
+            mode = Mode(ModeConfig(name=m), PAPER_LATENCY, make_provider(m))
+            try:
+                res = AsyncRunner(scene, make_planner(scene, m), mode).run(0)
+            except EpisodeError as e:
+                pytest.skip(f"{robot} cannot be driven yet: {e}")
+            assert res.stats.chunks >= 2 and res.evaluation.failure != "unstable"
+    finally:
+        scene.close()

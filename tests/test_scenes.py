@@ -1,0 +1,131 @@
+"""Scenes and experts: one smoke test per registered scene and robot, determinism, expert
+success on fixed seeds with the floating gripper, and staged failures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from legs_f2f.episode import EpisodeConfig, run_episode
+from legs_f2f.experts import EXPERTS, make_expert
+from legs_f2f.experts.base import ExpertConfigError
+from legs_f2f.scenes import FAILURES, SCENES, SceneConfigError, make_scene
+from legs_f2f.scenes.carrot_handover import CarrotHandoverConfig
+from legs_f2f.scenes.human_hand import HandConfig
+
+CASES = [(n, r) for n, cls in SCENES.items() for r in cls.robots]
+NO_VIDEO = EpisodeConfig(record_video=False, tail_s=0.0)
+
+
+def test_registry_is_complete():
+    assert set(SCENES) == {
+        "carrot_handover",
+        "tape_measure_hold",
+        "hammer_handover",
+        "pullback_car",
+        "moving_banana",
+        "rolling_bottle",
+    }
+    assert set(EXPERTS) == set(SCENES)
+    for cls in SCENES.values():
+        assert "gripper" in cls.robots
+
+
+@pytest.mark.parametrize("name,robot", CASES)
+def test_smoke(name, robot):
+    scene = make_scene(name, robot=robot)
+    scene.reset(seed=0)
+    p0 = scene.target_pose()
+    for _ in range(50):
+        ev = scene.step()
+    d = scene.data
+    assert np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+    assert scene.target_pose().shape == (4, 4) and scene.target_velocity().shape == (6,)
+    assert np.isfinite(scene.target_pose()).all() and np.isfinite(p0).all()
+    assert not ev.done or ev.failure in FAILURES
+    truth = scene.sim.truth()
+    assert scene.target in truth.objects
+    assert scene.sim.masks("wrist_cam", (32, 32))[scene.target].shape == (32, 32)
+    scene.close()
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_same_seed_same_episode(name):
+    scene = make_scene(name, robot="gripper")
+    runs = []
+    for seed in (4, 4, 5):
+        scene.reset(seed)
+        traj = []
+        for _ in range(10):
+            scene.step(25)
+            traj.append(scene.target_pose()[:3, 3].copy())
+        runs.append(np.array(traj))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert not np.allclose(runs[0], runs[2])
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_expert_succeeds(name):
+    scene = make_scene(name, robot="gripper")
+    expert = make_expert(name)
+    for seed in (0, 1):
+        r = run_episode(scene, expert, seed, NO_VIDEO)
+        d = r.to_dict()
+        assert d["success"], (name, seed, d, r.evaluation.info)
+        assert d["failure"] is None and 0.0 < d["execution_time_s"] < scene.config.timeout_s
+
+
+def test_dropped_carrot_is_a_failure():
+    """The expert clamps the carrot; after the human lets go the fingers open: dropped."""
+    scene = make_scene("carrot_handover", robot="gripper")
+    expert = make_expert("carrot_handover")
+
+    class Opens:
+        period_s = expert.period_s
+
+        def reset(self, s):
+            expert.reset(s)
+
+        def act(self, t):
+            c = expert.act(t)
+            if s_ref.hand.t_release is not None:
+                object.__setattr__(c, "gripper_width", np.full(len(c), 0.08))
+            return c
+
+    s_ref = scene
+    r = run_episode(scene, Opens(), 0, NO_VIDEO)
+    assert not r.evaluation.success and r.evaluation.failure == "dropped"
+
+
+def test_never_closing_is_missed():
+    """A gripper that never closes: the human takes the carrot back."""
+    cfg = CarrotHandoverConfig(hand=HandConfig(patience_s=(0.5, 0.6)))
+    scene = make_scene("carrot_handover", robot="gripper", config=cfg)
+    expert = make_expert("carrot_handover")
+
+    class Open:
+        period_s = expert.period_s
+
+        def reset(self, s):
+            expert.reset(s)
+
+        def act(self, t):
+            c = expert.act(t)
+            object.__setattr__(c, "gripper_width", np.full(len(c), 0.08))
+            return c
+
+    r = run_episode(scene, Open(), 0, NO_VIDEO)
+    assert r.evaluation.failure == "missed"
+
+
+def test_bad_names_list_valid_ones():
+    with pytest.raises(SceneConfigError, match="valid scenes: carrot_handover"):
+        make_scene("nope")
+    with pytest.raises(SceneConfigError, match="valid robots: go2_saber, gripper"):
+        make_scene("carrot_handover", robot="ur5e")
+    with pytest.raises(ExpertConfigError, match="experts exist for"):
+        make_expert("nope")
+    with pytest.raises(SceneConfigError):
+        CarrotHandoverConfig(timeout_s=-1.0)
+    with pytest.raises(SceneConfigError):
+        CarrotHandoverConfig(handover_x=(0.6, 0.4))

@@ -1,0 +1,39 @@
+"""Smoke run of the closed-loop benchmark, and its import rule."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_importing_bench_pulls_no_simulator():
+    code = "import sys, wbc.bench; print(any(m in sys.modules for m in ('mujoco', 'legs_f2f')))"
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
+
+
+def test_bench_smoke(tmp_path):
+    out = tmp_path / "out.json"
+    from wbc.bench import main
+
+    assert main(["--robot", "ur5e", "--scale", "0.1", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["robot"] == "ur5e" and res["control_hz"] == 500
+    assert set(res["tick_us"]) == {"p50", "p99"}
+    assert {"hold", "step", "figure8", "approach"} <= set(res["tracking"])
+    assert res["qp_failures"] == 0
+
+
+def test_bench_go2_push_smoke():
+    from wbc.bench import run_bench
+
+    res = run_bench("go2_saber", scale=0.1)
+    res.pop("log")
+    assert res["push"]["impulse_Ns"] == 10.0
+    assert res["push"]["fell"] is False
+    assert res["tracking"]["figure8"]["pos_err_mm_mean"] < 10.0

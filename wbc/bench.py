@@ -1,0 +1,374 @@
+"""Closed-loop benchmark of the whole-body controller on the MuJoCo backend.
+
+    python -m wbc.bench --robot go2_saber --json out.json
+    python -m wbc.bench --robot ur5e --json out.json
+
+Importing this module pulls neither mujoco nor legs_f2f: the simulator is imported inside
+:func:`run_bench` (the documented exception to the one-way import rule), so the reference
+generator and the scoring below can be reused anywhere.
+
+The suite, chunks arriving at 10 Hz (1 s of points at 20 ms, sampled from the reference):
+
+- ``hold``: keep the start pose 5 s;
+- ``step``: a 10 cm step of the target (+z on the Go2, +x on the UR5e), 2 s;
+- ``figure8``: a figure-8 in the y-z plane, ±15 cm lateral, ±7.5 cm vertical, 0.5 Hz,
+  4 s (the first 0.5 s, a smooth amplitude ramp, is not scored);
+- ``approach``: 1 s to retreat 0.25 m (not scored), then a straight 0.4 m line forward at
+  0.5 m/s (smootherstep 0.1 s speed ramps), then 0.5 s still (ends 0.15 m beyond the start
+  pose: on the Go2 past the arm-only reach, so the trunk has to lean in);
+- ``push`` (Go2 only): a lateral 10 N·s impulse on the trunk (100 N for 0.1 s through
+  ``data.xfrc_applied``) while holding; ``fell`` if the trunk drops below 0.15 m or tilts past
+  60°; ``recovered_s``: from the push until the tcp error stays under 10 mm.
+
+Errors are measured in world against the target mapped through the pose sensor's true
+odom -> world transform (the Go2's odom drifts; the UR5e's odom is the world).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wbc.controller import ControllerConfig, WholeBodyController
+from wbc.messages import EEChunk
+from wbc.robots import robot_spec
+from wbc.se3 import inv_T, mat_to_quat_batch, rotation_angle
+
+CHUNK_DT = 0.1  # [s] chunk period (10 Hz)
+CHUNK_HORIZON = 1.0  # [s] each chunk's span
+CHUNK_STEP = 0.02  # [s] point spacing
+
+SEGMENTS = ("hold", "step", "figure8", "approach")
+
+
+def _smooth(x: float) -> float:
+    x = min(max(x, 0.0), 1.0)
+    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+
+
+@dataclass
+class Segment:
+    """One part of the suite: its name, duration [s] and scoring window start [s]."""
+
+    name: str
+    duration: float
+    score_from: float = 0.0
+
+
+@dataclass
+class ReferenceGenerator:
+    """The EE reference of the suite in odom, a pure function of time.
+
+    Args:
+        T_home: (4, 4) start pose of the tcp in odom.
+        step_axis: unit direction of the step and of the approach.
+        scale: duration scale (< 1 for smoke runs).
+        push: append a push segment (hold) at the end.
+    """
+
+    T_home: np.ndarray
+    step_axis: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    approach_axis: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0]))
+    scale: float = 1.0
+    push: bool = True
+    step: float = 0.10
+    fig_amp: float = 0.15
+    fig_hz: float = 0.5
+    approach_len: float = 0.4
+    approach_speed: float = 0.5
+    approach_back: float = 0.25
+
+    def __post_init__(self) -> None:
+        s = self.scale
+        self.segments = [
+            Segment("hold", 5.0 * s),
+            Segment("step", 2.0 * s),
+            Segment("figure8", 4.0 * s, min(0.5, 1.0 * s)),
+            Segment("approach", 1.0 + self.approach_len / self.approach_speed + 0.1 + 0.5, 1.0),
+        ]
+        if self.push:
+            self.segments.append(Segment("push", max(3.0 * s, 1.5)))
+        t = 0.0
+        self.starts = {}
+        for seg in self.segments:
+            self.starts[seg.name] = t
+            t += seg.duration
+        self.duration = t
+
+    def segment_at(self, t: float) -> Segment:
+        for seg in self.segments:
+            if t < self.starts[seg.name] + seg.duration:
+                return seg
+        return self.segments[-1]
+
+    def offset(self, t: float) -> np.ndarray:
+        """(3,) position offset from home at time ``t`` [m]."""
+        st = self.starts
+        ax, ap = np.asarray(self.step_axis, float), np.asarray(self.approach_axis, float)
+        if t < st["step"]:
+            return np.zeros(3)
+        if t < st["figure8"]:
+            return self.step * ax
+        if t < st["approach"]:
+            u = t - st["figure8"]
+            env = _smooth(u / 0.5)
+            w = 2.0 * math.pi * self.fig_hz
+            lat = np.cross(ax, ap)  # lateral axis
+            lat = lat / (np.linalg.norm(lat) + 1e-12)
+            # Back to the step point through a smooth envelope: y = A sin(wt), z = A/2 sin(2wt)
+            end = st["approach"]
+            env *= _smooth((end - t) / 0.5)
+            return self.step * ax + env * self.fig_amp * (
+                math.sin(w * u) * lat + 0.5 * math.sin(2.0 * w * u) * ax
+            )
+        # Approach: retreat to the start point in 1 s (not scored), then a straight line of
+        # approach_len at approach_speed (smootherstep speed ramps of 0.1 s), then still.
+        u = t - st["approach"]
+        base = self.step * ax
+        back = -self.approach_back * ap
+        if u < 1.0:
+            return base + _smooth(u) * back
+        u -= 1.0
+        ramp = 0.1
+        v = self.approach_speed
+        L = self.approach_len
+        T_move = L / v + ramp
+        if u < ramp:
+            s = v * _ramp_pos(u, ramp)
+        elif u < T_move - ramp:
+            s = v * (_ramp_pos(ramp, ramp) + (u - ramp))
+        elif u < T_move:
+            s = L - v * _ramp_pos(T_move - u, ramp)
+        else:
+            s = L
+        return base + back + s * ap
+
+    def pose(self, t: float) -> np.ndarray:
+        T = np.array(self.T_home, dtype=float)
+        T[:3, 3] = T[:3, 3] + self.offset(t)
+        return T
+
+    def chunk(self, seq: int, now: float, width: float = 0.06) -> EEChunk:
+        ts = now + np.arange(0.0, CHUNK_HORIZON + 1e-9, CHUNK_STEP)
+        T = np.stack([self.pose(float(t)) for t in ts])
+        q = mat_to_quat_batch(T[:, :3, :3])
+        return EEChunk.from_pos_quat(seq, ts, T[:, :3, 3], q, np.full(len(ts), width))
+
+
+def _ramp_pos(u: float, ramp: float) -> float:
+    """Distance covered (per unit speed) after u in a speed ramp 0 -> 1 of length ramp whose
+    speed profile is smootherstep."""
+    x = min(max(u / ramp, 0.0), 1.0)
+    # ∫ (10x³ - 15x⁴ + 6x⁵) dx = 2.5x⁴ - 3x⁵ + x⁶
+    return ramp * (2.5 * x**4 - 3.0 * x**5 + x**6)
+
+
+@dataclass
+class TickLog:
+    t: list = field(default_factory=list)
+    seg: list = field(default_factory=list)
+    pos_err: list = field(default_factory=list)
+    rot_err: list = field(default_factory=list)
+    tick: list = field(default_factory=list)
+    terms: list = field(default_factory=list)
+    tau_frac: list = field(default_factory=list)
+    base_z: list = field(default_factory=list)
+    base_tilt: list = field(default_factory=list)
+    trunk_dev: list = field(default_factory=list)
+    feet_drift: list = field(default_factory=list)
+
+
+def run_bench(
+    robot: str = "go2_saber",
+    config: ControllerConfig | None = None,
+    *,
+    scale: float = 1.0,
+    push: bool | None = None,
+    pose_sensor: bool = True,
+    seed: int = 0,
+    impulse_Ns: float = 10.0,
+) -> dict:
+    """Run the suite; returns the JSON-ready result (plus a ``log`` entry: per-tick arrays)."""
+    from legs_f2f.sim.backend import Simulation
+    from legs_f2f.sim.composer import compose
+    from legs_f2f.sim.pose_sensor import PoseSensor, PoseSensorConfig
+
+    cfg = config or ControllerConfig()
+    scene = compose(robot)
+    sim = Simulation(scene)
+    spec = robot_spec(robot)
+    sim.reset(spec.nominal_q)
+    floating = spec.floating
+    push = floating if push is None else push
+    truth0 = sim.truth()
+    if floating:
+        sensor = PoseSensor(PoseSensorConfig(enabled=pose_sensor), np.random.default_rng(seed))
+        T_world_odom = sensor.T_world_odom
+        T0 = inv_T(T_world_odom(0.0)) @ truth0.T_world_base
+    else:
+        sensor = None
+        T_world_odom = lambda t: np.eye(4)  # noqa: E731 - odom is the world on a fixed base
+        T0 = truth0.T_world_base
+    ctrl = WholeBodyController(spec, cfg, T_odom_base0=T0)
+    T_home = inv_T(T_world_odom(0.0)) @ truth0.T_world_tcp
+    if floating:
+        ref = ReferenceGenerator(T_home, scale=scale, push=push)
+    else:
+        ref = ReferenceGenerator(
+            T_home,
+            step_axis=np.array([0.0, 0.0, 1.0]),
+            approach_axis=np.array([1.0, 0.0, 0.0]),
+            scale=scale,
+            push=push,
+        )
+    base_id = sim.model.body(scene.root_body).id
+    t_push = ref.starts["push"] + 0.5 if push else math.inf
+    push_T = 0.1
+    push_F = impulse_Ns / push_T
+
+    def hook(s) -> None:
+        tt = s.data.time
+        s.data.xfrc_applied[base_id, :] = 0.0
+        if t_push <= tt < t_push + push_T:
+            s.data.xfrc_applied[base_id, 1] = push_F
+
+    sim.add_pre_step_hook(hook)
+    foot_sites = [sim.model.site(f).id for f in spec.feet]
+    feet0 = np.array([sim.data.site_xpos[i].copy() for i in foot_sites]) if floating else None
+    lim = spec.effort_limits
+    log = TickLog()
+    n_ticks = int(round(ref.duration / sim.config.control_dt))
+    seq = 0
+    next_chunk = 0.0
+    fell = False
+    for _ in range(n_ticks):
+        t = sim.time
+        if t >= next_chunk - 1e-9:
+            ctrl.add_chunk(ref.chunk(seq, t), t)
+            seq += 1
+            next_chunk += CHUNK_DT
+        truth = sim.truth()
+        poses = sensor.poll(t, truth.T_world_base) if sensor is not None else ()
+        c0 = time.perf_counter()
+        ls = sim.robot.read()
+        c1 = time.perf_counter()
+        cmd = ctrl.step(ls, poses)
+        sim.robot.write(cmd)
+        c2 = time.perf_counter()
+        # Score against the target of this tick, mapped to world.
+        T_target = T_world_odom(t) @ ref.pose(t)
+        e_p = float(np.linalg.norm(truth.T_world_tcp[:3, 3] - T_target[:3, 3]))
+        e_r = float(np.degrees(rotation_angle(truth.T_world_tcp[:3, :3], T_target[:3, :3])))
+        log.t.append(t)
+        log.seg.append(ref.segment_at(t).name)
+        log.pos_err.append(e_p)
+        log.rot_err.append(e_r)
+        log.tick.append(c2 - c0)
+        log.terms.append(dict(ctrl.timing, state_copy=c1 - c0))
+        tau = cmd.torque(ls.q, ls.dq)
+        log.tau_frac.append(float(np.max(np.abs(tau) / lim)))
+        Tb = truth.T_world_base
+        log.base_z.append(float(Tb[2, 3]))
+        log.base_tilt.append(float(np.degrees(math.acos(min(1.0, max(-1.0, Tb[2, 2]))))))
+        log.trunk_dev.append(float(np.linalg.norm(Tb[:3, 3] - truth0.T_world_base[:3, 3])))
+        if floating:
+            feet = np.array([sim.data.site_xpos[i] for i in foot_sites])
+            log.feet_drift.append(float(np.max(np.linalg.norm((feet - feet0)[:, :2], axis=1))))
+            if Tb[2, 3] < 0.15 or log.base_tilt[-1] > 60.0:
+                fell = True
+        sim.step()
+        if fell:
+            break
+    sim.close()
+    return _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, sim.config)
+
+
+def _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, simcfg) -> dict:
+    t = np.array(log.t)
+    seg = np.array(log.seg)
+    pe = np.array(log.pos_err)
+    re = np.array(log.rot_err)
+    tick = np.array(log.tick) * 1e6
+    warm = tick[50:] if tick.size > 100 else tick
+    tracking = {}
+    for s in SEGMENTS:
+        m = seg == s
+        if s in ref.starts:
+            m &= t >= ref.starts[s] + ref.segment_at(ref.starts[s]).score_from
+        if np.any(m):
+            tracking[s] = {
+                "pos_err_mm_mean": round(float(np.mean(pe[m]) * 1e3), 3),
+                "rot_err_deg_mean": round(float(np.mean(re[m])), 3),
+                "pos_err_mm_max": round(float(np.max(pe[m]) * 1e3), 3),
+            }
+    terms = {}
+    if log.terms:
+        keys = set().union(*[d.keys() for d in log.terms[50:]] or [set()])
+        for k in sorted(keys):
+            v = np.array([d.get(k, 0.0) for d in log.terms[50:]]) * 1e6
+            terms[k] = {
+                "p50": round(float(np.percentile(v, 50)), 1),
+                "p99": round(float(np.percentile(v, 99)), 1),
+            }
+    out = {
+        "robot": robot,
+        "control_hz": int(round(1.0 / simcfg.control_dt)),
+        "mode": ctrl.config.mode,
+        "tick_us": {
+            "p50": round(float(np.percentile(warm, 50)), 1),
+            "p99": round(float(np.percentile(warm, 99)), 1),
+        },
+        "tick_terms_us": terms,
+        "tracking": tracking,
+    }
+    if push:
+        recovered = None
+        if not fell:
+            after = t >= t_push
+            bad = np.nonzero(after & (pe > 0.010))[0]
+            recovered = round(float(t[bad[-1]] - t_push), 3) if bad.size else 0.0
+            if bad.size and bad[-1] == len(t) - 1:
+                recovered = None
+        out["push"] = {"impulse_Ns": impulse_Ns, "fell": bool(fell), "recovered_s": recovered}
+    out["qp_failures"] = ctrl.stats.qp_failures
+    out["stats"] = {k: v for k, v in vars(ctrl.stats).items() if k != "last_error"}
+    out["max_torque_fraction"] = round(float(np.max(log.tau_frac)), 4) if log.tau_frac else 0.0
+    if log.feet_drift:
+        out["feet_drift_mm_max"] = round(float(np.max(log.feet_drift)) * 1e3, 3)
+    out["log"] = {k: np.asarray(v) for k, v in vars(log).items() if k != "terms"}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--robot", default="go2_saber", choices=("go2_saber", "ur5e"))
+    p.add_argument("--json", default=None, help="write the result here")
+    p.add_argument("--mode", default="dynamic", choices=("dynamic", "kinematic"))
+    p.add_argument("--scale", type=float, default=1.0, help="segment duration scale")
+    p.add_argument("--no-pose-sensor", action="store_true")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    # The simulator is imported here only (run_bench), never at module import.
+    res = run_bench(
+        a.robot,
+        ControllerConfig(mode=a.mode),
+        scale=a.scale,
+        pose_sensor=not a.no_pose_sensor,
+        seed=a.seed,
+    )
+    res.pop("log")
+    text = json.dumps(res, indent=2)
+    print(text)
+    if a.json:
+        with open(a.json, "w") as f:
+            f.write(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

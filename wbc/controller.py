@@ -1,0 +1,553 @@
+"""The whole-body controller: ``LowState`` -> estimate -> trajectory sample -> QP -> ``LowCmd``.
+
+One class for both robots (Go2 + Saber on four feet, UR5e on a fixed base), configured by the
+frozen :class:`ControllerConfig`. Each tick (500 Hz)::
+
+    low_state ─▶ StateEstimator.update ─▶ T_odom_base, v, w (base frame)
+              ─▶ TrajectoryBuffer.sample(t) ─▶ EE target in odom (clamped to the workspace)
+              ─▶ mode "dynamic":   DynamicsQP (wbc.qp_tasks)  ─▶ tau_ff + low-gain damping
+                 mode "kinematic": KinematicIK (wbc.ik_tasks) ─▶ q_des, dq_des for the PD
+              ─▶ fingers: GripperController (force limit)
+              ─▶ LowCmd
+
+Safety: nothing raises out of :meth:`WholeBodyController.step`. An empty trajectory (no chunk
+yet) and a watchdog timeout (no chunk for ``watchdog_s``) replace the trajectory by a hold of
+the current pose (the QP keeps the robot standing there); a failed or raising QP gives, for
+that tick, a joint-space hold (PD on the pose when the hold began plus the last feed-forward).
+Each is counted in :attr:`WholeBodyController.stats`. Every command respects the torque
+limits: ``|tau_ff + kp (q_des - q) + kd (dq_des - dq)| <= effort limit`` at the state read.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+
+from wbc.estimator import EstimatorConfig, StateEstimator
+from wbc.gripper import GripperConfig, GripperController
+from wbc.ik_tasks import KinematicIK
+from wbc.messages import ChunkError, EEChunk
+from wbc.placo_model import PlacoModel, as_index
+from wbc.protocol import LowCmd, LowState
+from wbc.qp_tasks import DynamicsQP, QPResult
+from wbc.robots import RobotSpec, robot_spec
+from wbc.trajectory import TrajectoryBuffer, TrajectoryConfig
+
+__all__ = ["ControllerConfig", "ControllerStats", "WholeBodyController"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerConfig:
+    """Settings of :class:`WholeBodyController` (gains in SI units, weights dimensionless).
+
+    Attributes:
+        mode: ``"dynamic"`` (torque QP) or ``"kinematic"`` (IK + joint PD).
+        control_dt: tick period [s].
+        mu: friction coefficient of the foot contacts [-].
+        ee_kp, ee_kd: EE position gains [1/s²], [1/s] (kd None: critically damped).
+        ee_rot_kp, ee_rot_kd: EE orientation gains.
+        ee_pos_weight, ee_rot_weight: soft weights of the EE frame task.
+        trunk_kp: trunk pose gain [1/s²] (critically damped).
+        trunk_rot_weight, trunk_pos_weight: soft weights of the trunk orientation / position.
+        trunk_height: nominal trunk height above the feet [m] (None: as at start).
+        trunk_free_pos, trunk_free_rot: trunk deviation from its reference [m] / tilt [rad]
+            allowed at the low trunk weights; beyond, the weights ramp (over
+            trunk_bound_ramp [m] / trunk_bound_ramp_rot [rad]) to trunk_bound_weight.
+        trunk_x_offset: nominal trunk x offset from its pose at start, trunk frame [m].
+        com_kp, com_weight: CoM task gain / weight once the CoM is outside the polygon.
+        com_margin: support polygon shrink [m]; com_ramp: weight ramp distance [m].
+        posture_kp, posture_weight: posture regularisation (dynamic).
+        kin_posture_weight: posture regularisation (kinematic).
+        torque_cost: PlaCo's Σ tau² weight.
+        contact_force_weight: Σ f² weight.
+        contact_tangential_weight: Σ f_t² weight (keeps the feet from creeping).
+        qdd_safe: safe deceleration used by the joint-limit constraint [rad/s²].
+        damping_kd: low-gain joint damping in dynamic mode, per N·m of effort limit
+            [N·m·s/rad per N·m].
+        kin_kp, kin_kd: joint PD of the kinematic mode, per N·m of effort limit.
+        hold_kp, hold_kd: joint PD of the QP-failure hold, per N·m of effort limit.
+        torque_margin: fraction of the effort limit kept in reserve [-].
+        watchdog_s: hold after this long without an accepted chunk [s].
+        max_ff_acc: bound on the EE acceleration feed-forward [m/s²] (a chunk with a jump
+            gives a spline with huge accelerations; they would saturate the motors).
+        max_pos_err: the QP's EE position target is kept within this distance of the tcp [m]
+            (a far target would ask kp · error of acceleration, beyond what the motors and the
+            friction cones give).
+        reach_margin: clamp the EE target this far inside the arm's reach [m].
+        trunk_reach: extra reach the trunk motion gives on the quadruped [m].
+        min_tcp_height: lowest EE target above the feet / base plane [m].
+        motor_dynamics: model the motors' armature and damping (from the MJCF).
+        gripper: finger PD and force limit.
+        trajectory: trajectory buffer settings.
+        estimator: estimator settings.
+    """
+
+    mode: Literal["dynamic", "kinematic"] = "dynamic"
+    control_dt: float = 0.002
+    mu: float = 0.6
+    ee_kp: float = 900.0
+    ee_kd: float | None = None
+    ee_rot_kp: float = 600.0
+    ee_rot_kd: float | None = None
+    ee_pos_weight: float = 1.0
+    ee_rot_weight: float = 0.3
+    trunk_kp: float = 100.0
+    trunk_rot_weight: float = 0.2
+    trunk_pos_weight: float = 0.2
+    trunk_height: float | None = None
+    trunk_free_pos: float = 0.06
+    trunk_free_rot: float = 0.25
+    trunk_bound_weight: float = 5.0
+    trunk_bound_ramp: float = 0.03
+    trunk_bound_ramp_rot: float = 0.15
+    trunk_x_offset: float = 0.0
+    com_kp: float = 100.0
+    com_weight: float = 10.0
+    com_margin: float = 0.04
+    com_ramp: float = 0.01
+    posture_kp: float = 25.0
+    posture_weight: float = 1e-3
+    kin_posture_weight: float = 1e-4
+    torque_cost: float = 1e-4
+    contact_force_weight: float = 1e-6
+    contact_tangential_weight: float = 1e-3
+    qdd_safe: float = 5.0
+    damping_kd: float = 0.01
+    kin_kp: float = 5.0
+    kin_kd: float = 0.1
+    hold_kp: float = 2.0
+    hold_kd: float = 0.05
+    torque_margin: float = 0.0
+    watchdog_s: float = 0.5
+    max_ff_acc: float = 8.0
+    max_pos_err: float = 0.03
+    reach_margin: float = 0.06
+    trunk_reach: float = 0.06
+    min_tcp_height: float = 0.05
+    motor_dynamics: bool = True
+    gripper: GripperConfig = field(default_factory=GripperConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("dynamic", "kinematic"):
+            raise ValueError(
+                f"ControllerConfig.mode must be 'dynamic' or 'kinematic', got {self.mode!r}"
+            )
+        for name in ("control_dt", "mu", "ee_kp", "ee_rot_kp", "trunk_kp", "watchdog_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0.0):
+                raise ValueError(f"ControllerConfig.{name} must be finite and > 0, got {v!r}")
+        if not 0.0 <= self.torque_margin < 1.0:
+            raise ValueError("ControllerConfig.torque_margin must be in [0, 1)")
+
+    @property
+    def ee_kd_value(self) -> float:
+        return 2.0 * math.sqrt(self.ee_kp) if self.ee_kd is None else self.ee_kd
+
+    @property
+    def ee_rot_kd_value(self) -> float:
+        return 2.0 * math.sqrt(self.ee_rot_kp) if self.ee_rot_kd is None else self.ee_rot_kd
+
+    def with_(self, **kw) -> ControllerConfig:
+        """A copy with some fields replaced."""
+        return replace(self, **kw)
+
+
+@dataclass
+class ControllerStats:
+    """Counters of a controller's life.
+
+    Attributes:
+        ticks: calls to step.
+        qp_failures: ticks whose QP failed or raised (a joint hold was sent instead).
+        holds: times a safe hold began (empty trajectory, watchdog, QP failure).
+        watchdog_timeouts: times the chunk watchdog fired.
+        refused_chunks: chunks the trajectory buffer refused.
+        errors: other exceptions caught inside step (a hold was sent).
+        clamped: ticks whose EE target was clamped to the workspace.
+        last_error: text of the last caught exception.
+    """
+
+    ticks: int = 0
+    qp_failures: int = 0
+    holds: int = 0
+    watchdog_timeouts: int = 0
+    refused_chunks: int = 0
+    errors: int = 0
+    clamped: int = 0
+    last_error: str = ""
+
+
+class _TickTimer:
+    """Per-term timings of the last tick [s] (``state``, ``estimator``, ``trajectory``, ...)."""
+
+    def __init__(self) -> None:
+        self.terms: dict[str, float] = {}
+
+
+class WholeBodyController:
+    """Tracks timestamped EE chunks in odom with a whole-body QP (or IK).
+
+    Args:
+        spec: the robot (a RobotSpec or its registry name).
+        config: settings.
+        estimator: the base state estimator (``reset(T)``, ``update(low_state, poses)``);
+            a :class:`~wbc.estimator.StateEstimator` by default.
+        T_odom_base0: the base pose in odom at start (identity by default; on the UR5e this
+            is where the base stands in odom for good).
+    """
+
+    def __init__(
+        self,
+        spec: RobotSpec | str,
+        config: ControllerConfig | None = None,
+        estimator=None,
+        T_odom_base0: np.ndarray | None = None,
+    ) -> None:
+        self.spec = robot_spec(spec) if isinstance(spec, str) else spec
+        self.config = config or ControllerConfig()
+        cfg, sp = self.config, self.spec
+        self.estimator = estimator or StateEstimator(sp, cfg.estimator)
+        self._T0 = np.eye(4) if T_odom_base0 is None else np.array(T_odom_base0, dtype=float)
+        self.model = PlacoModel(sp, motor_dynamics=cfg.motor_dynamics)
+        self.qp: DynamicsQP | None = None
+        self.ik: KinematicIK | None = None
+        if cfg.mode == "kinematic":
+            self.ik = KinematicIK(PlacoModel(sp, motor_dynamics=False), cfg)
+        self.trajectory = TrajectoryBuffer(cfg.trajectory)
+        gi = sp.index(sp.gripper_joints)
+        self._gi = as_index(gi)
+        self.gripper = GripperController(cfg.gripper, sp.position_limits[gi], sp.effort_limits[gi])
+        self._mi = self.model.spec_idx  # spec indices of the QP joints
+        lim = sp.effort_limits * (1.0 - cfg.torque_margin)
+        self._lim = lim
+        self._lim_m = lim[self._mi].copy()
+        self._kd_damp = cfg.damping_kd * sp.effort_limits[self._mi]
+        self._kin_kp = cfg.kin_kp * sp.effort_limits[self._mi]
+        self._kin_kd = cfg.kin_kd * sp.effort_limits[self._mi]
+        self._hold_kp = cfg.hold_kp * sp.effort_limits[self._mi]
+        self._hold_kd = cfg.hold_kd * sp.effort_limits[self._mi]
+        self._names = sp.joint_names
+        self._n = len(sp.joint_names)
+        self.stats = ControllerStats()
+        self.timing: dict[str, float] = {}
+        self._started = False
+        self._hold_q: np.ndarray | None = None  # joint hold after a QP failure
+        self._last_tau = np.zeros(self.model.nj)
+        self._watchdog_fired = False
+        self._width = float(np.sum(sp.nominal_q[gi]))
+        self._reach_center_local: np.ndarray | None = None
+        self._reach_radius = self._arm_reach() - cfg.reach_margin
+        self.last_target: np.ndarray | None = None
+        self.last_estimate = None
+
+    # -- public API ----------------------------------------------------------------------
+
+    @property
+    def mode(self) -> str:
+        return self.config.mode
+
+    def add_chunk(self, chunk: EEChunk, now: float) -> bool:
+        """Merge a chunk into the trajectory; False (and counted) if it is refused.
+
+        A refused chunk leaves the trajectory unchanged; the reason is in
+        ``stats.last_error``. Never raises.
+        """
+        try:
+            self.trajectory.add(chunk, now)
+        except (ChunkError, TypeError, ValueError) as e:
+            self.stats.refused_chunks += 1
+            self.stats.last_error = f"chunk refused: {e}"
+            return False
+        self._watchdog_fired = False
+        return True
+
+    def reset(self) -> None:
+        """Forget the trajectory and the stance; the next step starts afresh."""
+        self.trajectory.clear()
+        self._started = False
+        self._hold_q = None
+        self._watchdog_fired = False
+
+    def step(self, low_state: LowState, pose_measurements=()) -> LowCmd:
+        """One tick. Never raises; see the module docstring for the fallbacks."""
+        self.stats.ticks += 1
+        try:
+            return self._step(low_state, pose_measurements)
+        except Exception as e:  # noqa: BLE001 - the loop must go on; counted and held
+            self.stats.errors += 1
+            self.stats.last_error = f"{type(e).__name__}: {e}"
+            try:
+                return self._joint_hold(low_state)
+            except Exception:  # noqa: BLE001 - last resort: no torque, pure damping
+                return self._damping_only(low_state)
+
+    # -- internals -----------------------------------------------------------------------
+
+    def _arm_reach(self) -> float:
+        """Largest distance shoulder -> tcp over the arm's range (sampled once)."""
+        robot = self.model.robot
+        sp = self.spec
+        arm = [self.model.joints.index(j) for j in sp.arm_joints]
+        lo, hi = sp.position_limits[sp.index(sp.arm_joints)].T
+        rng = np.random.default_rng(0)
+        q = np.zeros(self.model.nq)
+        q[6] = 1.0
+        best = 0.0
+        shoulder = self._shoulder_frame()
+        for _ in range(400):
+            q[7:] = 0.0
+            for k, i in enumerate(arm):
+                q[7 + i] = rng.uniform(lo[k], hi[k])
+            robot.state.q = q
+            robot.update_kinematics()
+            d = robot.get_T_world_frame("tcp")[:3, 3] - robot.get_T_world_frame(shoulder)[:3, 3]
+            best = max(best, float(np.linalg.norm(d)))
+        return best
+
+    def _shoulder_frame(self) -> str:
+        import xml.etree.ElementTree as ET
+
+        root = ET.parse(self.spec.urdf).getroot()
+        j2 = self.spec.arm_joints[1]
+        for j in root.findall("joint"):
+            if j.get("name") == j2:
+                return j.find("child").get("link")
+        raise RuntimeError("no shoulder link")  # pragma: no cover
+
+    def _start(self, low_state: LowState, est) -> None:
+        q, dq = low_state.q, low_state.dq
+        self.model.write(est.T_odom_base, est.v_base, est.w_base, q, dq)
+        if self.config.mode == "dynamic":
+            if self.qp is None:
+                self.qp = DynamicsQP(self.model, self.config)
+            else:
+                self.qp.latch()
+            ref = self.qp
+        else:
+            self.ik.reset(est.T_odom_base, q)
+            ref = self.ik
+        # Reach sphere centre: the shoulder at the nominal trunk pose (quadruped) or as is.
+        T_s = self.model.frame(self._shoulder_frame())
+        if self.spec.floating:
+            T_b = self.model.frame("base")
+            local = np.linalg.solve(T_b, np.append(T_s[:3, 3], 1.0))[:3]
+            c = ref.trunk_ref + ref.trunk_rot.R_world_frame @ local
+            self._reach = (c, self._reach_radius + self.config.trunk_reach)
+            self._floor_z = ref.ground_z + self.config.min_tcp_height
+        else:
+            self._reach = (T_s[:3, 3].copy(), self._reach_radius)
+            self._floor_z = -math.inf
+        self._width = float(np.sum(q[self._gi]))
+        self._started = True
+
+    def _clamp(self, T: np.ndarray) -> np.ndarray:
+        c, r = self._reach
+        p = T[:3, 3]
+        d = p - c
+        n = float(np.sqrt(d @ d))
+        clamped = False
+        if n > r:
+            p = c + d * (r / n)
+            clamped = True
+        if p[2] < self._floor_z:
+            p = p.copy()
+            p[2] = self._floor_z
+            clamped = True
+        if clamped:
+            self.stats.clamped += 1
+            T = T.copy()
+            T[:3, 3] = p
+        return T
+
+    def _begin_hold(self, T: np.ndarray, why: str) -> None:
+        self.trajectory.hold(T, self._width)
+        self.stats.holds += 1
+        self.stats.last_error = why
+
+    def _step(self, low_state: LowState, poses) -> LowCmd:
+        tm = self.timing
+        t0 = time.perf_counter()
+        if low_state.joint_names != self._names:
+            perm = [low_state.index(j) for j in self._names]
+            low_state = LowState(
+                t=low_state.t,
+                joint_names=self._names,
+                q=low_state.q[perm],
+                dq=low_state.dq[perm],
+                tau=low_state.tau[perm],
+                imu_quat=low_state.imu_quat,
+                gyro=low_state.gyro,
+                accel=low_state.accel,
+            )
+        t = float(low_state.t)
+        q, dq = low_state.q, low_state.dq
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+            raise ValueError("LowState q / dq are not finite")
+        if not self._started:
+            self.estimator.reset(self._T0)
+        est = self.estimator.update(low_state, tuple(poses))
+        self.last_estimate = est
+        t1 = time.perf_counter()
+        if not self._started:
+            self._start(low_state, est)
+        self.model.write(est.T_odom_base, est.v_base, est.w_base, q, dq)
+        t2 = time.perf_counter()
+
+        # Trajectory: empty -> hold the current pose; watchdog -> hold the last target.
+        traj = self.trajectory
+        if traj.empty:
+            self._begin_hold(self.model.frame("tcp"), "empty trajectory: holding the current pose")
+        elif (
+            not self._watchdog_fired
+            and traj.last_chunk_time is not None
+            and t - traj.last_chunk_time > self.config.watchdog_s
+        ):
+            self._watchdog_fired = True
+            self.stats.watchdog_timeouts += 1
+            T_hold = self.last_target if self.last_target is not None else self.model.frame("tcp")
+            self._begin_hold(T_hold, "watchdog: no chunk, holding the last pose")
+        s = traj.sample(t)
+        T = self._clamp(s.T)
+        self.last_target = T
+        self._width = float(s.gripper_width)
+        t3 = time.perf_counter()
+
+        mi = self._mi
+        n = self._n
+        q_des = np.zeros(n)
+        dq_des = np.zeros(n)
+        kp = np.zeros(n)
+        kd = np.zeros(n)
+        tau_ff = np.zeros(n)
+        if self.config.mode == "dynamic":
+            qp = self.qp
+            a = s.a
+            an = math.sqrt(float(a @ a))
+            if an > self.config.max_ff_acc:
+                a = a * (self.config.max_ff_acc / an)
+            p_tcp = self.model.frame("tcp")[:3, 3]
+            e = T[:3, 3] - p_tcp
+            en = math.sqrt(float(e @ e))
+            T_qp = T
+            if en > self.config.max_pos_err:
+                T_qp = T.copy()
+                T_qp[:3, 3] = p_tcp + e * (self.config.max_pos_err / en)
+            qp.set_ee_target(T_qp, s.v, s.w, a)
+            try:
+                res = qp.solve()
+            except Exception as e:  # noqa: BLE001 - counted, held
+                res = QPResult(success=False, tau=self._last_tau, qdd=np.zeros(self.model.nv))
+                self.stats.last_error = f"QP raised {type(e).__name__}: {e}"
+            t4 = time.perf_counter()
+            if not res.success or not np.all(np.isfinite(res.tau)):
+                self.stats.qp_failures += 1
+                cmd = self._joint_hold(low_state)
+                tm.update(estimator=t1 - t0, state=t2 - t1, trajectory=t3 - t2, qp=t4 - t3)
+                return cmd
+            self._hold_q = None
+            dqm = dq[mi]
+            step_v = res.qdd[6:] * self.config.control_dt
+            dq_des[mi] = dqm + step_v
+            kd[mi] = self._kd_damp
+            damp = self._kd_damp * step_v  # the damping term at this state: kd (dq_des - dq)
+            lim = self._lim_m
+            tau_ff[mi] = np.minimum(np.maximum(res.tau, -lim - damp), lim - damp)
+            q_des[mi] = q[mi]
+            self._last_tau = tau_ff[mi].copy()
+        else:
+            ik = self.ik
+            q_ref, dq_ref = ik.step(T)
+            ff = ik.feedforward()
+            t4 = time.perf_counter()
+            q_des[mi] = q_ref
+            dq_des[mi] = dq_ref
+            kp[mi] = self._kin_kp
+            kd[mi] = self._kin_kd
+            pd = self._kin_kp * (q_ref - q[mi]) + self._kin_kd * (dq_ref - dq[mi])
+            lim = self._lim[mi]
+            tau_ff[mi] = np.minimum(np.maximum(ff, -lim - pd), lim - pd)
+            self._limit_pd(q_des, dq_des, kp, kd, tau_ff, q, dq)
+            self._last_tau = tau_ff[mi].copy()
+
+        gi = self._gi
+        gq, gdq, gkp, gkd, gff = self.gripper.command(self._width, q[gi], dq[gi])
+        q_des[gi], dq_des[gi], kp[gi], kd[gi], tau_ff[gi] = gq, gdq, gkp, gkd, gff
+        cmd = self._make_cmd(q_des, dq_des, kp, kd, tau_ff)
+        t5 = time.perf_counter()
+        tm.update(estimator=t1 - t0, state=t2 - t1, trajectory=t3 - t2, qp=t4 - t3, command=t5 - t4)
+        return cmd
+
+    def _make_cmd(self, q_des, dq_des, kp, kd, tau_ff) -> LowCmd:
+        """A LowCmd from arrays this class built (float64, right shape, kp, kd >= 0).
+
+        Checked here with one finiteness test instead of LowCmd's per-field validation
+        (~40 us a tick); anything non-finite goes through the validating constructor, which
+        raises, and step turns that into a hold.
+        """
+        if not np.isfinite(q_des.sum() + dq_des.sum() + tau_ff.sum() + kp.sum() + kd.sum()):
+            return LowCmd(
+                joint_names=self._names, q_des=q_des, dq_des=dq_des, kp=kp, kd=kd, tau_ff=tau_ff
+            )
+        cmd = object.__new__(LowCmd)
+        for k, v in (
+            ("joint_names", self._names),
+            ("q_des", q_des),
+            ("dq_des", dq_des),
+            ("kp", kp),
+            ("kd", kd),
+            ("tau_ff", tau_ff),
+        ):
+            object.__setattr__(cmd, k, v)
+        return cmd
+
+    def _limit_pd(self, q_des, dq_des, kp, kd, tau_ff, q, dq) -> None:
+        """Pull q_des toward q where the PD alone would exceed the torque limit."""
+        lim = self._lim
+        tot = tau_ff + kp * (q_des - q) + kd * (dq_des - dq)
+        over = np.abs(tot) > lim
+        if np.any(over):
+            excess = tot[over] - np.clip(tot[over], -lim[over], lim[over])
+            k = np.where(kp[over] > 0.0, kp[over], 1.0)
+            q_des[over] -= np.where(kp[over] > 0.0, excess / k, 0.0)
+            tau_ff[over] -= np.where(kp[over] > 0.0, 0.0, excess)
+
+    def _joint_hold(self, low_state: LowState) -> LowCmd:
+        """Stand: PD on the joint pose at the start of the hold + the last feed-forward."""
+        q = np.asarray(low_state.q, dtype=float)
+        dq = np.asarray(low_state.dq, dtype=float)
+        if q.shape != (self._n,) or low_state.joint_names != self._names:
+            return self._damping_only(low_state)
+        if self._hold_q is None:
+            self._hold_q = np.where(np.isfinite(q), q, self.spec.nominal_q)
+            self.stats.holds += 1
+        mi, gi, n = self._mi, self._gi, self._n
+        dq = np.where(np.isfinite(dq), dq, 0.0)
+        q_des = self._hold_q.copy()
+        dq_des = np.zeros(n)
+        kp = np.zeros(n)
+        kd = np.zeros(n)
+        tau_ff = np.zeros(n)
+        kp[mi] = self._hold_kp
+        kd[mi] = self._hold_kd
+        tau_ff[mi] = self._last_tau
+        gq, gdq, gkp, gkd, gff = self.gripper.command(
+            self._width, np.where(np.isfinite(q[gi]), q[gi], 0.0), dq[gi]
+        )
+        q_des[gi], dq_des[gi], kp[gi], kd[gi], tau_ff[gi] = gq, gdq, gkp, gkd, gff
+        qm = np.where(np.isfinite(q), q, q_des)
+        self._limit_pd(q_des, dq_des, kp, kd, tau_ff, qm, dq)
+        return LowCmd(
+            joint_names=self._names, q_des=q_des, dq_des=dq_des, kp=kp, kd=kd, tau_ff=tau_ff
+        )
+
+    def _damping_only(self, low_state: LowState) -> LowCmd:
+        z = np.zeros(self._n)
+        kd = np.zeros(self._n)
+        kd[self._mi] = self._hold_kd
+        return LowCmd(joint_names=self._names, q_des=z, dq_des=z, kp=z, kd=kd, tau_ff=z)

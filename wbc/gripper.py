@@ -1,0 +1,105 @@
+"""Gripper width tracking with a force limit: a grasped object is squeezed, not crushed.
+
+The two finger joints (prismatic, width = their sum) are kept out of the whole-body QP and
+commanded here by the motor's own PD (Unitree SDK2 semantics, see :mod:`wbc.protocol`)::
+
+    f_i = kp (q_des_i - q_i) + kd (0 - dq_i)          [N], per finger
+
+The position target handed to the motor is moved toward the measured finger position so that
+the stiffness term never asks for more than ``force_limit``::
+
+    q_des_i = q_i + clip(q_target_i - q_i, -force_limit / kp, force_limit / kp)
+
+so a finger blocked by an object presses on it with at most ``force_limit`` (the damping term
+vanishes once it is still), whatever the commanded width. Free fingers track the width with
+the PD's natural dynamics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, kw_only=True)
+class GripperConfig:
+    """Finger PD and force limit.
+
+    Attributes:
+        kp: finger stiffness [N/m], > 0.
+        kd: finger damping [N·s/m], >= 0.
+        force_limit: most squeezing force per finger from the stiffness term [N], > 0.
+    """
+
+    kp: float = 800.0  # [N/m]
+    kd: float = 8.0  # [N·s/m]
+    force_limit: float = 15.0  # [N]
+
+    def __post_init__(self) -> None:
+        for name, lo, strict in (("kp", 0.0, True), ("kd", 0.0, False), ("force_limit", 0.0, True)):
+            v = getattr(self, name)
+            if (
+                not isinstance(v, int | float)
+                or not math.isfinite(v)
+                or v < lo
+                or (strict and v == lo)
+            ):
+                raise ValueError(
+                    f"GripperConfig.{name} must be finite and {'>' if strict else '>='} {lo}"
+                )
+
+
+class GripperController:
+    """Per-finger PD command for a width target with a force limit.
+
+    Args:
+        config: gains and force limit.
+        limits: (2, 2) finger joint position limits [[lo, hi], [lo, hi]] [m].
+        effort_limits: (2,) finger actuator limits [N]; the force limit is capped by them.
+    """
+
+    def __init__(
+        self, config: GripperConfig, limits: np.ndarray, effort_limits: np.ndarray
+    ) -> None:
+        self.config = config
+        self._lo = np.asarray(limits, dtype=float)[:, 0].copy()
+        self._hi = np.asarray(limits, dtype=float)[:, 1].copy()
+        self._fmax = float(min(config.force_limit, float(np.min(effort_limits))))
+        self._kp = np.full(2, config.kp)
+        self._kd = np.full(2, config.kd)
+        self._zero = np.zeros(2)
+
+    @property
+    def force_limit(self) -> float:
+        """Effective squeezing force limit per finger [N]."""
+        return self._fmax
+
+    def finger_targets(self, width: float) -> np.ndarray:
+        """(2,) finger positions [m] for a gripper ``width`` [m] (split evenly, within limits)."""
+        w = float(width) if math.isfinite(width) else 0.0
+        return np.clip(np.full(2, 0.5 * w), self._lo, self._hi)
+
+    def command(
+        self, width: float, q: np.ndarray, dq: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Motor command for the two fingers.
+
+        Args:
+            width: target width [m].
+            q: (2,) measured finger positions [m].
+            dq: (2,) measured finger velocities [m/s].
+
+        Returns:
+            ``(q_des, dq_des, kp, kd, tau_ff)``, each (2,).
+        """
+        half = 0.5 * float(width) if math.isfinite(width) else 0.0
+        step = self._fmax / self.config.kp
+        lo, hi = self._lo, self._hi
+        out = []
+        for i in range(2):  # two fingers, scalar math (a few us cheaper than numpy here)
+            target = min(max(half, lo[i]), hi[i])
+            qi = float(q[i])
+            out.append(qi + min(max(target - qi, -step), step))
+        return np.array(out), self._zero.copy(), self._kp.copy(), self._kd.copy(), self._zero.copy()

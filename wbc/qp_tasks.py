@@ -1,0 +1,311 @@
+"""The torque-level whole-body QP (PlaCo DynamicsSolver) for both robots.
+
+Decision variables: joint accelerations ``qdd`` (nv = 6 + nj) and, on the quadruped, the four
+foot contact forces (3 each). PlaCo writes ``tau = M qdd + h + D qd - Σ Jᵢᵀ fᵢ`` and imposes
+``tau_base = 0`` (floating) or masks the base (fixed, UR5e).
+
+Tasks and constraints, with their priority and weight where they are built (see
+:meth:`DynamicsQP._build`):
+
+==========================  ========  ===========================================
+term                        priority  what
+==========================  ========  ===========================================
+foot position ×4            hard      zero stance-foot acceleration (kp = kd = 0)
+unilateral point contact    hard      fz >= 0, friction pyramid |fx|,|fy| <= μ fz
+EE frame task ('tcp')       soft      ee_pos_weight / ee_rot_weight, feed-forward
+trunk orientation ('base')  soft      trunk_rot_weight (roll = pitch = 0, yaw held)
+trunk position ('base')     soft      trunk_pos_weight (lean and height); both trunk
+                                      weights ramp to trunk_bound_weight beyond the
+                                      free zone (trunk_free_pos / trunk_free_rot)
+CoM xy in support polygon   soft      0 inside the shrunk polygon, ramping to com_weight
+                                      outside (target: the polygon's nearest point)
+posture (joints task)       soft      posture_weight, toward the nominal posture
+torque regularisation       soft      torque_cost (PlaCo's own)
+torque / joint / velocity   hard      PlaCo's limit inequalities
+==========================  ========  ===========================================
+
+The trunk weights are small against the EE's, so when the arm alone cannot reach, the QP
+moves the trunk (lean, lower, raise, yaw) while the feet stay put.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import placo
+
+from wbc.placo_model import PlacoModel
+from wbc.se3 import rot_z
+
+if TYPE_CHECKING:  # pragma: no cover
+    from wbc.controller import ControllerConfig
+
+
+@dataclass
+class QPResult:
+    """One solve: success flag, joint torques (model joint order) and accelerations (nv)."""
+
+    success: bool
+    tau: np.ndarray
+    qdd: np.ndarray
+
+
+def shrink_polygon(pts: list[tuple[float, float]], margin: float) -> list[tuple[float, float]]:
+    """Move each vertex of a convex polygon toward its centroid by ``margin`` [m]."""
+    cx = sum(p[0] for p in pts) / len(pts)
+    cy = sum(p[1] for p in pts) / len(pts)
+    out = []
+    for x, y in pts:
+        dx, dy = x - cx, y - cy
+        d = math.hypot(dx, dy)
+        k = max(d - margin, 0.0) / d if d > 1e-9 else 0.0
+        out.append((cx + k * dx, cy + k * dy))
+    return out
+
+
+def convex_hull(pts: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Counter-clockwise convex hull of 2-D points (monotone chain)."""
+    p = sorted(set(pts))
+    if len(p) <= 2:
+        return p
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list = []
+    for q in p:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], q) <= 0:
+            lower.pop()
+        lower.append(q)
+    upper: list = []
+    for q in reversed(p):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], q) <= 0:
+            upper.pop()
+        upper.append(q)
+    return lower[:-1] + upper[:-1]
+
+
+def project_into_polygon(
+    x: float, y: float, poly: list[tuple[float, float]]
+) -> tuple[float, float, float]:
+    """Nearest point of a CCW convex polygon to (x, y), and the distance outside (0 inside)."""
+    n = len(poly)
+    inside = True
+    for i in range(n):
+        ax, ay = poly[i]
+        bx, by = poly[(i + 1) % n]
+        if (bx - ax) * (y - ay) - (by - ay) * (x - ax) < 0.0:
+            inside = False
+            break
+    if inside:
+        return x, y, 0.0
+    best = (x, y, math.inf)
+    for i in range(n):
+        ax, ay = poly[i]
+        bx, by = poly[(i + 1) % n]
+        ex, ey = bx - ax, by - ay
+        ll = ex * ex + ey * ey
+        s = 0.0 if ll < 1e-12 else min(max(((x - ax) * ex + (y - ay) * ey) / ll, 0.0), 1.0)
+        px, py = ax + s * ex, ay + s * ey
+        d = math.hypot(x - px, y - py)
+        if d < best[2]:
+            best = (px, py, d)
+    return best
+
+
+class DynamicsQP:
+    """The torque-level QP of one robot (floating base with four feet, or fixed base).
+
+    Args:
+        model: the PlaCo model (its state is written by the controller before each solve).
+        config: the controller's configuration.
+    """
+
+    def __init__(self, model: PlacoModel, config: ControllerConfig) -> None:
+        self.model = model
+        self.config = config
+        self.floating = model.spec.floating
+        self.feet = model.spec.feet
+        #: solves that needed the joint / velocity limits relaxed to be feasible
+        self.relaxed = 0
+        self._build()
+
+    def _build(self) -> None:
+        cfg, robot = self.config, self.model.robot
+        s = placo.DynamicsSolver(robot)
+        self.solver = s
+        s.dt = cfg.control_dt
+        s.torque_cost = cfg.torque_cost  # soft: Σ tau² (PlaCo's regularisation)
+        s.mask_fbase(not self.floating)
+        s.enable_torque_limits(True)  # hard
+        s.enable_joint_limits(True)  # hard (velocity bound toward each limit)
+        s.enable_velocity_limits(True)  # hard
+        for j in self.model.joints:
+            s.set_qdd_safe(j, cfg.qdd_safe)
+        T_tcp = self.model.frame("tcp")
+
+        # EE frame task: soft, ee_pos_weight / ee_rot_weight; feed-forward set each tick.
+        self.ee = s.add_frame_task("tcp", T_tcp)
+        self.ee.configure("ee", "soft", cfg.ee_pos_weight, cfg.ee_rot_weight)
+        self.ee_pos = self.ee.position()
+        self.ee_rot = self.ee.orientation()
+        self.ee_pos.kp, self.ee_pos.kd = cfg.ee_kp, cfg.ee_kd_value
+        self.ee_rot.kp, self.ee_rot.kd = cfg.ee_rot_kp, cfg.ee_rot_kd_value
+
+        # Posture regularisation: soft, posture_weight, toward the nominal posture.
+        nominal = self.model.spec.nominal_q[self.model.spec_idx]
+        self.posture = s.add_joints_task()
+        self.posture.set_joints(
+            {j: float(v) for j, v in zip(self.model.joints, nominal, strict=False)}
+        )
+        self.posture.configure("posture", "soft", cfg.posture_weight)
+        self.posture.kp = cfg.posture_kp
+        self.posture.kd = 2.0 * math.sqrt(cfg.posture_kp)
+
+        self.foot_tasks = []
+        self.contacts = []
+        if self.floating:
+            for f in self.feet:
+                # Stance foot: hard, zero acceleration (no position/velocity feedback, so
+                # estimator drift in odom never makes the QP push a foot).
+                cf = self.model.contact_frames[f]
+                t = s.add_position_task(cf, self.model.frame(cf)[:3, 3])
+                t.configure(f, "hard", 1.0)
+                t.kp, t.kd = 0.0, 0.0
+                c = s.add_unilateral_point_contact(t)  # hard: fz >= 0, friction pyramid
+                c.mu = cfg.mu
+                c.weight_forces = cfg.contact_force_weight  # soft: small force regulariser
+                # soft: tangential forces. MuJoCo's soft contacts creep under a steady
+                # tangential load (~30 mm/s at 0.26 fz); without this term the feet splay.
+                c.weight_tangentials = cfg.contact_tangential_weight
+                self.foot_tasks.append(t)
+                self.contacts.append(c)
+            T_base = self.model.frame("base")
+            # Trunk orientation: soft, trunk_rot_weight (level, yaw held).
+            self.trunk_rot = s.add_orientation_task("base", T_base[:3, :3])
+            self.trunk_rot.configure("trunk_rot", "soft", cfg.trunk_rot_weight)
+            self.trunk_rot.kp = cfg.trunk_kp
+            self.trunk_rot.kd = 2.0 * math.sqrt(cfg.trunk_kp)
+            # Trunk position: soft, trunk_pos_weight (xyz: lean and height).
+            self.trunk_pos = s.add_position_task("base", T_base[:3, 3])
+            self.trunk_pos.configure("trunk_pos", "soft", cfg.trunk_pos_weight)
+            self.trunk_pos.kp = cfg.trunk_kp
+            self.trunk_pos.kd = 2.0 * math.sqrt(cfg.trunk_kp)
+            # CoM over the support polygon: soft, weight ramping from 0 to com_weight (large)
+            # over com_ramp once the CoM leaves the shrunk polygon; target: its nearest point.
+            self.com = None
+            self._com_inside = 0
+            self._com_w = 0.0
+            self._wp, self._wr = cfg.trunk_pos_weight, cfg.trunk_rot_weight
+        self.latch()
+
+    def latch(self) -> None:
+        """Take the current feet, trunk pose and nominal height as the stance references."""
+        if not self.floating:
+            return
+        cfg = self.config
+        pts = []
+        for f, t in zip(self.feet, self.foot_tasks, strict=False):
+            p = self.model.frame(self.model.contact_frames[f])[:3, 3]
+            t.target_world = p
+            t.dtarget_world = np.zeros(3)
+            t.ddtarget_world = np.zeros(3)
+            pts.append((float(p[0]), float(p[1])))
+        self.feet_xy = pts
+        self.support = shrink_polygon(convex_hull(pts), cfg.com_margin)
+        T_base = self.model.frame("base")
+        yaw = math.atan2(T_base[1, 0], T_base[0, 0])
+        self.trunk_rot.R_world_frame = rot_z(yaw)
+        ground = float(np.mean([self.model.frame(f)[2, 3] for f in self.feet]))
+        # Trunk nominal: where it stands at latch (plus trunk_x_offset), same height.
+        off = rot_z(yaw) @ np.array([cfg.trunk_x_offset, 0.0, 0.0])
+        h = T_base[2, 3] - ground if cfg.trunk_height is None else cfg.trunk_height
+        self.trunk_ref = np.array([T_base[0, 3] + off[0], T_base[1, 3] + off[1], ground + h])
+        self.trunk_pos.target_world = self.trunk_ref
+        self.ground_z = ground
+
+    def set_ee_target(self, T: np.ndarray, v: np.ndarray, w: np.ndarray, a: np.ndarray) -> None:
+        """EE target pose (4, 4), velocity, angular velocity and acceleration in odom."""
+        self.ee.T_world_frame = T
+        self.ee_pos.dtarget_world = v
+        self.ee_pos.ddtarget_world = a
+        self.ee_rot.omega_world = w
+
+    def _com_task(self, on: bool) -> None:
+        """Add or remove the CoM task (its Jacobian costs ~7 us a tick; it is only in the QP
+        while the CoM is outside the shrunk polygon, and a while after)."""
+        if on and self.com is None:
+            cfg = self.config
+            self.com = self.solver.add_com_task(np.asarray(self.model.robot.com_world()))
+            self.com.mask.set_axises("xy")
+            self.com.configure("com", "soft", 0.0)
+            self.com.kp = cfg.com_kp
+            self.com.kd = 2.0 * math.sqrt(cfg.com_kp)
+            self._com_w = 0.0
+        elif not on and self.com is not None:
+            self.solver.remove_task(self.com)
+            self.com = None
+
+    def solve(self) -> QPResult:
+        """Solve at the model's current state (the controller wrote it)."""
+        s, robot = self.solver, self.model.robot
+        s.extra_force = self.model.damping * self.model.qd
+        if self.floating:
+            cfg = self.config
+            com = robot.com_world()
+            cx, cy = float(com[0]), float(com[1])
+            px, py, out = project_into_polygon(cx, cy, self.support)
+            if out > 0.0:
+                self._com_inside = 0
+                self._com_task(True)
+            elif self.com is not None:
+                self._com_inside += 1
+                if self._com_inside > 250:  # 0.5 s back inside: drop the task
+                    self._com_task(False)
+            if self.com is not None:
+                w = cfg.com_weight * min(out / cfg.com_ramp, 1.0)
+                if w != self._com_w:
+                    self.com.configure("com", "soft", w)
+                    self._com_w = w
+                self.com.target_world = np.array([px, py, float(com[2])])
+            # Trunk bounds: the trunk may move freely within trunk_free_pos / trunk_free_rot of
+            # its reference; beyond, its weights ramp up to trunk_bound_weight (> the EE's), so
+            # an EE target the trunk cannot safely help with is given up instead of the stance.
+            T_b = self.model.T_base
+            ref = self.trunk_ref
+            dx, dy, dz = T_b[0, 3] - ref[0], T_b[1, 3] - ref[1], T_b[2, 3] - ref[2]
+            dev = math.sqrt(dx * dx + dy * dy + dz * dz)
+            wp = cfg.trunk_pos_weight
+            if dev > cfg.trunk_free_pos:
+                wp += cfg.trunk_bound_weight * min(
+                    (dev - cfg.trunk_free_pos) / cfg.trunk_bound_ramp, 1.0
+                )
+            tilt = math.acos(min(1.0, max(-1.0, float(T_b[2, 2]))))
+            wr = cfg.trunk_rot_weight
+            if tilt > cfg.trunk_free_rot:
+                wr += cfg.trunk_bound_weight * min(
+                    (tilt - cfg.trunk_free_rot) / cfg.trunk_bound_ramp_rot, 1.0
+                )
+            if wp != self._wp:
+                self.trunk_pos.configure("trunk_pos", "soft", wp)
+                self._wp = wp
+            if wr != self._wr:
+                self.trunk_rot.configure("trunk_rot", "soft", wr)
+                self._wr = wr
+        r = s.solve(False)
+        if not r.success:
+            # Joint-position and velocity limits are imposed as bounds on the next velocity;
+            # after a fast motion they can conflict with the torque limits. Retry once with
+            # the torque limits alone (the command is clipped anyway), counted as relaxed.
+            s.enable_joint_limits(False)
+            s.enable_velocity_limits(False)
+            try:
+                r = s.solve(False)
+            finally:
+                s.enable_joint_limits(True)
+                s.enable_velocity_limits(True)
+            self.relaxed += 1
+        return QPResult(success=bool(r.success), tau=np.asarray(r.tau)[6:], qdd=np.asarray(r.qdd))
