@@ -23,7 +23,10 @@ def test_bench_smoke(tmp_path):
 
     assert main(["--robot", "ur5e", "--scale", "0.1", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
+    assert set(res) == {"robot", "control_hz", "tick_us", "tracking", "qp_failures"}
     assert res["robot"] == "ur5e" and res["control_hz"] == 500
+    for seg in res["tracking"].values():
+        assert set(seg) == {"pos_err_mm_mean", "rot_err_deg_mean"}
     assert set(res["tick_us"]) == {"p50", "p99"}
     assert {"hold", "step", "figure8", "approach"} <= set(res["tracking"])
     assert res["qp_failures"] == 0
@@ -34,6 +37,9 @@ def test_bench_go2_push_smoke():
 
     res = run_bench("go2_saber", scale=0.1)
     res.pop("log")
+    res.pop("details")
+    assert set(res) == {"robot", "control_hz", "tick_us", "tracking", "push", "qp_failures"}
+    assert set(res["push"]) == {"impulse_Ns", "fell", "recovered_s"}
     assert res["push"]["impulse_Ns"] == 10.0
     assert res["push"]["fell"] is False
     assert res["tracking"]["figure8"]["pos_err_mm_mean"] < 10.0
