@@ -20,8 +20,9 @@ def test_wbc_tuning_notebook_runs(monkeypatch):
     assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), "strip outputs"
     monkeypatch.setenv("WBC_TUNING_SCALE", "0.1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
-    client = nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
-                                     resources={"metadata": {"path": str(NB.parent)}})
+    client = nbclient.NotebookClient(
+        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(NB.parent)}}
+    )
     client.execute(env=dict(os.environ))
     text = "".join(o.get("text", "") for c in nb.cells for o in c.get("outputs", []))
     assert "chosen defaults" in text

@@ -295,7 +295,7 @@ def _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, simcfg) ->
     re = np.array(log.rot_err)
     tick = np.array(log.tick) * 1e6
     warm = tick[50:] if tick.size > 100 else tick
-    tracking = {}
+    tracking, tracking_max = {}, {}
     for s in SEGMENTS:
         m = seg == s
         if s in ref.starts:
@@ -304,7 +304,10 @@ def _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, simcfg) ->
             tracking[s] = {
                 "pos_err_mm_mean": round(float(np.mean(pe[m]) * 1e3), 3),
                 "rot_err_deg_mean": round(float(np.mean(re[m])), 3),
+            }
+            tracking_max[s] = {
                 "pos_err_mm_max": round(float(np.max(pe[m]) * 1e3), 3),
+                "rot_err_deg_max": round(float(np.max(re[m])), 3),
             }
     terms = {}
     if log.terms:
@@ -315,15 +318,14 @@ def _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, simcfg) ->
                 "p50": round(float(np.percentile(v, 50)), 1),
                 "p99": round(float(np.percentile(v, 99)), 1),
             }
+    # The format, exactly; everything else goes under "details".
     out = {
         "robot": robot,
         "control_hz": int(round(1.0 / simcfg.control_dt)),
-        "mode": ctrl.config.mode,
         "tick_us": {
             "p50": round(float(np.percentile(warm, 50)), 1),
             "p99": round(float(np.percentile(warm, 99)), 1),
         },
-        "tick_terms_us": terms,
         "tracking": tracking,
     }
     if push:
@@ -336,10 +338,17 @@ def _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, simcfg) ->
                 recovered = None
         out["push"] = {"impulse_Ns": impulse_Ns, "fell": bool(fell), "recovered_s": recovered}
     out["qp_failures"] = ctrl.stats.qp_failures
-    out["stats"] = {k: v for k, v in vars(ctrl.stats).items() if k != "last_error"}
-    out["max_torque_fraction"] = round(float(np.max(log.tau_frac)), 4) if log.tau_frac else 0.0
+    details = {
+        "mode": ctrl.config.mode,
+        "tick_terms_us": terms,
+        "tracking_max": tracking_max,
+        "stats": {k: v for k, v in vars(ctrl.stats).items() if k != "last_error"},
+        "qp_relaxed": ctrl.qp.relaxed if ctrl.qp is not None else 0,
+        "max_torque_fraction": round(float(np.max(log.tau_frac)), 4) if log.tau_frac else 0.0,
+    }
     if log.feet_drift:
-        out["feet_drift_mm_max"] = round(float(np.max(log.feet_drift)) * 1e3, 3)
+        details["feet_drift_mm_max"] = round(float(np.max(log.feet_drift)) * 1e3, 3)
+    out["details"] = details
     out["log"] = {k: np.asarray(v) for k, v in vars(log).items() if k != "terms"}
     return out
 
@@ -352,6 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scale", type=float, default=1.0, help="segment duration scale")
     p.add_argument("--no-pose-sensor", action="store_true")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--details", default=None, help="write the per-term timings etc. here")
     a = p.parse_args(argv)
     # The simulator is imported here only (run_bench), never at module import.
     res = run_bench(
@@ -362,11 +372,16 @@ def main(argv: list[str] | None = None) -> int:
         seed=a.seed,
     )
     res.pop("log")
+    details = res.pop("details")
     text = json.dumps(res, indent=2)
     print(text)
+    print(json.dumps({"details": details}, indent=2))
     if a.json:
         with open(a.json, "w") as f:
             f.write(text + "\n")
+    if a.details:
+        with open(a.details, "w") as f:
+            f.write(json.dumps(details, indent=2) + "\n")
     return 0
 
 

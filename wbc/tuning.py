@@ -47,6 +47,7 @@ def sweep(
             kw[field] = v
         res = run_bench(robot, replace(base, **kw), scale=scale)
         log = res.pop("log")
+        res.pop("details")
         tr = res["tracking"]
         seg = np.asarray(log["seg"])
         fig = seg == "figure8"
