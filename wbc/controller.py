@@ -227,6 +227,7 @@ class WholeBodyController:
         lim = sp.effort_limits * (1.0 - cfg.torque_margin)
         self._lim = lim
         self._lim_m = lim[self._mi].copy()
+        self._neg_lim_m = -self._lim_m
         self._kd_damp = cfg.damping_kd * sp.effort_limits[self._mi]
         self._kin_kp = cfg.kin_kp * sp.effort_limits[self._mi]
         self._kin_kd = cfg.kin_kd * sp.effort_limits[self._mi]
@@ -387,7 +388,8 @@ class WholeBodyController:
             )
         t = float(low_state.t)
         q, dq = low_state.q, low_state.dq
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+        # The ndarray methods, not np.all(): the module function's dispatch costs ~2 us a call.
+        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             raise ValueError("LowState q / dq are not finite")
         if not self._started:
             self.estimator.reset(self._T0)
@@ -419,12 +421,10 @@ class WholeBodyController:
         t3 = time.perf_counter()
 
         mi = self._mi
-        n = self._n
-        q_des = np.zeros(n)
-        dq_des = np.zeros(n)
-        kp = np.zeros(n)
-        kd = np.zeros(n)
-        tau_ff = np.zeros(n)
+        # One fresh (5, n) block per command (its rows are the LowCmd arrays; a caller may
+        # keep a command, so nothing is reused across ticks): one allocation, not five.
+        block = np.zeros((5, self._n))
+        q_des, dq_des, kp, kd, tau_ff = block
         if self.config.mode == "dynamic":
             qp = self.qp
             a = s.a
@@ -445,7 +445,7 @@ class WholeBodyController:
                 res = QPResult(success=False, tau=self._last_tau, qdd=np.zeros(self.model.nv))
                 self.stats.last_error = f"QP raised {type(e).__name__}: {e}"
             t4 = time.perf_counter()
-            if not res.success or not np.all(np.isfinite(res.tau)):
+            if not res.success or not np.isfinite(res.tau).all():
                 self.stats.qp_failures += 1
                 cmd = self._joint_hold(low_state)
                 tm.update(estimator=t1 - t0, state=t2 - t1, trajectory=t3 - t2, qp=t4 - t3)
@@ -456,8 +456,7 @@ class WholeBodyController:
             dq_des[mi] = dqm + step_v
             kd[mi] = self._kd_damp
             damp = self._kd_damp * step_v  # the damping term at this state: kd (dq_des - dq)
-            lim = self._lim_m
-            tau_ff[mi] = np.minimum(np.maximum(res.tau, -lim - damp), lim - damp)
+            tau_ff[mi] = np.minimum(np.maximum(res.tau, self._neg_lim_m - damp), self._lim_m - damp)
             q_des[mi] = q[mi]
             self._last_tau = tau_ff[mi].copy()
         else:
@@ -478,32 +477,31 @@ class WholeBodyController:
         gi = self._gi
         gq, gdq, gkp, gkd, gff = self.gripper.command(self._width, q[gi], dq[gi])
         q_des[gi], dq_des[gi], kp[gi], kd[gi], tau_ff[gi] = gq, gdq, gkp, gkd, gff
-        cmd = self._make_cmd(q_des, dq_des, kp, kd, tau_ff)
+        cmd = self._make_cmd(q_des, dq_des, kp, kd, tau_ff, block)
         t5 = time.perf_counter()
         tm.update(estimator=t1 - t0, state=t2 - t1, trajectory=t3 - t2, qp=t4 - t3, command=t5 - t4)
         return cmd
 
-    def _make_cmd(self, q_des, dq_des, kp, kd, tau_ff) -> LowCmd:
+    def _make_cmd(self, q_des, dq_des, kp, kd, tau_ff, block) -> LowCmd:
         """A LowCmd from arrays this class built (float64, right shape, kp, kd >= 0).
 
-        Checked here with one finiteness test instead of LowCmd's per-field validation
+        ``block`` is the (5, n) array whose rows are the five arrays. Checked here with one
+        finiteness test (the sum of the block) instead of LowCmd's per-field validation
         (~40 us a tick); anything non-finite goes through the validating constructor, which
         raises, and step turns that into a hold.
         """
-        if not np.isfinite(q_des.sum() + dq_des.sum() + tau_ff.sum() + kp.sum() + kd.sum()):
+        if not math.isfinite(float(block.sum())):
             return LowCmd(
                 joint_names=self._names, q_des=q_des, dq_des=dq_des, kp=kp, kd=kd, tau_ff=tau_ff
             )
         cmd = object.__new__(LowCmd)
-        for k, v in (
-            ("joint_names", self._names),
-            ("q_des", q_des),
-            ("dq_des", dq_des),
-            ("kp", kp),
-            ("kd", kd),
-            ("tau_ff", tau_ff),
-        ):
-            object.__setattr__(cmd, k, v)
+        setattr_ = object.__setattr__  # LowCmd is frozen: bypass its __setattr__ guard
+        setattr_(cmd, "joint_names", self._names)
+        setattr_(cmd, "q_des", q_des)
+        setattr_(cmd, "dq_des", dq_des)
+        setattr_(cmd, "kp", kp)
+        setattr_(cmd, "kd", kd)
+        setattr_(cmd, "tau_ff", tau_ff)
         return cmd
 
     def _limit_pd(self, q_des, dq_des, kp, kd, tau_ff, q, dq) -> None:

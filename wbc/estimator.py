@@ -146,27 +146,43 @@ class EstimatorConfig:
                 raise EstimatorError(f"EstimatorConfig.{name} must be in [0, 1], got {v}")
 
 
-def _quat_to_mat(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion wxyz (4,) -> (3, 3), scalar arithmetic (a few µs cheaper than se3's)."""
+def _quat_to_rows(q: np.ndarray) -> list[list[float]]:
+    """Unit quaternion wxyz (4,) -> the rows of its (3, 3) matrix as Python floats."""
     w, x, y, z = np.asarray(q, dtype=float).tolist()
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not (n > 0.0 and math.isfinite(n)):
         raise EstimatorError("LowState.imu_quat is zero or not finite")
     w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
+    return [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+
+
+def _quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion wxyz (4,) -> (3, 3), scalar arithmetic (a few µs cheaper than se3's)."""
+    return np.array(_quat_to_rows(q))
+
+
+def _yawed(c: float, s: float, r: list[list[float]]) -> list[list[float]]:
+    """Rows of ``Rz(yaw) @ R`` for the rows ``r`` of R, with c, s = cos, sin(yaw)."""
+    r0, r1, r2 = r
+    return [
+        [c * r0[0] - s * r1[0], c * r0[1] - s * r1[1], c * r0[2] - s * r1[2]],
+        [s * r0[0] + c * r1[0], s * r0[1] + c * r1[1], s * r0[2] + c * r1[2]],
+        list(r2),
+    ]
+
+
+def _mv(r: list[list[float]], v0: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """``R @ v`` for the rows ``r`` of R."""
+    a, b, c = r
+    return (
+        a[0] * v0 + a[1] * v1 + a[2] * v2,
+        b[0] * v0 + b[1] * v1 + b[2] * v2,
+        c[0] * v0 + c[1] * v1 + c[2] * v2,
     )
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(3,) x (3,) -> (3,); ``np.cross`` costs ≈ 20 µs in this loop, this ≈ 1 µs."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _wrap(a: float) -> float:
@@ -230,7 +246,9 @@ class StateEstimator:
         self._R_ib = self._R_bi.T.copy()
         self._imu_is_base = bool(np.allclose(self._R_bi, np.eye(3), atol=1e-12))
         self._r_imu = np.array(T_bi[:3, 3])  # (3,) IMU position in the base frame [m]
+        self._r_imu_f = tuple(self._r_imu.tolist())
         self._g = np.array([0.0, 0.0, -self.config.gravity])
+        self._g_z = -self.config.gravity
         # Sized for a 1 kHz tick; a slower tick only looks further back.
         self._hist = _History(n=int(math.ceil(self.config.history_s * 1000.0)) + 1)
         self._T0: np.ndarray | None = None
@@ -302,50 +320,83 @@ class StateEstimator:
         if not math.isfinite(float(gyro @ gyro + accel @ accel + q @ q + dq @ dq)):
             raise EstimatorError("LowState q, dq, gyro or accel has non-finite values")
 
+        # The per-tick math below is on Python floats (3-vectors, 3x3 rows): each numpy call
+        # on a (3,) array costs ~1 us, about twenty of them were half of this update.
         # Orientation: IMU-world base orientation, then the odom yaw offset.
-        R_wi = _quat_to_mat(low_state.imu_quat)
-        R_wb = R_wi if self._imu_is_base else R_wi @ self._R_ib
+        rows_wi = _quat_to_rows(low_state.imu_quat)
+        if self._imu_is_base:
+            rows_wb = rows_wi
+            R_wb = np.array(rows_wi)
+        else:
+            R_wb = np.array(rows_wi) @ self._R_ib
+            rows_wb = R_wb.tolist()
         first = self._t is None
         if first:
             m = self._T0[:3, :3] @ R_wb.T
             self._set_yaw(math.atan2(m[1, 0] - m[0, 1], m[0, 0] + m[1, 1]))
-        R_ob = self._Rz @ R_wb
+        ob = _yawed(self._cy, self._sy, rows_wb)  # rows of R_odom_base
         w_b = gyro if self._imu_is_base else self._R_bi @ gyro
+        wx, wy, wz = w_b.tolist()
 
         # Legs: stance feet static -> base velocity in the base frame.
         p_f, v_rel = self.frames.feet_kinematics_base(q, dq, w_b)
-        h = p_f @ R_ob[2]  # (n_feet,) height along gravity, relative to the base [m]
-        c = h < h.min() + self.config.contact_height_m
-        self._contacts = c
-        cf = c.astype(float)
-        v_leg_b = (cf @ v_rel) * (-1.0 / cf.sum())
-        lever = _cross(w_b, self._r_imu)  # IMU-point velocity minus base-origin, base frame
-        v_imu_leg = R_ob @ (v_leg_b + lever)
+        gx, gy, gz = ob[2]
+        h = [p[0] * gx + p[1] * gy + p[2] * gz for p in p_f.tolist()]  # height along gravity
+        thr = min(h) + self.config.contact_height_m
+        c = [hi < thr for hi in h]
+        self._contacts = np.array(c)
+        sx = sy = sz = 0.0
+        n_c = 0
+        for ci, v in zip(c, v_rel.tolist(), strict=True):
+            if ci:
+                sx, sy, sz = sx + v[0], sy + v[1], sz + v[2]
+                n_c += 1
+        k = -1.0 / n_c
+        rx, ry, rz = self._r_imu_f
+        # IMU-point velocity minus base-origin velocity (w x r_imu), base frame
+        lx, ly, lz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
+        ux, uy, uz = _mv(ob, sx * k + lx, sy * k + ly, sz * k + lz)  # v_imu from the legs, odom
 
         # Complementary filter at the IMU point, in odom.
         if first:
             dt = 0.0
-            self._v_imu = v_imu_leg
+            vx, vy, vz = ux, uy, uz
         else:
             dt = min(t - self._t, self.config.max_dt_s)
-            R_oi = R_ob if self._imu_is_base else self._Rz @ R_wi
-            v_pred = self._v_imu + (R_oi @ accel + self._g) * dt
+            if self._imu_is_base:
+                ax, ay, az = _mv(ob, *accel.tolist())
+            else:
+                ax, ay, az = _mv(_yawed(self._cy, self._sy, rows_wi), *accel.tolist())
+            g = self._g_z
+            v0x, v0y, v0z = self._v_imu.tolist()
+            qx, qy, qz = v0x + ax * dt, v0y + ay * dt, v0z + (az + g) * dt
             alpha = dt / (self.config.vel_time_constant_s + dt)
-            self._v_imu = v_pred + alpha * (v_imu_leg - v_pred)
-        v_base_o = self._v_imu - R_ob @ lever
-        self._p = self._p + v_base_o * dt
+            vx = qx + alpha * (ux - qx)
+            vy = qy + alpha * (uy - qy)
+            vz = qz + alpha * (uz - qz)
+        self._v_imu = np.array([vx, vy, vz])
+        mx, my, mz = _mv(ob, lx, ly, lz)
+        bx, by, bz = vx - mx, vy - my, vz - mz  # base-origin velocity, odom
+        p0x, p0y, p0z = self._p.tolist()
+        self._p = np.array([p0x + bx * dt, p0y + by * dt, p0z + bz * dt])
         self._t = t
         self._hist.push(t, self._p, R_wb)
 
         if pose_measurements:
             for m in pose_measurements:
                 self._correct(m, t)
-            R_ob = self._Rz @ R_wb
-        T = np.zeros((4, 4))
-        T[:3, :3] = R_ob
-        T[:3, 3] = self._p
-        T[3, 3] = 1.0
-        return BaseEstimate(t=t, T_odom_base=T, v_base=v_base_o @ R_ob, w_base=w_b)
+            ob = _yawed(self._cy, self._sy, rows_wb)
+        o0, o1, o2 = ob
+        px, py, pz = self._p.tolist()
+        T = np.array([[*o0, px], [*o1, py], [*o2, pz], [0.0, 0.0, 0.0, 1.0]])
+        v_base = np.array(  # R_odom_baseᵀ v
+            [
+                o0[0] * bx + o1[0] * by + o2[0] * bz,
+                o0[1] * bx + o1[1] * by + o2[1] * bz,
+                o0[2] * bx + o1[2] * by + o2[2] * bz,
+            ]
+        )
+        return BaseEstimate(t=t, T_odom_base=T, v_base=v_base, w_base=w_b)
 
     # --- internals ----------------------------------------------------------------------
 

@@ -255,8 +255,7 @@ class DynamicsQP:
         s.extra_force = self.model.damping * self.model.qd
         if self.floating:
             cfg = self.config
-            com = robot.com_world()
-            cx, cy = float(com[0]), float(com[1])
+            cx, cy, cz = robot.com_world().tolist()
             px, py, out = project_into_polygon(cx, cy, self.support)
             if out > 0.0:
                 self._com_inside = 0
@@ -270,13 +269,15 @@ class DynamicsQP:
                 if w != self._com_w:
                     self.com.configure("com", "soft", w)
                     self._com_w = w
-                self.com.target_world = np.array([px, py, float(com[2])])
+                self.com.target_world = np.array([px, py, cz])
             # Trunk bounds: the trunk may move freely within trunk_free_pos / trunk_free_rot of
             # its reference; beyond, its weights ramp up to trunk_bound_weight (> the EE's), so
             # an EE target the trunk cannot safely help with is given up instead of the stance.
             T_b = self.model.T_base
-            ref = self.trunk_ref
-            dx, dy, dz = T_b[0, 3] - ref[0], T_b[1, 3] - ref[1], T_b[2, 3] - ref[2]
+            # Python floats: numpy scalar indexing and arithmetic cost ~0.1 us an operation.
+            bx, by, bz = T_b[:3, 3].tolist()
+            rx, ry, rz = self.trunk_ref.tolist()
+            dx, dy, dz = bx - rx, by - ry, bz - rz
             dev = math.sqrt(dx * dx + dy * dy + dz * dz)
             wp = cfg.trunk_pos_weight
             if dev > cfg.trunk_free_pos:

@@ -391,25 +391,42 @@ def _blend(old: _State, new: _State, x: float, blend_s: float) -> _State:
     po, vo, ao, qo, wo, go = old
     pn, vn, an, qn, wn, gn = new
     be = 1.0 - al
-    pos = tuple(be * po[k] + al * pn[k] for k in range(3))
-    vel = tuple(be * vo[k] + al * vn[k] + dal * (pn[k] - po[k]) for k in range(3))
-    acc = tuple(
-        be * ao[k] + al * an[k] + 2.0 * dal * (vn[k] - vo[k]) + ddal * (pn[k] - po[k])
-        for k in range(3)
+    # Unrolled over x, y, z: a generator per component costs ~1 us a tick here.
+    pos = (be * po[0] + al * pn[0], be * po[1] + al * pn[1], be * po[2] + al * pn[2])
+    dp0, dp1, dp2 = pn[0] - po[0], pn[1] - po[1], pn[2] - po[2]
+    vel = (
+        be * vo[0] + al * vn[0] + dal * dp0,
+        be * vo[1] + al * vn[1] + dal * dp1,
+        be * vo[2] + al * vn[2] + dal * dp2,
+    )
+    dal2 = 2.0 * dal
+    acc = (
+        be * ao[0] + al * an[0] + dal2 * (vn[0] - vo[0]) + ddal * dp0,
+        be * ao[1] + al * an[1] + dal2 * (vn[1] - vo[1]) + ddal * dp1,
+        be * ao[2] + al * an[2] + dal2 * (vn[2] - vo[2]) + ddal * dp2,
     )
     # Rotation: R = R_o exp(α φ), φ = log(R_oᵀ R_n). Differentiating,
     #   ω = ω_o + α' R_o φ + α R J_r(α φ) J_r(φ)⁻¹ R_nᵀ (ω_n - ω_o).
     phi = _qlog(_qmul(_qconj(qo), qn))
-    quat = _qmul(qo, _qexp(al * phi[0], al * phi[1], al * phi[2]))
+    aphi = (al * phi[0], al * phi[1], al * phi[2])
+    quat = _qmul(qo, _qexp(aphi[0], aphi[1], aphi[2]))
     dw = (wn[0] - wo[0], wn[1] - wo[1], wn[2] - wo[2])
     rphi = _qrot(qo, phi)
-    th = _norm(phi)
-    if th < math.pi - 1e-3:
-        body = _jr((al * phi[0], al * phi[1], al * phi[2]), _jr_inv(phi, _qrot(_qconj(qn), dw)))
-        corr = _qrot(quat, body)
-    else:  # log is singular at pi: first-order term only
-        corr = dw
-    w = tuple(wo[k] + dal * rphi[k] + al * corr[k] for k in range(3))
+    if dw[0] == 0.0 and dw[1] == 0.0 and dw[2] == 0.0:
+        # Both pieces turn alike (e.g. two chunks of constant orientation): the correction
+        # term is linear in dw, so it is exactly zero; skips two Jacobians and two rotations.
+        w = (wo[0] + dal * rphi[0], wo[1] + dal * rphi[1], wo[2] + dal * rphi[2])
+    else:
+        if _norm(phi) < math.pi - 1e-3:
+            body = _jr(aphi, _jr_inv(phi, _qrot(_qconj(qn), dw)))
+            corr = _qrot(quat, body)
+        else:  # log is singular at pi: first-order term only
+            corr = dw
+        w = (
+            wo[0] + dal * rphi[0] + al * corr[0],
+            wo[1] + dal * rphi[1] + al * corr[1],
+            wo[2] + dal * rphi[2] + al * corr[2],
+        )
     return (pos, vel, acc, quat, w, be * go + al * gn)
 
 

@@ -1,0 +1,85 @@
+"""Per-term breakdown of the whole-body controller's tick (Go2 + Saber by default).
+
+    python benchmarks/wbc_tick_profile.py [--robot go2_saber] [--scale 1.0] [--repeats 3]
+
+Runs the closed-loop benchmark (:func:`wbc.bench.run_bench`) ``--repeats`` times and prints,
+per run and as the median over runs, the tick p50 / p99 and the p50 / p99 of each term the
+controller times (``estimator``, ``state``, ``trajectory``, ``qp``, ``command``) plus
+``state_copy`` (reading the simulator's state). Then, at the final state of a run, the PlaCo
+``DynamicsSolver.solve`` call alone, repeated ``--solve-reps`` times (its warm-cache floor).
+
+The machine is shared: compare figures only from the same invocation, and prefer medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from wbc.bench import run_bench
+from wbc.controller import ControllerConfig, WholeBodyController
+from wbc.robots import robot_spec
+
+TERMS = ("estimator", "state", "trajectory", "qp", "command", "state_copy")
+
+
+def _solve_alone(robot: str, reps: int) -> float | None:
+    """Median time [us] of PlaCo's solve repeated at one standing state (None: no QP)."""
+    from legs_f2f.sim.backend import Simulation
+    from legs_f2f.sim.composer import compose
+
+    spec = robot_spec(robot)
+    sim = Simulation(compose(robot))
+    sim.reset(spec.nominal_q)
+    ctrl = WholeBodyController(spec, ControllerConfig(), T_odom_base0=sim.truth().T_world_base)
+    for _ in range(200):  # settle (empty trajectory: the controller holds the start pose)
+        sim.robot.write(ctrl.step(sim.robot.read(), ()))
+        sim.step()
+    sim.close()
+    if ctrl.qp is None:
+        return None
+    solver = ctrl.qp.solver
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        solver.solve(False)
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts) * 1e6)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--robot", default="go2_saber", choices=("go2_saber", "ur5e"))
+    p.add_argument("--scale", type=float, default=1.0, help="segment duration scale")
+    p.add_argument("--repeats", type=int, default=3, help="closed-loop runs")
+    p.add_argument("--solve-reps", type=int, default=2000, help="repeats of the solve alone")
+    a = p.parse_args(argv)
+    runs = []
+    for i in range(a.repeats):
+        res = run_bench(a.robot, scale=a.scale)
+        terms = res["details"]["tick_terms_us"]
+        row = {"tick": res["tick_us"], **{k: terms[k] for k in TERMS if k in terms}}
+        runs.append(row)
+        fig8 = res["tracking"].get("figure8", {})
+        print(
+            f"run {i}: tick p50 {row['tick']['p50']:7.1f} p99 {row['tick']['p99']:7.1f} us | "
+            + " ".join(f"{k} {row[k]['p50']:.1f}" for k in TERMS if k in row)
+            + f" | figure8 {fig8.get('pos_err_mm_mean')} mm, qp_failures {res['qp_failures']}"
+        )
+    print(f"median of {len(runs)} runs [us]:      p50      p99")
+    for k in ("tick", *TERMS):
+        if all(k in r for r in runs):
+            p50 = statistics.median(r[k]["p50"] for r in runs)
+            p99 = statistics.median(r[k]["p99"] for r in runs)
+            print(f"  {k:12s}             {p50:8.1f} {p99:8.1f}")
+    alone = _solve_alone(a.robot, a.solve_reps)
+    if alone is not None:
+        print(f"  PlaCo solve alone (one state, warm): {alone:.1f} us")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
