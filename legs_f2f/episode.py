@@ -8,16 +8,18 @@ The loop, on the simulation clock (control period 2 ms, policy period 0.1 s)::
                  ├─ every camera period: on_frame(scene), video frame (scene view | wrist view)
                  └─ verdict -> tail_s more for the video -> EpisodeResult
 
-Embodiments: the floating gripper follows the chunks through
-:class:`~legs_f2f.floating_gripper.FloatingGripperDriver`; ``go2_saber`` and ``ur5e`` need
-the whole-body controller (``wbc.controller``), and say so clearly while it is missing.
+Embodiments (:func:`make_driver`): the floating gripper follows the chunks through
+:class:`~legs_f2f.floating_gripper.FloatingGripperDriver`; ``go2_saber`` and ``ur5e`` through
+the whole-body controller, :class:`~legs_f2f.wbc_driver.WbcDriver` (QP -> LowCmd -> the
+simulated motors, base pose estimated from the pose sensor). On the Go2 odom drifts from the
+world: the policy is reset with ``T_odom_world=driver.T_odom_world_at`` (the privileged true
+drift, a function of time) so a world-frame expert plans in the robot's odom.
 """
 
 from __future__ import annotations
 
-import importlib.util
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -25,6 +27,7 @@ import numpy as np
 from legs_f2f.floating_gripper import FloatingGripperDriver
 from legs_f2f.scenes.base import VIEW_CAMERA, Evaluation, Scene
 from legs_f2f.sim.video import side_by_side
+from legs_f2f.wbc_driver import WbcDriver
 from wbc.messages import EEChunk
 
 
@@ -38,7 +41,9 @@ class Policy(Protocol):
     @property
     def period_s(self) -> float: ...
 
-    def reset(self, scene: Scene) -> None: ...
+    def reset(self, scene: Scene) -> None:
+        """Start an episode. On a drifting odom (Go2) it is called as
+        ``reset(scene, T_odom_world=fn)`` with ``fn(t) -> (4, 4)``, as the experts accept."""
 
     def act(self, t: float) -> EEChunk: ...
 
@@ -75,6 +80,8 @@ class EpisodeResult:
         duration_s: simulated time run [s].
         chunks: number of chunks the policy produced.
         frames: video frames (H, 2W, 3) uint8 (empty unless recorded).
+        controller_stats: the whole-body controller's counters (``ticks``, ``qp_failures``,
+            ``holds``, ``refused_chunks``, ``clamped``, ...) on a robot; None on the gripper.
     """
 
     seed: int
@@ -82,6 +89,7 @@ class EpisodeResult:
     duration_s: float
     chunks: int
     frames: list[np.ndarray] = field(default_factory=list)
+    controller_stats: dict | None = None
 
     def to_dict(self) -> dict:
         """``{"seed", "success", "execution_time_s", "failure"}`` as in ``summary.json``."""
@@ -95,18 +103,21 @@ class EpisodeResult:
         }
 
 
-def _driver(scene: Scene) -> FloatingGripperDriver:
+def make_driver(scene: Scene) -> FloatingGripperDriver | WbcDriver:
+    """The embodiment driver of ``scene``: ``reset()``, ``add(chunk, now)``, ``tick(t)``,
+    ``width()``, ``T_world_odom``; the robots' also ``robot_state()`` (the odom estimate).
+
+    Raises:
+        EpisodeError: for an embodiment no driver knows.
+    """
     if scene.robot == "gripper":
         return FloatingGripperDriver(scene.sim)
-    if importlib.util.find_spec("wbc.controller") is None:
-        raise EpisodeError(
-            f"robot {scene.robot!r} needs the whole-body controller (wbc/controller.py), which "
-            f"is not available yet; run the scene with --robot gripper"
-        )
-    raise EpisodeError(
-        f"robot {scene.robot!r}: driving it through wbc.controller is not wired into "
-        f"legs_f2f.episode yet; run the scene with --robot gripper"
-    )
+    if scene.robot in ("go2_saber", "ur5e"):
+        return WbcDriver(scene)
+    raise EpisodeError(f"no driver for robot {scene.robot!r}; known: gripper, go2_saber, ur5e")
+
+
+_driver = make_driver  # the name the runtime and the gym wrapper imported first
 
 
 def run_episode(
@@ -141,10 +152,13 @@ def run_episode(
             f"control periods ({sc.control_dt} s)"
         )
     ticks_frame = sc.steps_per_frame // sc.steps_per_control
-    driver = _driver(scene)
+    driver = make_driver(scene)
     scene.reset(seed)
     driver.reset()
-    policy.reset(scene)
+    if isinstance(driver, WbcDriver) and driver.drifts:
+        policy.reset(scene, T_odom_world=driver.T_odom_world_at)
+    else:
+        policy.reset(scene)
     frames: list[np.ndarray] = []
     chunks = 0
     tick = 0
@@ -179,4 +193,5 @@ def run_episode(
         duration_s=scene.time,
         chunks=chunks,
         frames=frames,
+        controller_stats=asdict(driver.stats) if isinstance(driver, WbcDriver) else None,
     )

@@ -16,6 +16,7 @@ class maps them to odom (``T_odom_world``, identity for the floating gripper) an
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -77,6 +78,7 @@ class ExpertPolicy(ABC):
             )
         self.scene: Scene | None = None
         self.T_odom_world = np.eye(4)
+        self._odom: Callable[[float], np.ndarray] | None = None
         self._seq = 0
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (times (N,), pos (N, 3))
 
@@ -85,20 +87,30 @@ class ExpertPolicy(ABC):
         """Time between chunks [s]."""
         return self.config.period_s
 
-    def reset(self, scene: Scene, T_odom_world: np.ndarray | None = None) -> None:
+    def reset(
+        self,
+        scene: Scene,
+        T_odom_world: np.ndarray | Callable[[float], np.ndarray] | None = None,
+    ) -> None:
         """Start an episode of ``scene`` (already reset).
 
         Args:
             scene: the scene to play; must be the expert's scene.
             T_odom_world: (4, 4) where the robot's odom frame puts the world (identity when
-                odom and world agree, as for the floating gripper).
+                odom and world agree, as for the floating gripper), or a function of time
+                ``t [s] -> (4, 4)`` for an odom that drifts (the privileged truth of the
+                legged robot's pose sensor); it is read at every :meth:`act`.
         """
         if scene.name != self.scene_name:
             raise ExpertConfigError(
                 f"{type(self).__name__} plays {self.scene_name!r}, not {scene.name!r}"
             )
         self.scene = scene
-        self.T_odom_world = np.eye(4) if T_odom_world is None else np.asarray(T_odom_world)
+        self._odom = T_odom_world if callable(T_odom_world) else None
+        if self._odom is not None:
+            self.T_odom_world = np.asarray(self._odom(scene.time), dtype=float)
+        else:
+            self.T_odom_world = np.eye(4) if T_odom_world is None else np.asarray(T_odom_world)
         self._seq = 0
         self._last = None
         self._reset()
@@ -118,6 +130,8 @@ class ExpertPolicy(ABC):
         """
         if self.scene is None:
             raise ExpertConfigError("call reset(scene) before act(t)")
+        if self._odom is not None:
+            self.T_odom_world = np.asarray(self._odom(t), dtype=float)
         times = t + self.config.period_s * np.arange(self.config.horizon)
         pos, rot, width = self._plan(t, times)
         n = len(times)

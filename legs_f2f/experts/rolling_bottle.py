@@ -49,6 +49,7 @@ class RollingBottleExpert(InterceptExpert):
     scene_name = "rolling_bottle"
 
     def _reset(self) -> None:
+        self.rotation = None  # grasp_rotation() must not see the last episode's rotation
         super()._reset()
         self._step = 0
         self._t_open: float | None = None

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from legs_f2f.episode import _driver as make_driver
+from legs_f2f.episode import make_driver
 from legs_f2f.runtime.latency import LatencyModel
 from legs_f2f.runtime.modes import Mode
 from legs_f2f.runtime.obs_buffer import Frame, ObservationBuffer, ObservationWindow
