@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python -m legs_f2f.sim
+	$(BIN)/python -m legs_f2f.sim carrot_handover
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
