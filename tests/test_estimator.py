@@ -179,7 +179,9 @@ def test_update_is_cheap(spec):
         dts.append(time.perf_counter() - t0)
     med = np.median(dts[500:]) * 1e6
     print(f"StateEstimator.update median {med:.1f} us")
-    assert med < 60.0  # [µs] ≈ 33 µs measured here; margin for a loaded 2-core machine
+    # [µs] ≈ 33 µs measured here (benchmarks/wbc_tick_profile.py gives the figure); the bound
+    # only catches a gross regression on a loaded 2-core machine.
+    assert med < 150.0
 
 
 def test_bad_input_is_refused(spec):
