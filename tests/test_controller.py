@@ -229,11 +229,12 @@ def test_torque_limits_over_a_randomized_run(go2_rig_factory):
 def test_kinematic_mode_tracks(go2_rig_factory):
     rig = go2_rig_factory(ControllerConfig(mode="kinematic"))
     target = _shift(rig.T_home, [0.0, -0.05, 0.05])
-    s = lambda t: min(t / 0.5, 1.0)  # noqa: E731 - a 0.5 s ramp (a jump makes the stiff PD slip)
-    rig.run(1.5, target=lambda t: _shift(rig.T_home, [0.0, -0.05 * s(t), 0.05 * s(t)]))
-    assert rig.tcp_err(target)[0] < 0.008
-    assert rig.feet_drift() < 0.002
+    rig.run(1.5, target=lambda t: target)  # a jump: the reference's speed bound smooths it
+    e_p, e_r = rig.tcp_err(target)
+    assert e_p < 0.004 and e_r < 0.5
+    assert rig.feet_drift() < 0.003
     assert abs(rig.sim.truth().T_world_base[2, 3] - rig.base0[2, 3]) < 0.03
+    assert rig.ctrl.stats.errors == 0 and rig.ctrl.stats.holds == 0
 
 
 @pytest.mark.parametrize("mode", ["dynamic", "kinematic"])
@@ -243,6 +244,8 @@ def test_ur5e_tracks(mode):
     rig.run(1.2, target=lambda t: target)
     e_p, e_r = rig.tcp_err(target)
     assert e_p < 0.005 and e_r < 1.0
+    if mode == "kinematic":
+        assert e_p < 0.001 and e_r < 0.1
     assert rig.ctrl.stats.qp_failures == 0 and rig.ctrl.stats.errors == 0
 
 

@@ -69,6 +69,13 @@ class ControllerConfig:
         damping_kd: low-gain joint damping in dynamic mode, per N·m of effort limit
             [N·m·s/rad per N·m].
         kin_kp, kin_kd: joint PD of the kinematic mode, per N·m of effort limit.
+        kin_correction_tau: time constant of the kinematic mode's base correction [s]
+            (reference base <- estimated base, applied to the EE target; 0: off).
+        kin_correction_max, kin_correction_max_rot: bounds of that correction [m], [rad].
+        kin_max_speed, kin_max_rot_speed: fastest the kinematic reference's tcp moves toward
+            its target [m/s], [rad/s].
+        kin_ff_acc_tau: low-pass time constant of the reference acceleration in the kinematic
+            mode's inverse-dynamics feed-forward [s] (0: gravity and stance forces only).
         hold_kp, hold_kd: joint PD of the QP-failure hold, per N·m of effort limit.
         torque_margin: fraction of the effort limit kept in reserve [-].
         watchdog_s: hold after this long without an accepted chunk [s].
@@ -117,8 +124,14 @@ class ControllerConfig:
     contact_tangential_weight: float = 1e-3
     qdd_safe: float = 5.0
     damping_kd: float = 0.01
-    kin_kp: float = 5.0
-    kin_kd: float = 0.1
+    kin_kp: float = 8.0
+    kin_kd: float = 0.3
+    kin_correction_tau: float = 0.02
+    kin_correction_max: float = 0.02
+    kin_correction_max_rot: float = 0.05
+    kin_max_speed: float = 0.8
+    kin_max_rot_speed: float = 3.0
+    kin_ff_acc_tau: float = 0.02
     hold_kp: float = 2.0
     hold_kd: float = 0.05
     torque_margin: float = 0.0
@@ -218,7 +231,7 @@ class WholeBodyController:
         self.qp: DynamicsQP | None = None
         self.ik: KinematicIK | None = None
         if cfg.mode == "kinematic":
-            self.ik = KinematicIK(PlacoModel(sp, motor_dynamics=False), cfg)
+            self.ik = KinematicIK(PlacoModel(sp, motor_dynamics=cfg.motor_dynamics), cfg)
         self.trajectory = TrajectoryBuffer(cfg.trajectory)
         gi = sp.index(sp.gripper_joints)
         self._gi = as_index(gi)
@@ -461,7 +474,7 @@ class WholeBodyController:
             self._last_tau = tau_ff[mi].copy()
         else:
             ik = self.ik
-            q_ref, dq_ref = ik.step(T)
+            q_ref, dq_ref = ik.step(T, est.T_odom_base)
             ff = ik.feedforward()
             t4 = time.perf_counter()
             q_des[mi] = q_ref

@@ -2,7 +2,9 @@
 
 What UMI and PlaCo's own deployments run: each tick the IK moves its own copy of the robot
 toward the targets (one QP step, integrated), and the robot's joint PD tracks the result
-(``q_des``, ``dq_des = Δq / dt``), with a static gravity / stance-force feed-forward.
+(``q_des``, ``dq_des = Δq / dt``), with the reference's inverse dynamics (gravity, stance
+forces, low-passed inertial terms) as feed-forward. The EE target is corrected by the
+measured base (odom drift, PD sag) and rate-limited.
 
 Tasks (priority, weight declared where built in :meth:`KinematicIK._build`): feet position
 (hard), CoM in the shrunk support polygon (hard constraint), EE frame (soft, ee_pos_weight /
@@ -20,7 +22,7 @@ import placo
 
 from wbc.placo_model import PlacoModel
 from wbc.qp_tasks import convex_hull, shrink_polygon
-from wbc.se3 import rot_z
+from wbc.se3 import inv_T, rot_z, so3_exp, so3_log
 
 if TYPE_CHECKING:  # pragma: no cover
     from wbc.controller import ControllerConfig
@@ -49,6 +51,10 @@ class KinematicIK:
             self._built = True
         self._latch()
         self.q_prev = self.model.robot.state.q[7:].copy()
+        self.corr_p = np.zeros(3)  # filtered base correction: position [m]
+        self.corr_w = np.zeros(3)  # and rotation vector [rad]
+        self.v_prev = np.zeros(self.model.nv)  # reference velocity of the last step
+        self.acc = np.zeros(self.model.nv)  # its low-passed acceleration
 
     def _build(self) -> None:
         cfg, robot = self.config, self.model.robot
@@ -110,23 +116,79 @@ class KinematicIK:
         self.trunk_ref = ref
         self.ground_z = ground
 
-    def step(self, T_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One IK step toward ``T_target`` (odom); returns model-order (q_ref, dq_ref)."""
+    def step(
+        self, T_target: np.ndarray, T_meas_base: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One IK step toward ``T_target`` (odom); returns model-order (q_ref, dq_ref).
+
+        ``T_meas_base`` (the estimated base pose in odom; quadruped only): the target is moved
+        by the low-passed (bounded) transform reference base <- measured base, so that the
+        *real* tcp (measured base ∘ reference joints) lands on the target: it absorbs the odom
+        drift under the feet and the trunk's sag / tilt on the PD's compliance, which the
+        open-loop reference does not see. The reference tcp then moves toward it at most
+        kin_max_speed / kin_max_rot_speed (a jump in the target would otherwise move the
+        reference in one tick and the stiff PD would kick the feet).
+        """
+        cfg = self.config
+        dt = cfg.control_dt
+        robot = self.model.robot
+        if self.floating and T_meas_base is not None and cfg.kin_correction_tau > 0.0:
+            E = robot.get_T_world_frame("base") @ inv_T(T_meas_base)
+            a = dt / (cfg.kin_correction_tau + dt)
+            self.corr_p += a * (E[:3, 3] - self.corr_p)
+            self.corr_w += a * (so3_log(E[:3, :3]) - self.corr_w)
+            # Bounded: it is there for drift and sag, not to chase a push.
+            n = math.sqrt(float(self.corr_p @ self.corr_p))
+            if n > cfg.kin_correction_max:
+                self.corr_p *= cfg.kin_correction_max / n
+            n = math.sqrt(float(self.corr_w @ self.corr_w))
+            if n > cfg.kin_correction_max_rot:
+                self.corr_w *= cfg.kin_correction_max_rot / n
+            R = so3_exp(self.corr_w)
+            T = np.empty((4, 4))
+            T[:3, :3] = R @ T_target[:3, :3]
+            T[:3, 3] = R @ T_target[:3, 3] + self.corr_p
+            T[3] = (0.0, 0.0, 0.0, 1.0)
+            T_target = T
+        T_tcp = robot.get_T_world_frame("tcp")
+        e = T_target[:3, 3] - T_tcp[:3, 3]
+        en = math.sqrt(float(e @ e))
+        w = so3_log(T_target[:3, :3] @ T_tcp[:3, :3].T)
+        wn = math.sqrt(float(w @ w))
+        dp, dr = cfg.kin_max_speed * dt, cfg.kin_max_rot_speed * dt
+        if en > dp or wn > dr:
+            T = np.array(T_target, dtype=float)
+            if en > dp:
+                T[:3, 3] = T_tcp[:3, 3] + e * (dp / en)
+            if wn > dr:
+                T[:3, :3] = so3_exp(w * (dr / wn)) @ T_tcp[:3, :3]
+            T_target = T
         self.ee.T_world_frame = T_target
         self.solver.solve(True)
-        self.model.robot.update_kinematics()
-        q = np.asarray(self.model.robot.state.q[7:])
-        dq = (q - self.q_prev) / self.config.control_dt
+        robot.update_kinematics()
+        q = np.asarray(robot.state.q[7:])
+        dq = (q - self.q_prev) / dt
         self.q_prev = q.copy()
+        if cfg.kin_ff_acc_tau > 0.0:
+            v = np.array(robot.state.qd)
+            a = dt / (cfg.kin_ff_acc_tau + dt)
+            self.acc += a * ((v - self.v_prev) / dt - self.acc)
+            self.v_prev = v
         return q, dq
 
     def feedforward(self) -> np.ndarray:
-        """(nj,) static torques at the reference: gravity, and on the quadruped the stance forces
-        that hold the weight (minimum-norm split over the four feet)."""
+        """(nj,) feed-forward torques at the reference: its inverse dynamics (gravity, and with
+        kin_ff_acc_tau > 0 the inertial and Coriolis terms of its low-passed motion plus the
+        motors' armature and damping), and on the quadruped minus the stance forces that
+        carry the base's share (vertical, minimum-norm split over the four feet)."""
         robot = self.model.robot
-        g = np.asarray(robot.generalized_gravity())
+        if self.config.kin_ff_acc_tau > 0.0:
+            tau = robot.mass_matrix() @ self.acc + robot.non_linear_effects()
+            tau[6:] += self.model.damping[6:] * robot.state.qd[6:]
+        else:
+            tau = np.asarray(robot.generalized_gravity())
         if not self.floating:
-            return g[6:]
+            return tau[6:]
         J = np.vstack(
             [
                 robot.frame_jacobian(self.model.contact_frames[f], "local_world_aligned")[2:3]
@@ -134,6 +196,6 @@ class KinematicIK:
             ]
         )
         # Vertical forces only (tangential ones make MuJoCo's soft contacts creep):
-        # Σ J_z,i,baseᵀ f_i = g_base in the least-squares sense (weight and tilt moments).
-        f = np.linalg.lstsq(J[:, :6].T, g[:6], rcond=None)[0]
-        return g[6:] - J[:, 6:].T @ f
+        # Σ J_z,i,baseᵀ f_i = tau_base in the least-squares sense (weight and tilt moments).
+        f = np.linalg.lstsq(J[:, :6].T, tau[:6], rcond=None)[0]
+        return tau[6:] - J[:, 6:].T @ f
