@@ -151,11 +151,17 @@ def _input(variant_mode: str, w, future: FutureObservation | None) -> PolicyInpu
 
 
 def test_planner_views_see_only_what_the_mode_gives(carrot) -> None:
-    """future_state plans from where the object was; extrapolated / oracle from where it is."""
+    """stale / future_state plan from where the object was; extrapolated / oracle from where
+    it will be."""
     carrot.reset(0)
     w = _window().window(1.2, 6)
     p_obs = np.array([0.5, 0.0, 0.4]) + V * 1.0
-    for mode, expect in (("naive_async", p_obs), ("vlash", p_obs), ("f2f", p_obs + V * 0.4)):
+    for mode, expect in (
+        ("naive_async", p_obs),
+        ("mf_umi", p_obs),
+        ("vlash", p_obs),
+        ("f2f", p_obs + V * 0.4),
+    ):
         pl = make_planner(carrot, mode)
         view = pl._view(_input(mode, w, None))
         np.testing.assert_allclose(view.target_pose()[:3, 3], expect, atol=1e-12)
@@ -168,6 +174,112 @@ def test_planner_views_see_only_what_the_mode_gives(carrot) -> None:
         _ = view.data
     with pytest.raises(ValueError, match="unknown planner variant"):
         PrivilegedPlanner(carrot, "clairvoyant")
+
+
+def _curved_window(n: int = 6) -> ObservationBuffer:
+    """Frames of an accelerating object whose recorded instantaneous velocity is a decoy."""
+    buf = ObservationBuffer()
+    for k in range(n):
+        t = 0.5 + 0.1 * k
+        T = np.eye(4)
+        T[:3, 3] = [0.5 + 0.4 * t**2, -0.2 * t, 0.4]
+        buf.push(
+            Frame(
+                t_capture=t,
+                t_arrival=t + 0.125,
+                T_odom_tcp=np.eye(4),
+                gripper_width=0.08,
+                objects={"carrot": T},
+                object_vel={"carrot": np.r_[9.0, 9.0, 9.0, 0, 0, 0]},  # never to be read
+            )
+        )
+    return buf
+
+
+def test_stale_views_have_no_velocity_and_multi_frame_estimates_it(carrot) -> None:
+    """o(t) is one image: stale and future_state see the object at rest; the multi-frame
+    baseline's velocity is the finite difference of its frames, never the true velocity."""
+    carrot.reset(0)
+    w = _curved_window().window(2.0, 6)
+    P = w.objects["carrot"][:, :3, 3]
+    fd = (P[-1] - P[-2]) / (w.timestamps[-1] - w.timestamps[-2])  # n_fit = 2
+    for mode in ("sync", "naive_async", "rtc", "vlash"):
+        pl = make_planner(carrot, mode)
+        view = pl._view(_input(mode, w, None))
+        np.testing.assert_array_equal(view.target_velocity(), np.zeros(6))
+        np.testing.assert_allclose(view.target_pose()[:3, 3], P[-1], atol=1e-12)
+    pl = make_planner(carrot, "mf_umi")
+    assert pl.variant == "multi_frame"
+    view = pl._view(_input("mf_umi", w, None))
+    np.testing.assert_allclose(view.target_velocity()[:3], fd, atol=1e-9)
+    np.testing.assert_allclose(
+        view.target_velocity(),
+        ConstantVelocityProvider().velocity(w.timestamps, w.objects["carrot"]),
+    )
+    np.testing.assert_allclose(view.target_pose()[:3, 3], P[-1], atol=1e-12)  # stale pose
+    assert view.time == pytest.approx(w.t)  # and anchored at t_obs
+    # f2f: the same estimate, extrapolated to t+H
+    view = make_planner(carrot, "f2f")._view(_input("f2f", w, None))
+    np.testing.assert_allclose(view.target_velocity()[:3], fd, atol=1e-9)
+    np.testing.assert_allclose(view.target_pose()[:3, 3], P[-1] + fd * 0.4, atol=1e-9)
+
+
+def test_planner_maps_through_the_odom_it_is_given(carrot) -> None:
+    """set_odom: the view goes odom -> world and the plan world -> odom with one transform."""
+    carrot.reset(0)
+    w = _window().window(1.2, 2)
+    T_ow = np.eye(4)
+    T_ow[:3, 3] = [0.01, -0.02, 0.0]
+    pl = make_planner(carrot, "naive_async")
+    pl.reset(0)
+    pl.set_odom(T_ow)
+    view = pl._view(_input("naive_async", w, None))
+    np.testing.assert_allclose(
+        view.target_pose()[:3, 3], w.objects["carrot"][-1][:3, 3] - T_ow[:3, 3], atol=1e-12
+    )
+    pl(_input("naive_async", w, None))
+    np.testing.assert_allclose(pl.expert.T_odom_world, T_ow)
+
+
+def test_naive_async_plans_to_the_observed_pose_of_a_moving_target() -> None:
+    """On the moving banana the naive planner goes where the banana was seen (at rest); the
+    multi-frame and f2f planners lead it by their estimated velocity."""
+    s = make_scene("moving_banana", robot="gripper")
+    try:
+        s.reset(0)
+        buf = ObservationBuffer()
+        for _frame in range(6):  # let the platform move, one frame per 0.1 s
+            for _ in range(50):
+                s.step()
+            T = s.target_pose()
+            buf.push(
+                Frame(
+                    t_capture=s.time,
+                    t_arrival=s.time + 0.125,
+                    T_odom_tcp=s.tcp_pose(),
+                    gripper_width=0.08,
+                    objects={s.target: T},
+                    object_vel={s.target: s.target_velocity()},
+                )
+            )
+        w = buf.window(s.time + 0.2, 6)
+        v_true = s.target_velocity()[:3]
+        assert abs(v_true[1]) > 0.05  # the target really moves
+        out = {}
+        for mode in ("naive_async", "mf_umi"):
+            pl = make_planner(s, mode)
+            pl.reset(0)
+            inp = _input(mode, w, None)
+            view = pl._view(inp)
+            out[mode] = (view.target_velocity()[1], pl(inp).T_odom_tcp[:, :3, 3])
+        v_naive, plan_naive = out["naive_async"]
+        v_mf, plan_mf = out["mf_umi"]
+        assert v_naive == 0.0 and v_mf == pytest.approx(v_true[1], rel=0.2)
+        # the naive plan's lateral target is the observed pose; the multi-frame one leads it
+        y_obs = w.objects[s.target][-1][1, 3]
+        assert abs(plan_naive[-1, 1] - y_obs) < abs(plan_mf[-1, 1] - y_obs)
+    finally:
+        s.close()
 
 
 @pytest.mark.parametrize("mode_name", MODES)
@@ -256,5 +368,58 @@ def test_every_mode_end_to_end_robots(robot: str) -> None:
             except EpisodeError as e:
                 pytest.skip(f"{robot} cannot be driven yet: {e}")
             assert res.stats.chunks >= 2 and res.evaluation.failure != "unstable"
+    finally:
+        scene.close()
+
+
+class _OdomSpy:
+    """Wraps a planner; records what set_odom got and each call's observation time."""
+
+    def __init__(self, inner: PrivilegedPlanner) -> None:
+        self.inner = inner
+        self.odoms: list[np.ndarray] = []
+        self.seen: list[float] = []
+
+    def reset(self, seed: int) -> None:
+        self.inner.reset(seed)
+
+    def set_odom(self, T: np.ndarray) -> None:
+        self.odoms.append(np.array(T))
+        self.inner.set_odom(T)
+
+    def __call__(self, inp: PolicyInput):
+        self.seen.append(inp.obs.t if inp.future is None else inp.future.t)
+        return self.inner(inp)
+
+
+def test_runner_gives_the_planner_the_odom_of_the_capture_time(monkeypatch) -> None:
+    """Go2: odom drifts; every planning call gets T_odom_world at its observation's capture
+    time (the oracle's: t_obs + H·δt, its true observation's), not a value fixed at reset."""
+    import legs_f2f.runtime.runner as runner_mod
+
+    scene = make_scene("carrot_handover", robot="go2_saber")
+    cfg = dataclasses.replace(scene.config, timeout_s=1.5)
+    scene.close()
+    scene = make_scene("carrot_handover", robot="go2_saber", config=cfg)
+    drivers = []
+    orig = runner_mod.make_driver
+
+    def spy_driver(s):
+        drivers.append(orig(s))
+        return drivers[-1]
+
+    monkeypatch.setattr(runner_mod, "make_driver", spy_driver)
+    try:
+        for m in ("naive_async", "oracle"):
+            spy = _OdomSpy(make_planner(scene, m))
+            mode = Mode(ModeConfig(name=m), PAPER_LATENCY, make_provider(m))
+            try:
+                AsyncRunner(scene, spy, mode).run(0)
+            except EpisodeError as e:
+                pytest.skip(f"go2_saber cannot be driven yet: {e}")
+            assert len(spy.odoms) == len(spy.seen) >= 2
+            for T, t_seen in zip(spy.odoms, spy.seen, strict=True):
+                np.testing.assert_allclose(T, drivers[-1].T_odom_world_at(t_seen), atol=1e-12)
+            assert not np.allclose(spy.odoms[0], spy.odoms[-1], atol=1e-6)  # drift is read
     finally:
         scene.close()

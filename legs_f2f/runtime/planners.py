@@ -1,22 +1,40 @@
 """Privileged planners: each scene's scripted expert, seeing only what the mode gives it.
 
 The expert normally reads the live simulation. Here it reads a *view* built from the
-policy input, so its only handicap is latency::
+policy input, so its only handicap is latency. One image o(t) shows where the object is,
+not how it moves, so a variant knows a velocity only where its mode has a frame history to
+estimate it from (or, for the oracle, the truth)::
 
-    variant        mode(s)                         object state it plans from     tcp / time
-    stale          sync, naive_async, mf_umi, rtc  true state at t_obs            o(t), t_obs
-    future_state   vlash                           true state at t_obs            s(t+H), t+H
-    extrapolated   f2f                             constant velocity from the     s(t+H), t+H
-                                                   pose history -> t+H
-    oracle         oracle                          true state at t+H              s(t+H), t+H
+    variant        mode(s)                  object pose      object velocity       tcp / time
+    stale          sync, naive_async, rtc   o(t)             0 (at rest)           o(t), t_obs
+    multi_frame    mf_umi                   o(t)             least squares over    o(t), t_obs
+                                                             the window's frames
+    future_state   vlash                    o(t)             0 (at rest)           s(t+H), t+H
+    extrapolated   f2f                      CV-predicted     least squares over    s(t+H), t+H
+                                            at t+H           the window's frames
+    oracle         oracle                   true at t+H      true at t+H           s(t+H), t+H
+
+The velocity estimator is :meth:`ConstantVelocityProvider.velocity` (least-squares slope
+over its ``n_fit`` newest distinct frames) for both multi_frame and extrapolated; the
+multi-frame baseline anchors it at t_obs (velocity-aware, but stale in pose and robot
+state), F2F extrapolates it to t+H. The frames' true instantaneous velocity is never read
+(except by the oracle, from the true future).
 
 The expert believes what it sees is current: that is the failure the paper describes (a
-policy trained without latency takes o(t) for the present). Its plan starts from the anchor
-pose (measured in o(t), or s(t+H) from the running chunk), not from its own last plan, and
-the other privileged signal it reads (the human hand's phase) is as old as the observation
-(the oracle's is true at t+H); so is "holding"; a platform's velocity is the target's
-velocity as observed, never the scene's plan of it. A view raises on anything else an
-expert tries to read, so nothing from "now" leaks in.
+policy trained without latency takes o(t) for the present; without a velocity the expert
+takes the object to be at rest where it was seen, so naive async grasps where the object
+was). Its plan starts from the anchor pose (measured in o(t), or s(t+H) from the running
+chunk), not from its own last plan, and the other privileged signal it reads (the human
+hand's phase) is as old as the observation (the oracle's is true at t+H); so is "holding";
+a platform's velocity is the target's velocity as the view has it, never the scene's plan
+of it. A view raises on anything else an expert tries to read, so nothing from "now" leaks
+in.
+
+Odom: the runner calls :meth:`PrivilegedPlanner.set_odom` before every planning call with
+the odom the robot believed in when the observation was captured (``T_odom_world`` at
+t_obs; the oracle's at t+H, when its true observation is taken); the view maps the
+observation from that odom to the world for the expert and the expert maps its plan back
+with the same transform, so a plan and the frame it came from share one odom.
 """
 
 from __future__ import annotations
@@ -32,11 +50,11 @@ from legs_f2f.runtime.policy_interface import ActionChunk, FutureObservationProv
 from legs_f2f.runtime.rtc import apply_guidance
 from legs_f2f.scenes.base import Scene
 
-VARIANTS = ("stale", "future_state", "extrapolated", "oracle")
+VARIANTS = ("stale", "multi_frame", "future_state", "extrapolated", "oracle")
 VARIANT_OF_MODE = {
     "sync": "stale",
     "naive_async": "stale",
-    "mf_umi": "stale",
+    "mf_umi": "multi_frame",
     "rtc": "stale",
     "vlash": "future_state",
     "f2f": "extrapolated",
@@ -125,19 +143,29 @@ class PrivilegedPlanner:
         self.variant = variant
         self.expert = expert or make_expert(scene.name, ExpertConfig(period_s=dt, horizon=horizon))
         self._T_odom_world = np.eye(4)
+        self._estimator = ConstantVelocityProvider()  # multi_frame: the same estimator as f2f
 
     def reset(self, seed: int) -> None:  # noqa: ARG002 - the expert is deterministic
         self.expert.reset(self.scene, self._T_odom_world)
 
     def set_odom(self, T_odom_world: np.ndarray) -> None:
-        """Where odom puts the world (identity for the floating gripper)."""
+        """Where odom puts the world (identity for the floating gripper), for the next plans.
+
+        The runner calls it before every planning call with the odom of the observation's
+        capture time; both the view (odom -> world) and the expert's plan (world -> odom)
+        use it."""
         self._T_odom_world = np.asarray(T_odom_world, dtype=float)
 
     def _view(self, inp: PolicyInput) -> _SceneView:
         w, name = inp.obs, self.scene.target
         T_wo = np.linalg.inv(self._T_odom_world)
-        if self.variant in ("stale", "future_state"):
-            T, v = w.objects[name][-1], w.object_vel[name][-1]
+        if self.variant in ("stale", "multi_frame", "future_state"):
+            if name not in w.objects:
+                raise PlannerError(f"the observation window has no pose of {name!r}")
+            T = w.objects[name][-1]  # o(t): the pose in the newest frame
+            v = np.zeros(6)  # one image shows no motion: at rest where it was seen
+            if self.variant == "multi_frame":  # velocity from the frame history only
+                v = self._estimator.velocity(w.timestamps, w.objects[name])
             privileged = w.privileged
         else:
             f = inp.future
@@ -153,9 +181,9 @@ class PrivilegedPlanner:
                 )
             T, v = f.objects[name], f.object_vel[name]
             privileged = f.privileged if self.variant == "oracle" else w.privileged
-        if self.variant == "stale" and inp.t_anchor != w.t:
+        if self.variant in ("stale", "multi_frame") and inp.t_anchor != w.t:
             raise PlannerError(
-                f"variant 'stale' plans from t_obs; mode {inp.mode!r} anchors "
+                f"variant {self.variant!r} plans from t_obs; mode {inp.mode!r} anchors "
                 "later (use future_state)"
             )
         R = T_wo[:3, :3]
@@ -170,6 +198,8 @@ class PrivilegedPlanner:
         real = ex.scene
         ex.scene = view
         ex._last = None  # plan from the anchor the mode gives, not from the last own plan
+        ex._odom = None  # the odom is the observation's (set_odom), never read "now"
+        ex.T_odom_world = self._T_odom_world
         try:
             chunk = ex.act(inp.t_anchor)
         finally:

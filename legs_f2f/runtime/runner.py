@@ -14,6 +14,12 @@ Per control tick (2 ms) at robot time ``t``, in this order::
 
     capture t_c ──Δo──▶ start ──Δi──▶ ready ──Δc──▶ effect      (one job)
 
+Odom: a frame is expressed in the odom the robot believed in when it was captured, the
+driver's ``T_odom_world_at(t_capture)`` (the Go2's pose sensor drifts ≈ 4 mm/√s; identity
+for the floating gripper, the UR5e's odom is the world), and before every planning call a
+policy with ``set_odom`` is given that same odom of its observation's capture time (the
+oracle's: t_obs + H·δt, when its true observation is taken), never the odom of "now".
+
 With the simulation clock every delay is exact and drawn from the episode's generator, so
 the same seed and mode give the same trajectory however slow the machine is. With the wall
 clock the policy runs in a worker thread, the simulation is paced to real time, and Δi is
@@ -136,15 +142,9 @@ class RunResult:
     log_sent: list[tuple[float, np.ndarray]]
 
     def to_dict(self) -> dict:
-        ev = self.evaluation
-        exe = None if ev.execution_time_s is None else round(float(ev.execution_time_s), 3)
-        return {
-            "seed": self.seed,
-            "success": bool(ev.success),
-            "execution_time_s": exe,
-            "failure": ev.failure,
-            "runtime": self.stats.to_dict(),
-        }
+        from legs_f2f.episode import outcome_dict
+
+        return {**outcome_dict(self.seed, self.evaluation), "runtime": self.stats.to_dict()}
 
 
 @dataclass(kw_only=True)
@@ -161,7 +161,12 @@ class _Job:
     inserted: bool = False
 
 
-def _odom_world(driver: object) -> np.ndarray:
+def _odom_world_at(driver: object, t: float) -> np.ndarray:
+    """(4, 4) T_odom_world at robot time ``t`` [s]: the driver's ``T_odom_world_at(t)`` when it
+    has one, else the inverse of its ``T_world_odom`` (now), else identity (floating gripper)."""
+    at = getattr(driver, "T_odom_world_at", None)
+    if callable(at):
+        return np.asarray(at(float(t)), dtype=float)
     T_world_odom = getattr(driver, "T_world_odom", None)
     return np.eye(4) if T_world_odom is None else np.linalg.inv(T_world_odom)
 
@@ -201,7 +206,7 @@ class AsyncRunner:
 
     def _capture(self, driver: object, t: float, t_arrival: float) -> Frame:
         s = self.scene
-        T_ow = self._T_odom_world
+        T_ow = _odom_world_at(driver, t)  # the odom the robot believes in at capture
         truth = s.sim.truth()
         tcp = T_ow @ truth.T_world_tcp
         width = float(driver.width()) if hasattr(driver, "width") else 0.0
@@ -257,7 +262,6 @@ class AsyncRunner:
         driver = make_driver(s)
         s.reset(seed)
         driver.reset()
-        self._T_odom_world = _odom_world(driver)
         self.policy.reset(seed)
         rng = np.random.default_rng([int(seed), 1])
         obs = ObservationBuffer(capacity=max(64, 2 * mode.n_obs_steps))
@@ -289,6 +293,10 @@ class AsyncRunner:
                         if mode.name == "oracle":
                             true_future = self._true_future(driver, t)
                         inp = mode.build_input(j.window, queue, true_future)
+                        set_odom = getattr(self.policy, "set_odom", None)
+                        if callable(set_odom):  # the odom of the observation's capture time
+                            t_seen = t if true_future is not None else j.window.t
+                            set_odom(_odom_world_at(driver, t_seen))
                         if wall:
                             j.future = pool.submit(_timed_call, self.policy, inp)
                         else:
