@@ -64,8 +64,11 @@ def bench_robot(name: str, repeats: int) -> dict:
             sim.render("scene_cam")
         rtf.append(2.0 / (time.perf_counter() - t0))
         sim.close()
-    return {"mj_step_us": float(np.median(step_us)), "render_ms_224": render_ms,
-            "real_time_factor_stand_2cams_10hz": float(np.median(rtf))}
+    return {
+        "mj_step_us": float(np.median(step_us)),
+        "render_ms_224": render_ms,
+        "real_time_factor_stand_2cams_10hz": float(np.median(rtf)),
+    }
 
 
 def main() -> None:

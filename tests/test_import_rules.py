@@ -17,8 +17,9 @@ FORBIDDEN = {
 
 
 def _modules(pkg: str) -> list[str]:
-    return [f"{pkg}.{m.name}" for m in pkgutil.iter_modules([str(REPO / pkg)])
-            if m.name != "__main__"]
+    return [
+        f"{pkg}.{m.name}" for m in pkgutil.iter_modules([str(REPO / pkg)]) if m.name != "__main__"
+    ]
 
 
 @pytest.mark.parametrize("pkg", sorted(FORBIDDEN))

@@ -22,13 +22,18 @@ def _models(name):
     spec = robot_spec(name)
     mj = mujoco.MjModel.from_xml_path(str(spec.mjcf))
     root = pin.JointModelFreeFlyer() if spec.floating else None
-    pm = pin.buildModelFromUrdf(str(spec.urdf), root) if root else pin.buildModelFromUrdf(
-        str(spec.urdf))
+    pm = (
+        pin.buildModelFromUrdf(str(spec.urdf), root)
+        if root
+        else pin.buildModelFromUrdf(str(spec.urdf))
+    )
     return spec, mj, pm
 
 
-@pytest.mark.skipif(importlib.util.find_spec("example_robot_data") is None
-                    and not model_build.ROBOTS_DIR.exists(), reason="no vendor data")
+@pytest.mark.skipif(
+    importlib.util.find_spec("example_robot_data") is None and not model_build.ROBOTS_DIR.exists(),
+    reason="no vendor data",
+)
 def test_committed_models_are_generated():
     try:
         files = model_build.generated()

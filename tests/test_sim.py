@@ -39,8 +39,12 @@ def test_go2_stands_10s_under_joint_pd():
 
 
 def _feet(sim):
-    return np.array([sim.data.geom_xpos[sim.model.geom(f"{leg}_foot").id][:2].copy()
-                     for leg in ("FL", "FR", "RL", "RR")])
+    return np.array(
+        [
+            sim.data.geom_xpos[sim.model.geom(f"{leg}_foot").id][:2].copy()
+            for leg in ("FL", "FR", "RL", "RR")
+        ]
+    )
 
 
 def test_ur5e_holds_a_pose():
@@ -62,21 +66,39 @@ def test_lowcmd_semantics_and_torque_clipping():
     n = len(spec.joint_names)
     kp = np.full(n, 10.0)
     q_des = spec.nominal_q + 0.1
-    cmd = LowCmd(joint_names=spec.joint_names, q_des=q_des, dq_des=np.zeros(n), kp=kp,
-                 kd=np.zeros(n), tau_ff=np.full(n, 0.5))
+    cmd = LowCmd(
+        joint_names=spec.joint_names,
+        q_des=q_des,
+        dq_des=np.zeros(n),
+        kp=kp,
+        kd=np.zeros(n),
+        tau_ff=np.full(n, 0.5),
+    )
     sim.robot.write(cmd)
     sim.step(1)
     st = sim.robot.read()
     # The first physics step applies tau = tau_ff + kp (q* - q) at the reset state.
     np.testing.assert_allclose(st.tau, np.minimum(0.5 + 10.0 * 0.1, spec.effort_limits))
-    big = LowCmd(joint_names=spec.joint_names, q_des=q_des, dq_des=np.zeros(n), kp=kp,
-                 kd=np.zeros(n), tau_ff=np.full(n, 1e4))
+    big = LowCmd(
+        joint_names=spec.joint_names,
+        q_des=q_des,
+        dq_des=np.zeros(n),
+        kp=kp,
+        kd=np.zeros(n),
+        tau_ff=np.full(n, 1e4),
+    )
     sim.robot.write(big)
     sim.step(1)
     np.testing.assert_allclose(sim.robot.read().tau, spec.effort_limits)
     # Joints by name: a command for a subset leaves the others at zero torque.
-    sub = LowCmd(joint_names=("elbow_joint",), q_des=np.zeros(1), dq_des=np.zeros(1),
-                 kp=np.zeros(1), kd=np.zeros(1), tau_ff=np.array([3.0]))
+    sub = LowCmd(
+        joint_names=("elbow_joint",),
+        q_des=np.zeros(1),
+        dq_des=np.zeros(1),
+        kp=np.zeros(1),
+        kd=np.zeros(1),
+        tau_ff=np.array([3.0]),
+    )
     sim.robot.write(sub)
     sim.step(1)
     tau = sim.robot.read().tau
@@ -88,11 +110,23 @@ def test_bad_commands_and_names_are_refused():
     with pytest.raises(ProtocolError, match="unknown joints"):
         sim.robot.write(LowCmd.zeros(("nope",)))
     with pytest.raises(ProtocolError, match="non-finite"):
-        LowCmd(joint_names=("a",), q_des=np.array([np.nan]), dq_des=np.zeros(1),
-               kp=np.zeros(1), kd=np.zeros(1), tau_ff=np.zeros(1))
+        LowCmd(
+            joint_names=("a",),
+            q_des=np.array([np.nan]),
+            dq_des=np.zeros(1),
+            kp=np.zeros(1),
+            kd=np.zeros(1),
+            tau_ff=np.zeros(1),
+        )
     with pytest.raises(ProtocolError, match=">= 0"):
-        LowCmd(joint_names=("a",), q_des=np.zeros(1), dq_des=np.zeros(1), kp=-np.ones(1),
-               kd=np.zeros(1), tau_ff=np.zeros(1))
+        LowCmd(
+            joint_names=("a",),
+            q_des=np.zeros(1),
+            dq_des=np.zeros(1),
+            kp=-np.ones(1),
+            kd=np.zeros(1),
+            tau_ff=np.zeros(1),
+        )
     with pytest.raises(RobotSpecError, match="valid robots: go2_saber, ur5e"):
         robot_spec("go3")
     with pytest.raises(SceneError, match="valid robots"):
@@ -116,8 +150,9 @@ def test_rates_must_be_whole_multiples_of_physics():
 @pytest.mark.parametrize("name", ["go2_saber", "ur5e", "gripper"])
 def test_cameras_and_masks(name):
     # A box in front of the gripper, in view of the wrist camera.
-    sim = _sim(name, (ObjectSpec(name="box", size=(0.05, 0.05, 0.05), free=False),),
-               image_size=(96, 128))
+    sim = _sim(
+        name, (ObjectSpec(name="box", size=(0.05, 0.05, 0.05), free=False),), image_size=(96, 128)
+    )
     sim.reset(robot_spec(name).nominal_q if name != "gripper" else None)
     tcp = sim.truth().T_world_tcp
     sim.model.body_pos[sim.model.body("box").id] = tcp[:3, 3] + 0.25 * tcp[:3, 2]
@@ -153,8 +188,12 @@ def test_same_seed_same_run_bit_for_bit():
     def run(seed):
         rng = np.random.default_rng(seed)
         spec = robot_spec("go2_saber")
-        obj = ObjectSpec(name="ball", shape="sphere", size=(0.03,),
-                         pos=(0.5 + rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), 0.5))
+        obj = ObjectSpec(
+            name="ball",
+            shape="sphere",
+            size=(0.03,),
+            pos=(0.5 + rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), 0.5),
+        )
         sim = _sim("go2_saber", (obj,))
         sim.reset(spec.nominal_q + rng.normal(0.0, 0.01, len(spec.nominal_q)))
         sim.robot.write(pd_hold(spec))
@@ -168,8 +207,9 @@ def test_same_seed_same_run_bit_for_bit():
 
 def test_ground_truth_is_apart_from_sensing():
     spec = robot_spec("go2_saber")
-    sim = _sim("go2_saber", (ObjectSpec(name="ball", shape="sphere", size=(0.03,),
-                                        pos=(0.6, 0.0, 0.03)),))
+    sim = _sim(
+        "go2_saber", (ObjectSpec(name="ball", shape="sphere", size=(0.03,), pos=(0.6, 0.0, 0.03)),)
+    )
     sim.reset(spec.nominal_q)
     st = sim.robot.read()
     fields = set(vars(st))

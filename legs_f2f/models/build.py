@@ -38,8 +38,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     files = generated()
     if args.check:
-        stale = [p for p, text in files.items()
-                 if not (args.out / p).is_file() or (args.out / p).read_text() != text]
+        stale = [
+            p
+            for p, text in files.items()
+            if not (args.out / p).is_file() or (args.out / p).read_text() != text
+        ]
         for p in stale:
             print(f"out of date: {args.out / p}")
         print("models up to date" if not stale else "run: python -m legs_f2f.models.build")

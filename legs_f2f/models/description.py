@@ -76,8 +76,9 @@ class Inertial:
         return cls(mass=mass, com=com, inertia=tuple(map(tuple, np.diag(d))))
 
     @classmethod
-    def cylinder(cls, mass: float, radius: float, length: float, axis: int = 2,
-                 com=(0.0, 0.0, 0.0)) -> Inertial:
+    def cylinder(
+        cls, mass: float, radius: float, length: float, axis: int = 2, com=(0.0, 0.0, 0.0)
+    ) -> Inertial:
         """Solid cylinder along body axis ``axis`` (0 = x, 1 = y, 2 = z)."""
         ia = 0.5 * mass * radius**2
         ir = mass / 12.0 * (3.0 * radius**2 + length**2)
@@ -340,4 +341,3 @@ def weld(parent: Body, part: Body, T_parent_part: np.ndarray | None = None) -> N
         p, q = moved(c.pos, c.quat)
         c.pos, c.quat = p, q
         parent.children.append(c)
-

@@ -39,8 +39,11 @@ T_BASE_ARM_BASE = np.array(  # (4, 4) Saber mount on the trunk, as UMI-on-Legs m
 TRUNK_BOX_HALF = (0.188, 0.06, 0.055)  # [m] trunk collision box (Go2 body 0.376 m long)
 # Reflected rotor inertia I_rotor * N² [kg·m²]: rotor 1.118e-4 kg·m² from the URDF, gear
 # ratio 6.33 (hip, thigh) and 6.33 * 1.5 (calf; estimate).
-LEG_ARMATURE = {"hip": 1.118e-4 * 6.33**2, "thigh": 1.118e-4 * 6.33**2,
-                "calf": 1.118e-4 * (6.33 * 1.5) ** 2}
+LEG_ARMATURE = {
+    "hip": 1.118e-4 * 6.33**2,
+    "thigh": 1.118e-4 * 6.33**2,
+    "calf": 1.118e-4 * (6.33 * 1.5) ** 2,
+}
 LEG_DAMPING = 0.05  # [N·m·s/rad] (estimate)
 GO2_COLOR = (0.25, 0.25, 0.28, 1.0)
 
@@ -75,12 +78,20 @@ def _inertial(link: ET.Element) -> Inertial | None:
     if el is None or float(el.find("mass").get("value")) <= 0.0:
         return None
     i = {k: float(v) for k, v in el.find("inertia").attrib.items()}
-    m = np.array([[i["ixx"], i["ixy"], i["ixz"]], [i["ixy"], i["iyy"], i["iyz"]],
-                  [i["ixz"], i["iyz"], i["izz"]]])
+    m = np.array(
+        [
+            [i["ixx"], i["ixy"], i["ixz"]],
+            [i["ixy"], i["iyy"], i["iyz"]],
+            [i["ixz"], i["iyz"], i["izz"]],
+        ]
+    )
     t = _origin(el.find("origin"))
     inertia = t[:3, :3] @ m @ t[:3, :3].T
-    return Inertial(mass=float(el.find("mass").get("value")), com=tuple(t[:3, 3]),
-                    inertia=tuple(map(tuple, inertia)))
+    return Inertial(
+        mass=float(el.find("mass").get("value")),
+        com=tuple(t[:3, 3]),
+        inertia=tuple(map(tuple, inertia)),
+    )
 
 
 def _visual_meshes(link: ET.Element) -> list[tuple[str, np.ndarray]]:
@@ -113,33 +124,60 @@ def _go2_tree(urdf: Path) -> tuple[Body, set[str]]:
         if not name.endswith("_foot"):
             for mesh, tm in _visual_meshes(link):
                 meshes.add(mesh)
-                geoms.append(Geom(kind="mesh", mesh=mesh, pos=tuple(tm[:3, 3]),
-                                  quat=tuple(mat_to_quat(tm[:3, :3])), rgba=GO2_COLOR))
-        body = Body(name=name, pos=tuple(t[:3, 3]), quat=tuple(mat_to_quat(t[:3, :3])),
-                    joint=joint, inertial=_inertial(link), geoms=geoms)
+                geoms.append(
+                    Geom(
+                        kind="mesh",
+                        mesh=mesh,
+                        pos=tuple(tm[:3, 3]),
+                        quat=tuple(mat_to_quat(tm[:3, :3])),
+                        rgba=GO2_COLOR,
+                    )
+                )
+        body = Body(
+            name=name,
+            pos=tuple(t[:3, 3]),
+            quat=tuple(mat_to_quat(t[:3, :3])),
+            joint=joint,
+            inertial=_inertial(link),
+            geoms=geoms,
+        )
         for j in children.get(name, []):
             child = j.find("child").get("link")
             tj = _origin(j.find("origin"))
             if j.get("type") == "fixed":
                 if _inertial(links[child]) is None and not children.get(child):
-                    body.frames.append(Frame(name=child, pos=tuple(tj[:3, 3]),
-                                             quat=tuple(mat_to_quat(tj[:3, :3]))))
+                    body.frames.append(
+                        Frame(name=child, pos=tuple(tj[:3, 3]), quat=tuple(mat_to_quat(tj[:3, :3])))
+                    )
                     continue
                 part = make(child, None, tj)
                 if child.endswith("_foot"):
                     part.frames.append(Frame(name=child))
-                    part.geoms.append(Geom(name=child, kind="sphere", size=(FOOT_RADIUS,),
-                                           rgba=(0.1, 0.1, 0.1, 1.0), collide=True,
-                                           friction=FOOT_FRICTION))
+                    part.geoms.append(
+                        Geom(
+                            name=child,
+                            kind="sphere",
+                            size=(FOOT_RADIUS,),
+                            rgba=(0.1, 0.1, 0.1, 1.0),
+                            collide=True,
+                            friction=FOOT_FRICTION,
+                        )
+                    )
                 weld(body, part)
             elif j.get("type") == "revolute":
                 lim = j.find("limit")
                 kind = child.split("_")[1]
                 axis = [float(v) for v in j.find("axis").get("xyz").split()]
-                jt = Joint(name=j.get("name"), axis=tuple(axis), lower=float(lim.get("lower")),
-                           upper=float(lim.get("upper")), effort=float(lim.get("effort")),
-                           velocity=float(lim.get("velocity")), armature=LEG_ARMATURE[kind],
-                           damping=LEG_DAMPING)
+                jt = Joint(
+                    name=j.get("name"),
+                    axis=tuple(axis),
+                    lower=float(lim.get("lower")),
+                    upper=float(lim.get("upper")),
+                    effort=float(lim.get("effort")),
+                    velocity=float(lim.get("velocity")),
+                    armature=LEG_ARMATURE[kind],
+                    damping=LEG_DAMPING,
+                )
                 body.add(make(child, jt, tj))
             else:
                 raise DescriptionError(f"{urdf}: unsupported joint type {j.get('type')}")
@@ -160,22 +198,39 @@ def build(erd: Path | None = None) -> tuple[Robot, set[Path]]:
     erd = erd or example_robot_data_dir()
     go2 = erd / "go2_description"
     root, meshes = _go2_tree(go2 / "urdf" / "go2.urdf")
-    root.geoms.append(Geom(name="trunk_box", kind="box", size=TRUNK_BOX_HALF,
-                           rgba=(0.3, 0.3, 0.33, 0.0), collide=True))
+    root.geoms.append(
+        Geom(
+            name="trunk_box",
+            kind="box",
+            size=TRUNK_BOX_HALF,
+            rgba=(0.3, 0.3, 0.33, 0.0),
+            collide=True,
+        )
+    )
     root.frames.append(Frame(name="arm_base", pos=tuple(T_BASE_ARM_BASE[:3, 3])))
     # The arm's mounting plate (estimate: 0.15 kg aluminium plate, 10 x 8 x 1 cm).
-    weld(root, Body(name="arm_mount", inertial=Inertial.box(0.15, (0.10, 0.08, 0.01)),
-                    pos=tuple(T_BASE_ARM_BASE[:3, 3] - np.array([0.0, 0.0, 0.005]))))
+    weld(
+        root,
+        Body(
+            name="arm_mount",
+            inertial=Inertial.box(0.15, (0.10, 0.08, 0.01)),
+            pos=tuple(T_BASE_ARM_BASE[:3, 3] - np.array([0.0, 0.0, 0.005])),
+        ),
+    )
     link1, link6 = build_saber(SABER)
     link1.pos = tuple(T_BASE_ARM_BASE[:3, 3])
     root.add(link1)
     t_flange = pose_T((SABER.flange, 0.0, 0.0), mat_to_quat(R_LINK6_GRIPPER))
     gripper = build_gripper()
     weld(link6, gripper, t_flange)
-    robot = Robot(name="go2_saber", root=root, floating=True,
-                  gripper_joints=FINGER_JOINTS,
-                  coupled_joints=(FINGER_JOINTS,),
-                  exclude_contacts=(("finger_left", "finger_right"),))
+    robot = Robot(
+        name="go2_saber",
+        root=root,
+        floating=True,
+        gripper_joints=FINGER_JOINTS,
+        coupled_joints=(FINGER_JOINTS,),
+        exclude_contacts=(("finger_left", "finger_right"),),
+    )
     robot.validate()
     return robot, {go2 / "collisions" / m for m in sorted(meshes)}
 

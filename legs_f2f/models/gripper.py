@@ -42,13 +42,30 @@ def _finger(side: str, sign: float) -> Body:
     return Body(
         name=f"finger_{side}",
         pos=(0.0, 0.0, FINGER_ROOT_Z),
-        joint=Joint(name=f"finger_{side}_joint", kind="prismatic", axis=(sign, 0.0, 0.0),
-                    lower=0.0, upper=STROKE / 2.0, effort=FINGER_FORCE, velocity=FINGER_SPEED,
-                    damping=2.0, armature=0.01),
+        joint=Joint(
+            name=f"finger_{side}_joint",
+            kind="prismatic",
+            axis=(sign, 0.0, 0.0),
+            lower=0.0,
+            upper=STROKE / 2.0,
+            effort=FINGER_FORCE,
+            velocity=FINGER_SPEED,
+            damping=2.0,
+            armature=0.01,
+        ),
         inertial=Inertial.box(FINGER_MASS, (2 * hx, 2 * hy, 2 * hz), com=(sign * hx, 0.0, hz)),
-        geoms=[Geom(name=f"finger_{side}_pad", kind="box", size=FINGER_HALF,
-                    pos=(sign * hx, 0.0, hz), rgba=(0.15, 0.15, 0.15, 1.0), collide=True,
-                    friction=1.5, condim=4)],
+        geoms=[
+            Geom(
+                name=f"finger_{side}_pad",
+                kind="box",
+                size=FINGER_HALF,
+                pos=(sign * hx, 0.0, hz),
+                rgba=(0.15, 0.15, 0.15, 1.0),
+                collide=True,
+                friction=1.5,
+                condim=4,
+            )
+        ],
     )
 
 
@@ -62,10 +79,21 @@ def build_gripper(name: str = "gripper_base") -> Body:
         name=name,
         inertial=Inertial.box(PALM_MASS, tuple(2 * np.array(palm)), com=(0.0, 0.0, palm[2])),
         geoms=[
-            Geom(name=f"{name}_palm", kind="box", size=palm, pos=(0.0, 0.0, palm[2]),
-                 rgba=(0.2, 0.45, 0.8, 1.0), collide=True),
-            Geom(name=f"{name}_cam_housing", kind="box", size=housing,
-                 pos=(0.0, cam_pos[1], cam_pos[2] - housing[2]), rgba=(0.1, 0.1, 0.1, 1.0)),
+            Geom(
+                name=f"{name}_palm",
+                kind="box",
+                size=palm,
+                pos=(0.0, 0.0, palm[2]),
+                rgba=(0.2, 0.45, 0.8, 1.0),
+                collide=True,
+            ),
+            Geom(
+                name=f"{name}_cam_housing",
+                kind="box",
+                size=housing,
+                pos=(0.0, cam_pos[1], cam_pos[2] - housing[2]),
+                rgba=(0.1, 0.1, 0.1, 1.0),
+            ),
         ],
         frames=[
             Frame(name="tcp", pos=(0.0, 0.0, TCP_OFFSET)),
@@ -73,9 +101,11 @@ def build_gripper(name: str = "gripper_base") -> Body:
         ],
         cameras=[Camera(name="wrist_cam", frame="cam", fovy=WRIST_FOVY_DEG)],
     )
-    cam_part = Body(name="camera_part",
-                    inertial=Inertial.box(CAMERA_MASS, (0.04, 0.03, 0.04)),
-                    pos=(0.0, cam_pos[1], cam_pos[2] - housing[2]))
+    cam_part = Body(
+        name="camera_part",
+        inertial=Inertial.box(CAMERA_MASS, (0.04, 0.03, 0.04)),
+        pos=(0.0, cam_pos[1], cam_pos[2] - housing[2]),
+    )
     weld(body, cam_part)
     body.add(_finger("left", -1.0))
     body.add(_finger("right", 1.0))

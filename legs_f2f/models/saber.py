@@ -86,12 +86,22 @@ def _link_x(name: str, joint: Joint, pos, length: float, mass: float, radius: fl
     """A link whose body runs ``length`` along +x from its joint."""
     rot_y90 = (np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0)  # capsule z -> x
     return Body(
-        name=name, pos=pos, joint=joint,
-        inertial=Inertial.cylinder(mass, radius, max(length, 2 * radius), axis=0,
-                                   com=(length / 2.0, 0.0, 0.0)),
-        geoms=[Geom(name=f"{name}_shape", kind="capsule",
-                    size=(radius, max(length / 2.0, 1e-3)), pos=(length / 2.0, 0.0, 0.0),
-                    quat=rot_y90, rgba=ARM_COLOR)],
+        name=name,
+        pos=pos,
+        joint=joint,
+        inertial=Inertial.cylinder(
+            mass, radius, max(length, 2 * radius), axis=0, com=(length / 2.0, 0.0, 0.0)
+        ),
+        geoms=[
+            Geom(
+                name=f"{name}_shape",
+                kind="capsule",
+                size=(radius, max(length / 2.0, 1e-3)),
+                pos=(length / 2.0, 0.0, 0.0),
+                quat=rot_y90,
+                rgba=ARM_COLOR,
+            )
+        ],
     )
 
 
@@ -105,27 +115,58 @@ def build_saber(p: SaberParams = SABER) -> tuple[Body, Body]:
 
     def joint(i: int, axis) -> Joint:
         lo, hi = VENDOR_LIMITS[i]
-        return Joint(name=ARM_JOINTS[i], axis=axis, lower=lo, upper=hi, effort=p.efforts[i],
-                     velocity=VENDOR_JOINT_SPEED, armature=p.armature[i], damping=p.damping)
+        return Joint(
+            name=ARM_JOINTS[i],
+            axis=axis,
+            lower=lo,
+            upper=hi,
+            effort=p.efforts[i],
+            velocity=VENDOR_JOINT_SPEED,
+            armature=p.armature[i],
+            damping=p.damping,
+        )
 
     m, r = p.masses, p.radii
     link1 = Body(
-        name="arm_link1", joint=joint(0, (0.0, 0.0, 1.0)),
-        inertial=Inertial.cylinder(m[0], r[0], p.shoulder_height, axis=2,
-                                   com=(0.0, 0.0, p.shoulder_height / 2.0)),
-        geoms=[Geom(name="arm_link1_shape", kind="cylinder", size=(r[0], p.shoulder_height / 2),
-                    pos=(0.0, 0.0, p.shoulder_height / 2.0), rgba=ARM_COLOR)],
+        name="arm_link1",
+        joint=joint(0, (0.0, 0.0, 1.0)),
+        inertial=Inertial.cylinder(
+            m[0], r[0], p.shoulder_height, axis=2, com=(0.0, 0.0, p.shoulder_height / 2.0)
+        ),
+        geoms=[
+            Geom(
+                name="arm_link1_shape",
+                kind="cylinder",
+                size=(r[0], p.shoulder_height / 2),
+                pos=(0.0, 0.0, p.shoulder_height / 2.0),
+                rgba=ARM_COLOR,
+            )
+        ],
     )
-    link2 = link1.add(_link_x("arm_link2", joint(1, (0.0, -1.0, 0.0)),
-                              (0.0, 0.0, p.shoulder_height), p.upper_arm, m[1], r[1]))
-    link3 = link2.add(_link_x("arm_link3", joint(2, (0.0, 1.0, 0.0)), (p.upper_arm, 0.0, 0.0),
-                              p.forearm, m[2], r[2]))
-    link4 = link3.add(_link_x("arm_link4", joint(3, (1.0, 0.0, 0.0)), (p.forearm, 0.0, 0.0),
-                              p.wrist1, m[3], r[3]))
-    link5 = link4.add(_link_x("arm_link5", joint(4, (0.0, 1.0, 0.0)), (p.wrist1, 0.0, 0.0),
-                              p.wrist2, m[4], r[4]))
-    link6 = link5.add(_link_x("arm_link6", joint(5, (1.0, 0.0, 0.0)), (p.wrist2, 0.0, 0.0),
-                              p.flange, m[5], r[5]))
+    link2 = link1.add(
+        _link_x(
+            "arm_link2",
+            joint(1, (0.0, -1.0, 0.0)),
+            (0.0, 0.0, p.shoulder_height),
+            p.upper_arm,
+            m[1],
+            r[1],
+        )
+    )
+    link3 = link2.add(
+        _link_x(
+            "arm_link3", joint(2, (0.0, 1.0, 0.0)), (p.upper_arm, 0.0, 0.0), p.forearm, m[2], r[2]
+        )
+    )
+    link4 = link3.add(
+        _link_x("arm_link4", joint(3, (1.0, 0.0, 0.0)), (p.forearm, 0.0, 0.0), p.wrist1, m[3], r[3])
+    )
+    link5 = link4.add(
+        _link_x("arm_link5", joint(4, (0.0, 1.0, 0.0)), (p.wrist1, 0.0, 0.0), p.wrist2, m[4], r[4])
+    )
+    link6 = link5.add(
+        _link_x("arm_link6", joint(5, (1.0, 0.0, 0.0)), (p.wrist2, 0.0, 0.0), p.flange, m[5], r[5])
+    )
     return link1, link6
 
 

@@ -37,14 +37,32 @@ VELOCITY = np.pi  # [rad/s]
 LIMITS = ((-2 * np.pi, 2 * np.pi),) * 2 + ((-np.pi, np.pi),) + ((-2 * np.pi, 2 * np.pi),) * 3
 ARMATURE = (0.1, 0.1, 0.1, 0.04, 0.04, 0.04)  # [kg·m²] reflected rotor inertia (estimate)
 DAMPING = 0.5  # [N·m·s/rad] (estimate)
-JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
-          "wrist_2_joint", "wrist_3_joint")
-LINKS = ("shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link",
-         "wrist_3_link")
+JOINTS = (
+    "shoulder_pan_joint",
+    "shoulder_lift_joint",
+    "elbow_joint",
+    "wrist_1_joint",
+    "wrist_2_joint",
+    "wrist_3_joint",
+)
+LINKS = (
+    "shoulder_link",
+    "upper_arm_link",
+    "forearm_link",
+    "wrist_1_link",
+    "wrist_2_link",
+    "wrist_3_link",
+)
 # (radius, length) of each link for inertia estimates and shapes; the cylinder axis in the
 # DH frame: 'z' for the short wrist bodies, 'x' for the two long links.
-SHAPES = ((0.06, 0.15, "z"), (0.054, 0.425, "x"), (0.04, 0.392, "x"), (0.04, 0.12, "z"),
-          (0.04, 0.12, "z"), (0.032, 0.04, "z"))
+SHAPES = (
+    (0.06, 0.15, "z"),
+    (0.054, 0.425, "x"),
+    (0.04, 0.392, "x"),
+    (0.04, 0.12, "z"),
+    (0.04, 0.12, "z"),
+    (0.032, 0.04, "z"),
+)
 UR_COLOR = (0.55, 0.65, 0.75, 1.0)
 
 
@@ -71,13 +89,31 @@ def _link(i: int) -> Body:
     lo, hi = LIMITS[i]
     return Body(
         name=LINKS[i],
-        joint=Joint(name=JOINTS[i], axis=(0.0, 0.0, 1.0), lower=lo, upper=hi, effort=EFFORTS[i],
-                    velocity=VELOCITY, armature=ARMATURE[i], damping=DAMPING),
-        inertial=Inertial(mass=MASSES[i], com=tuple((c @ np.append(com_dh, 1.0))[:3]),
-                          inertia=tuple(map(tuple, inertia))),
-        geoms=[Geom(name=f"{LINKS[i]}_shape", kind="capsule", size=(r, length / 2.0),
-                    pos=tuple(shape[:3, 3]), quat=tuple(mat_to_quat(shape[:3, :3])),
-                    rgba=UR_COLOR)],
+        joint=Joint(
+            name=JOINTS[i],
+            axis=(0.0, 0.0, 1.0),
+            lower=lo,
+            upper=hi,
+            effort=EFFORTS[i],
+            velocity=VELOCITY,
+            armature=ARMATURE[i],
+            damping=DAMPING,
+        ),
+        inertial=Inertial(
+            mass=MASSES[i],
+            com=tuple((c @ np.append(com_dh, 1.0))[:3]),
+            inertia=tuple(map(tuple, inertia)),
+        ),
+        geoms=[
+            Geom(
+                name=f"{LINKS[i]}_shape",
+                kind="capsule",
+                size=(r, length / 2.0),
+                pos=tuple(shape[:3, 3]),
+                quat=tuple(mat_to_quat(shape[:3, :3])),
+                rgba=UR_COLOR,
+            )
+        ],
     )
 
 
@@ -86,8 +122,15 @@ def build() -> Robot:
     root = Body(
         name="base_link",
         inertial=Inertial.cylinder(BASE_MASS, 0.075, 0.09, axis=2, com=(0.0, 0.0, 0.045)),
-        geoms=[Geom(name="base_shape", kind="cylinder", size=(0.075, 0.045),
-                    pos=(0.0, 0.0, 0.045), rgba=UR_COLOR)],
+        geoms=[
+            Geom(
+                name="base_shape",
+                kind="cylinder",
+                size=(0.075, 0.045),
+                pos=(0.0, 0.0, 0.045),
+                rgba=UR_COLOR,
+            )
+        ],
     )
     parent = root
     for i in range(6):
@@ -97,8 +140,13 @@ def build() -> Robot:
             body.pos, body.quat = tuple(t[:3, 3]), tuple(mat_to_quat(t[:3, :3]))
         parent = parent.add(body)
     weld(parent, build_gripper(), dh(5))  # tool0 = C_6 in wrist_3; gripper z = tool0 z
-    robot = Robot(name="ur5e", root=root, floating=False, gripper_joints=FINGER_JOINTS,
-                  coupled_joints=(FINGER_JOINTS,),
-                  exclude_contacts=(("finger_left", "finger_right"),))
+    robot = Robot(
+        name="ur5e",
+        root=root,
+        floating=False,
+        gripper_joints=FINGER_JOINTS,
+        coupled_joints=(FINGER_JOINTS,),
+        exclude_contacts=(("finger_left", "finger_right"),),
+    )
     robot.validate()
     return robot

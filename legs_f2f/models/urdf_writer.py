@@ -47,8 +47,16 @@ def _link(robot: Robot, body: Body) -> ET.Element:
         ET.SubElement(inert, "origin", xyz=_vec(body.inertial.com), rpy="0 0 0")
         ET.SubElement(inert, "mass", value=_f(body.inertial.mass))
         i = body.inertial.I
-        ET.SubElement(inert, "inertia", ixx=_f(i[0, 0]), ixy=_f(i[0, 1]), ixz=_f(i[0, 2]),
-                      iyy=_f(i[1, 1]), iyz=_f(i[1, 2]), izz=_f(i[2, 2]))
+        ET.SubElement(
+            inert,
+            "inertia",
+            ixx=_f(i[0, 0]),
+            ixy=_f(i[0, 1]),
+            ixz=_f(i[0, 2]),
+            iyy=_f(i[1, 1]),
+            iyz=_f(i[1, 2]),
+            izz=_f(i[2, 2]),
+        )
     for g in body.geoms:
         for tag in ("visual",) + (("collision",) if g.collide else ()):
             el = ET.SubElement(link, tag)
@@ -81,8 +89,14 @@ def to_urdf(robot: Robot) -> str:
             ET.SubElement(j, "child", link=c.name)
             if c.joint is not None:
                 ET.SubElement(j, "axis", xyz=_vec(c.joint.axis))
-                ET.SubElement(j, "limit", lower=_f(c.joint.lower), upper=_f(c.joint.upper),
-                              effort=_f(c.joint.effort), velocity=_f(c.joint.velocity))
+                ET.SubElement(
+                    j,
+                    "limit",
+                    lower=_f(c.joint.lower),
+                    upper=_f(c.joint.upper),
+                    effort=_f(c.joint.effort),
+                    velocity=_f(c.joint.velocity),
+                )
             emit(c)
 
     emit(robot.root)

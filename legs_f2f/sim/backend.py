@@ -22,8 +22,9 @@ from wbc.protocol import LowCmd, LowState, ProtocolError
 class MujocoRobot:
     """The protocol's robot side on a MuJoCo model (in-process)."""
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData,
-                 joint_names: tuple[str, ...]) -> None:
+    def __init__(
+        self, model: mujoco.MjModel, data: mujoco.MjData, joint_names: tuple[str, ...]
+    ) -> None:
         self._m, self._d = model, data
         self._names = tuple(joint_names)
         self._qadr = np.array([model.joint(j).qposadr[0] for j in joint_names])
@@ -51,17 +52,26 @@ class MujocoRobot:
         d = self._d
         kw = {}
         if self._has_imu:
-            kw = dict(imu_quat=d.sensordata[self._s_quat].copy(),
-                      gyro=d.sensordata[self._s_gyro].copy(),
-                      accel=d.sensordata[self._s_acc].copy())
-        return LowState(t=float(d.time), joint_names=self._names, q=d.qpos[self._qadr].copy(),
-                        dq=d.qvel[self._vadr].copy(), tau=self._tau.copy(), **kw)
+            kw = dict(
+                imu_quat=d.sensordata[self._s_quat].copy(),
+                gyro=d.sensordata[self._s_gyro].copy(),
+                accel=d.sensordata[self._s_acc].copy(),
+            )
+        return LowState(
+            t=float(d.time),
+            joint_names=self._names,
+            q=d.qpos[self._qadr].copy(),
+            dq=d.qvel[self._vadr].copy(),
+            tau=self._tau.copy(),
+            **kw,
+        )
 
     def write(self, cmd: LowCmd) -> None:
         unknown = [j for j in cmd.joint_names if j not in self._names]
         if unknown:
-            raise ProtocolError(f"LowCmd names unknown joints {unknown}; robot joints are "
-                                f"{', '.join(self._names)}")
+            raise ProtocolError(
+                f"LowCmd names unknown joints {unknown}; robot joints are {', '.join(self._names)}"
+            )
         idx = np.array([self._names.index(j) for j in cmd.joint_names], dtype=int)
         n = len(self._names)
         full = {k: np.zeros(n) for k in ("q_des", "dq_des", "kp", "kd", "tau_ff")}
@@ -73,8 +83,11 @@ class MujocoRobot:
     def apply(self) -> None:
         """Compute and set the motor torques for the coming physics step (called by the sim)."""
         d, c = self._d, self._full
-        tau = c["tau_ff"] + c["kp"] * (c["q_des"] - d.qpos[self._qadr]) + c["kd"] * (
-            c["dq_des"] - d.qvel[self._vadr])
+        tau = (
+            c["tau_ff"]
+            + c["kp"] * (c["q_des"] - d.qpos[self._qadr])
+            + c["kd"] * (c["dq_des"] - d.qvel[self._vadr])
+        )
         np.clip(tau, -self._limit, self._limit, out=tau)
         self._tau = tau
         d.ctrl[self._act] = tau
@@ -134,8 +147,10 @@ class Simulation:
         self.config = config or SimConfig()
         self.model = scene.model
         if abs(self.model.opt.timestep - self.config.physics_dt) > 1e-12:
-            raise ValueError(f"scene timestep {self.model.opt.timestep} s != config "
-                             f"physics_dt {self.config.physics_dt} s")
+            raise ValueError(
+                f"scene timestep {self.model.opt.timestep} s != config "
+                f"physics_dt {self.config.physics_dt} s"
+            )
         self.data = mujoco.MjData(self.model)
         self.robot = MujocoRobot(self.model, self.data, scene.joint_names)
         self._tcp = self.model.site("tcp").id
@@ -161,9 +176,9 @@ class Simulation:
         if jnt >= 0 and self.model.jnt_type[jnt] == mujoco.mjtJoint.mjJNT_FREE:
             adr = self.model.jnt_qposadr[jnt]
             if base_pos is not None:
-                self.data.qpos[adr:adr + 3] = base_pos
+                self.data.qpos[adr : adr + 3] = base_pos
             elif self.scene.embodiment == "go2_saber":
-                self.data.qpos[adr:adr + 3] = 0.0
+                self.data.qpos[adr : adr + 3] = 0.0
                 mujoco.mj_kinematics(self.model, self.data)
                 feet = [self.model.geom(f"{leg}_foot") for leg in ("FL", "FR", "RL", "RR")]
                 lowest = min(self.data.geom_xpos[g.id][2] - g.size[0] for g in feet)
@@ -189,10 +204,13 @@ class Simulation:
             v = np.zeros(6)
             mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_BODY, b, v, 0)
             vel[o] = np.concatenate([v[3:], v[:3]])
-        return GroundTruth(t=self.time, T_world_base=_body_T(d, self._root),
-                           T_world_tcp=_site_T(d, self._tcp),
-                           objects={o: _body_T(d, b) for o, b in self._obj.items()},
-                           object_vel=vel)
+        return GroundTruth(
+            t=self.time,
+            T_world_base=_body_T(d, self._root),
+            T_world_tcp=_site_T(d, self._tcp),
+            objects={o: _body_T(d, b) for o, b in self._obj.items()},
+            object_vel=vel,
+        )
 
     # --- cameras -------------------------------------------------------------------------
 
@@ -201,8 +219,11 @@ class Simulation:
         if key not in self._renderers:
             r = mujoco.Renderer(self.model, height=h, width=w)
             if self.config.fast_visuals:
-                for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
-                             mujoco.mjtRndFlag.mjRND_SKYBOX):
+                for flag in (
+                    mujoco.mjtRndFlag.mjRND_SHADOW,
+                    mujoco.mjtRndFlag.mjRND_REFLECTION,
+                    mujoco.mjtRndFlag.mjRND_SKYBOX,
+                ):
                     r.scene.flags[flag] = False
             self._renderers[key] = r
         return self._renderers[key]

@@ -85,9 +85,14 @@ class ComposedScene:
 def _floating_gripper() -> Robot:
     body = build_gripper()
     body.pos = GRIPPER_START
-    return Robot(name="floating_gripper", root=body, floating=True,
-                 gripper_joints=FINGER_JOINTS, coupled_joints=(FINGER_JOINTS,),
-                 exclude_contacts=(("finger_left", "finger_right"),))
+    return Robot(
+        name="floating_gripper",
+        root=body,
+        floating=True,
+        gripper_joints=FINGER_JOINTS,
+        coupled_joints=(FINGER_JOINTS,),
+        exclude_contacts=(("finger_left", "finger_right"),),
+    )
 
 
 def _add_object(world: mujoco.MjsBody, obj: ObjectSpec) -> None:
@@ -96,13 +101,25 @@ def _add_object(world: mujoco.MjsBody, obj: ObjectSpec) -> None:
         body.add_freejoint(name=f"{obj.name}_free")
     gtype = getattr(mujoco.mjtGeom, f"mjGEOM_{obj.shape.upper()}")
     size = list(obj.size) + [0.0] * (3 - len(obj.size))
-    body.add_geom(name=f"{obj.name}_geom", type=gtype, size=size, rgba=obj.rgba, mass=obj.mass,
-                  friction=[obj.friction, 0.005, 0.0001], condim=4)
+    body.add_geom(
+        name=f"{obj.name}_geom",
+        type=gtype,
+        size=size,
+        rgba=obj.rgba,
+        mass=obj.mass,
+        friction=[obj.friction, 0.005, 0.0001],
+        condim=4,
+    )
 
 
-def compose(embodiment: str, objects: tuple[ObjectSpec, ...] = (), *,
-            config: SimConfig | None = None, table: bool | None = None,
-            extend: Callable[[mujoco.MjSpec], None] | None = None) -> ComposedScene:
+def compose(
+    embodiment: str,
+    objects: tuple[ObjectSpec, ...] = (),
+    *,
+    config: SimConfig | None = None,
+    table: bool | None = None,
+    extend: Callable[[mujoco.MjSpec], None] | None = None,
+) -> ComposedScene:
     """Build the MuJoCo model of a scene.
 
     Args:
@@ -145,42 +162,80 @@ def compose(embodiment: str, objects: tuple[ObjectSpec, ...] = (), *,
     if clash:
         raise SceneError(f"object names {sorted(clash)} are taken by the robot")
 
-    spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
-                     builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=256, height=256,
-                     rgb1=[0.42, 0.45, 0.48], rgb2=[0.36, 0.39, 0.42])
+    spec.add_texture(
+        name="grid",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        width=256,
+        height=256,
+        rgb1=[0.42, 0.45, 0.48],
+        rgb2=[0.36, 0.39, 0.42],
+    )
     spec.add_material(name="floor_mat", textures=["", "grid"], texrepeat=[8, 8])
-    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
-                   material="floor_mat", friction=[1.0, 0.005, 0.0001])
-    world.add_light(name="sun", pos=[0.5, -0.5, 3.0], dir=[-0.2, 0.2, -1.0],
-                    diffuse=[0.7, 0.7, 0.7], castshadow=False)
-    world.add_light(name="fill", pos=[-1.5, 1.0, 2.0], dir=[0.6, -0.3, -0.7],
-                    diffuse=[0.3, 0.3, 0.3], castshadow=False)
+    world.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0, 0, 0.05],
+        material="floor_mat",
+        friction=[1.0, 0.005, 0.0001],
+    )
+    world.add_light(
+        name="sun",
+        pos=[0.5, -0.5, 3.0],
+        dir=[-0.2, 0.2, -1.0],
+        diffuse=[0.7, 0.7, 0.7],
+        castshadow=False,
+    )
+    world.add_light(
+        name="fill",
+        pos=[-1.5, 1.0, 2.0],
+        dir=[0.6, -0.3, -0.7],
+        diffuse=[0.3, 0.3, 0.3],
+        castshadow=False,
+    )
     if table if table is not None else embodiment != "go2_saber":
         tb = world.add_body(name="table", pos=[0.0, 0.0, TABLE_HEIGHT - TABLE_HALF[2]])
-        tb.add_geom(name="table_top", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(TABLE_HALF),
-                    rgba=[0.55, 0.42, 0.3, 1.0])
+        tb.add_geom(
+            name="table_top",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=list(TABLE_HALF),
+            rgba=[0.55, 0.42, 0.3, 1.0],
+        )
         for sx in (-1, 1):
             for sy in (-1, 1):
-                tb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.03, 0.03, 0.35],
-                            pos=[sx * 0.55, sy * 0.75, -0.375], rgba=[0.4, 0.3, 0.2, 1.0],
-                            contype=0, conaffinity=0)
+                tb.add_geom(
+                    type=mujoco.mjtGeom.mjGEOM_BOX,
+                    size=[0.03, 0.03, 0.35],
+                    pos=[sx * 0.55, sy * 0.75, -0.375],
+                    rgba=[0.4, 0.3, 0.2, 1.0],
+                    contype=0,
+                    conaffinity=0,
+                )
     if embodiment == "ur5e":
         spec.body(root_body).pos = list(UR5E_BASE_POS)
         spec.body(root_body).quat = list(UR5E_BASE_QUAT)
     if embodiment == "gripper":
         target = world.add_body(name="gripper_target", mocap=True, pos=list(GRIPPER_START))
         target.add_site(name="gripper_target_site", size=[0.005] * 3, rgba=[0, 1, 0, 0])
-        spec.add_equality(type=mujoco.mjtEq.mjEQ_WELD, name="gripper_handle",
-                          name1="gripper_target", name2="gripper_base",
-                          objtype=mujoco.mjtObj.mjOBJ_BODY,
-                          solref=[0.01, 1.0], data=[0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0])
+        spec.add_equality(
+            type=mujoco.mjtEq.mjEQ_WELD,
+            name="gripper_handle",
+            name1="gripper_target",
+            name2="gripper_base",
+            objtype=mujoco.mjtObj.mjOBJ_BODY,
+            solref=[0.01, 1.0],
+            data=[0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0],
+        )
     for o in objects:
         _add_object(world, o)
     if extend is not None:
         extend(spec)
     # Third-person camera looking at the workspace.
-    look = np.array([0.25, 0.0, 0.3]) if embodiment == "go2_saber" else np.array(
-        [0.0, 0.0, TABLE_HEIGHT + 0.2])
+    look = (
+        np.array([0.25, 0.0, 0.3])
+        if embodiment == "go2_saber"
+        else np.array([0.0, 0.0, TABLE_HEIGHT + 0.2])
+    )
     eye = look + np.array([0.75, -1.0, 0.5])
     world.add_camera(name="scene_cam", pos=eye.tolist(), xyaxes=_xyaxes(eye, look), fovy=45.0)
     model = spec.compile()
@@ -189,12 +244,20 @@ def compose(embodiment: str, objects: tuple[ObjectSpec, ...] = (), *,
         for o in names
     }
     robot_root = model.body(root_body).id
-    robot_geoms = np.array([g for g in range(model.ngeom)
-                            if _is_descendant(model, model.geom_bodyid[g], robot_root)])
+    robot_geoms = np.array(
+        [g for g in range(model.ngeom) if _is_descendant(model, model.geom_bodyid[g], robot_root)]
+    )
     cams = tuple(model.camera(i).name for i in range(model.ncam))
-    return ComposedScene(model=model, embodiment=embodiment, joint_names=tuple(joint_names),
-                         objects=tuple(names), cameras=cams, root_body=root_body,
-                         object_geoms=object_geoms, robot_geoms=robot_geoms)
+    return ComposedScene(
+        model=model,
+        embodiment=embodiment,
+        joint_names=tuple(joint_names),
+        objects=tuple(names),
+        cameras=cams,
+        root_body=root_body,
+        object_geoms=object_geoms,
+        robot_geoms=robot_geoms,
+    )
 
 
 def _is_descendant(model: mujoco.MjModel, body: int, root: int) -> bool:
@@ -214,5 +277,12 @@ def _xyaxes(eye: np.ndarray, look: np.ndarray) -> list[float]:
     return x.tolist() + y.tolist()
 
 
-__all__ = ["EMBODIMENTS", "ComposedScene", "ObjectSpec", "SceneError", "compose", "Body",
-           "Inertial"]
+__all__ = [
+    "EMBODIMENTS",
+    "ComposedScene",
+    "ObjectSpec",
+    "SceneError",
+    "compose",
+    "Body",
+    "Inertial",
+]

@@ -30,8 +30,9 @@ UR5E_KP, UR5E_KD = 400.0, 20.0
 FINGER_KP, FINGER_KD = 300.0, 10.0  # [N/m], [N·s/m]
 
 
-def pd_hold(spec: RobotSpec, q_des: np.ndarray | None = None,
-            tau_ff: np.ndarray | None = None) -> LowCmd:
+def pd_hold(
+    spec: RobotSpec, q_des: np.ndarray | None = None, tau_ff: np.ndarray | None = None
+) -> LowCmd:
     """A joint PD command that holds ``q_des`` (default: the nominal posture) with an optional
     feed-forward torque (nj,)."""
     kp, kd = [], []
@@ -46,8 +47,14 @@ def pd_hold(spec: RobotSpec, q_des: np.ndarray | None = None,
             kp.append(ARM_KP), kd.append(ARM_KD)
     q = spec.nominal_q if q_des is None else q_des
     z = np.zeros(len(q))
-    return LowCmd(joint_names=spec.joint_names, q_des=q, dq_des=z, kp=np.array(kp),
-                  kd=np.array(kd), tau_ff=z if tau_ff is None else tau_ff)
+    return LowCmd(
+        joint_names=spec.joint_names,
+        q_des=q,
+        dq_des=z,
+        kp=np.array(kp),
+        kd=np.array(kd),
+        tau_ff=z if tau_ff is None else tau_ff,
+    )
 
 
 def arm_gravity(sim: Simulation, spec: RobotSpec) -> np.ndarray:
@@ -79,8 +86,14 @@ class DemoConfig:
 
 
 def _marker() -> ObjectSpec:
-    return ObjectSpec(name="marker", shape="box", size=(0.03, 0.03, 0.03), pos=(0.1, 0.0, 0.78),
-                      rgba=(0.95, 0.45, 0.1, 1.0), mass=0.2)
+    return ObjectSpec(
+        name="marker",
+        shape="box",
+        size=(0.03, 0.03, 0.03),
+        pos=(0.1, 0.0, 0.78),
+        rgba=(0.95, 0.45, 0.1, 1.0),
+        mass=0.2,
+    )
 
 
 def run_demo(out: Path, config: DemoConfig | None = None, progress=None) -> dict:
@@ -111,8 +124,12 @@ def run_demo(out: Path, config: DemoConfig | None = None, progress=None) -> dict
             else:
                 d = truth.T_world_tcp[:3, 3] - start[name].T_world_tcp[:3, 3]
                 tcp_drift.append(float(np.linalg.norm(d)))
-            rows.append(side_by_side(sim.render("scene_cam", config.view_size),
-                                     sim.render("wrist_cam", config.view_size)))
+            rows.append(
+                side_by_side(
+                    sim.render("scene_cam", config.view_size),
+                    sim.render("wrist_cam", config.view_size),
+                )
+            )
         frame = np.concatenate(rows, axis=0)
         video.add(frame)
         if progress is not None:
@@ -126,9 +143,12 @@ def run_demo(out: Path, config: DemoConfig | None = None, progress=None) -> dict
         "scene": "stand",
         "robots": list(sims),
         "duration_s": config.duration_s,
-        "go2_trunk_height_m": {"start": float(start["go2_saber"].T_world_base[2, 3]),
-                               "min": float(min(heights)), "max": float(max(heights)),
-                               "final": float(heights[-1])},
+        "go2_trunk_height_m": {
+            "start": float(start["go2_saber"].T_world_base[2, 3]),
+            "min": float(min(heights)),
+            "max": float(max(heights)),
+            "final": float(heights[-1]),
+        },
         "ur5e_tcp_drift_mm_max": 1e3 * max(tcp_drift),
         "real_time_factor": 2 * config.duration_s / wall,
         "video": str(out / "stand.mp4"),

@@ -20,8 +20,14 @@ class VideoWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.with_name(self.path.stem + ".part.mp4")
-        self._w = imageio.get_writer(self._tmp, fps=fps, codec="libx264", quality=7,
-                                     pixelformat="yuv420p", macro_block_size=2)
+        self._w = imageio.get_writer(
+            self._tmp,
+            fps=fps,
+            codec="libx264",
+            quality=7,
+            pixelformat="yuv420p",
+            macro_block_size=2,
+        )
         self.frames = 0
 
     def add(self, frame: np.ndarray) -> None:
