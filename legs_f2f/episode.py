@@ -2,7 +2,8 @@
 
 The loop, on the simulation clock (control period 2 ms, policy period 0.1 s)::
 
-    reset(seed) ─┬─ every policy period: chunk = policy.act(t) -> embodiment (first one marks
+    reset(seed) ─┬─ on_reset(scene)
+                 ├─ every policy period: chunk = policy.act(t) -> embodiment (first one marks
                  │   the scene's "first action")
                  ├─ every control tick: embodiment follows its trajectory, scene.step()
                  ├─ every camera period: on_frame(scene), video frame (scene view | wrist view)
@@ -93,14 +94,20 @@ class EpisodeResult:
 
     def to_dict(self) -> dict:
         """``{"seed", "success", "execution_time_s", "failure"}`` as in ``summary.json``."""
-        ev = self.evaluation
-        exe = None if ev.execution_time_s is None else round(float(ev.execution_time_s), 3)
-        return {
-            "seed": self.seed,
-            "success": bool(ev.success),
-            "execution_time_s": exe,
-            "failure": ev.failure,
-        }
+        return outcome_dict(self.seed, self.evaluation)
+
+
+def outcome_dict(seed: int, evaluation: Evaluation) -> dict:
+    """``{"seed", "success", "execution_time_s", "failure"}`` of one episode (JSON), shared by
+    :meth:`EpisodeResult.to_dict` and the runtime's ``RunResult.to_dict``."""
+    ev = evaluation
+    exe = None if ev.execution_time_s is None else round(float(ev.execution_time_s), 3)
+    return {
+        "seed": seed,
+        "success": bool(ev.success),
+        "execution_time_s": exe,
+        "failure": ev.failure,
+    }
 
 
 def make_driver(scene: Scene) -> FloatingGripperDriver | WbcDriver:
@@ -126,6 +133,7 @@ def run_episode(
     seed: int,
     config: EpisodeConfig | None = None,
     on_frame: Callable[[Scene], None] | None = None,
+    on_reset: Callable[[Scene], None] | None = None,
 ) -> EpisodeResult:
     """Run ``policy`` on ``scene`` from ``reset(seed)`` to the verdict (plus ``tail_s``).
 
@@ -136,6 +144,8 @@ def run_episode(
         config: video and tail settings.
         on_frame: called with the scene after each camera period (10 Hz by default), e.g. to
             record a dataset frame; it must not change the simulation.
+        on_reset: called once with the scene after the resets, before the first action
+            (t = 0), e.g. to record the first dataset frame; it must not change the simulation.
 
     Returns:
         The episode's result (its frames if ``config.record_video``).
@@ -159,6 +169,8 @@ def run_episode(
         policy.reset(scene, T_odom_world=driver.T_odom_world_at)
     else:
         policy.reset(scene)
+    if on_reset is not None:
+        on_reset(scene)
     frames: list[np.ndarray] = []
     chunks = 0
     tick = 0

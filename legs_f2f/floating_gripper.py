@@ -3,23 +3,24 @@
 The chunk is merged into the controller's own :class:`~wbc.trajectory.TrajectoryBuffer`
 (the same merging, interpolation and speed limit the whole-body controller uses) and
 sampled every control tick; the sample moves the mocap target the gripper is welded to, and
-the width goes to the finger drives as a joint PD command. The gripper is a free body with
-mass, so it lags and deflects under load as a hand-held gripper would.
+the width goes to the finger drives through :class:`~wbc.gripper.GripperController`, the
+force-limited gripper law the whole-body controller uses on the robots (a grasped object is
+squeezed with at most ``force_limit`` per finger, not crushed). The gripper is a free body
+with mass, so it lags and deflects under load as a hand-held gripper would.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from legs_f2f.models.gripper import FINGER_JOINTS, STROKE, TCP_OFFSET
+from legs_f2f.models.gripper import FINGER_JOINTS, TCP_OFFSET
 from legs_f2f.sim.backend import Simulation
+from wbc.gripper import GripperConfig, GripperController
 from wbc.messages import EEChunk
 from wbc.protocol import LowCmd
 from wbc.se3 import mat_to_quat
 from wbc.trajectory import TrajectoryBuffer, TrajectoryConfig
 
-FINGER_KP = 600.0  # [N/m] finger position gain: ~8 N per finger on a 3 cm object at width 0
-FINGER_KD = 10.0  # [N·s/m]
 TRACKING = TrajectoryConfig(blend_s=0.05, max_lin_speed=2.0, max_ang_speed=8.0)
 
 
@@ -29,9 +30,15 @@ class FloatingGripperDriver:
     Args:
         sim: a simulation composed with the ``gripper`` embodiment.
         T_world_odom: (4, 4) odom in world (identity: the demonstrations' odom is the world).
+        gripper: finger gains and force limit (the whole-body controller's defaults).
     """
 
-    def __init__(self, sim: Simulation, T_world_odom: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        sim: Simulation,
+        T_world_odom: np.ndarray | None = None,
+        gripper: GripperConfig | None = None,
+    ) -> None:
         if sim.scene.embodiment != "gripper":
             raise ValueError(
                 f"FloatingGripperDriver drives the 'gripper' embodiment, not "
@@ -41,6 +48,14 @@ class FloatingGripperDriver:
         self.T_world_odom = np.eye(4) if T_world_odom is None else np.asarray(T_world_odom)
         self.buffer = TrajectoryBuffer(TRACKING)
         self.rejected = 0
+        m = sim.model
+        self._qadr = [int(m.joint(j).qposadr[0]) for j in FINGER_JOINTS]
+        self._vadr = [int(m.joint(j).dofadr[0]) for j in FINGER_JOINTS]
+        self.fingers = GripperController(
+            GripperConfig() if gripper is None else gripper,
+            np.array([m.jnt_range[m.joint(j).id] for j in FINGER_JOINTS]),
+            np.array([m.actuator(j).ctrlrange[1] for j in FINGER_JOINTS]),
+        )
 
     def reset(self) -> None:
         """Hold the gripper where it is, fingers as they are."""
@@ -50,8 +65,7 @@ class FloatingGripperDriver:
 
     def width(self) -> float:
         """Measured gripper width (sum of the finger joints) [m]."""
-        m, d = self.sim.model, self.sim.data
-        return float(sum(d.qpos[m.joint(j).qposadr[0]] for j in FINGER_JOINTS))
+        return float(self.sim.data.qpos[self._qadr].sum())
 
     def add(self, chunk: EEChunk, now: float) -> None:
         """Merge a chunk (raises ChunkError, keeping the old trajectory, if refused)."""
@@ -64,15 +78,9 @@ class FloatingGripperDriver:
         d = self.sim.data
         d.mocap_pos[0] = T[:3, 3] - TCP_OFFSET * T[:3, 2]
         d.mocap_quat[0] = mat_to_quat(T[:3, :3])
-        each = float(np.clip(s.gripper_width, 0.0, STROKE)) / 2.0
-        z = np.zeros(2)
+        q_des, dq_des, kp, kd, tau = self.fingers.command(
+            s.gripper_width, d.qpos[self._qadr], d.qvel[self._vadr]
+        )
         self.sim.robot.write(
-            LowCmd(
-                joint_names=FINGER_JOINTS,
-                q_des=np.full(2, each),
-                dq_des=z,
-                kp=np.full(2, FINGER_KP),
-                kd=np.full(2, FINGER_KD),
-                tau_ff=z,
-            )
+            LowCmd(joint_names=FINGER_JOINTS, q_des=q_des, dq_des=dq_des, kp=kp, kd=kd, tau_ff=tau)
         )

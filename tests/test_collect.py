@@ -181,3 +181,33 @@ def test_collect_resumes_with_the_right_seeds(tmp_path, monkeypatch, capsys) -> 
     assert "fps: stored 10.0 vs asked 5.0" in capsys.readouterr().err
     assert collect.main(["nope", "--out", str(tmp_path / "n.zarr"), "--episodes", "1"]) == 2
     assert "valid scenes: carrot_handover" in capsys.readouterr().err
+
+
+def test_runner_records_the_episode_run_episode_runs() -> None:
+    """The recorder drives the gripper as every other caller does (run_episode with the
+    FloatingGripperDriver, force-limited fingers): same verdict; frames from t = 0 to the
+    first frame after the verdict."""
+    from legs_f2f.data.episode_runner import EpisodeRunner
+    from legs_f2f.episode import EpisodeConfig, make_driver, run_episode
+
+    runner = EpisodeRunner("carrot_handover", size=32)
+    try:
+        ep, ev = runner.run(3)
+        cfg = EpisodeConfig(record_video=False, tail_s=0.0)
+        ref = run_episode(runner.scene, runner.expert, 3, cfg)  # ends when decided
+        ts = ep["timestamp"]
+        assert ts[0] == 0.0 and ev.done and ts[-2] < ref.duration_s <= ts[-1] + 1e-9
+        np.testing.assert_allclose(np.diff(ts), 0.1, atol=1e-9)
+        a, b = ref.evaluation, ev
+        assert (a.success, a.failure, a.t, a.execution_time_s) == (
+            b.success,
+            b.failure,
+            b.t,
+            b.execution_time_s,
+        )
+        driver = make_driver(runner.scene)
+        assert driver.fingers.force_limit == 15.0  # wbc.gripper's default, < the 40 N drive
+        q_des, _, kp, _, _ = driver.fingers.command(0.0, np.full(2, 0.03), np.zeros(2))
+        np.testing.assert_allclose(kp * (q_des - 0.03), -15.0)  # squeezes, does not crush
+    finally:
+        runner.close()
