@@ -32,6 +32,7 @@ from wbc.frames import RobotFrames
 from wbc.messages import ChunkError, EEChunk, RobotState
 from wbc.robots import robot_spec
 from wbc.se3 import inv_T
+from wbc.trajectory import TrajectoryConfig
 
 __all__ = ["SENSOR_STREAM", "WbcDriver", "WbcDriverConfig", "WbcDriverError", "default_controller"]
 
@@ -45,11 +46,20 @@ SENSOR_STREAM = 2  # [-] second key of the pose sensor's generator: default_rng(
 GO2_EE_KP = 2500.0
 GO2_EE_ROT_KP = 2500.0
 
+# Angular speed limit of the UR5e's EE target [rad/s]. The trajectory buffer's default (6 rad/s)
+# is twice what the wrist can turn (3.14 rad/s per joint): on a grasp-yaw flip by ~π the QP
+# made up the rest with the shoulder pan (also at its 3.14 rad/s limit), swinging the TCP
+# 0.3 m away from a target moving at 1 m/s, and the 3 cm max_pos_err then let it catch up at
+# only kp·0.03/kd ≈ 0.45 m/s (0.57 m behind the chunk on moving_banana seed 0).
+UR5E_MAX_ANG_SPEED = 2.5
+
 
 def default_controller(robot: str) -> ControllerConfig:
     """The controller settings the driver uses for ``robot`` unless told otherwise."""
     if robot == "go2_saber":
         return ControllerConfig(ee_kp=GO2_EE_KP, ee_rot_kp=GO2_EE_ROT_KP)
+    if robot == "ur5e":
+        return ControllerConfig(trajectory=TrajectoryConfig(max_ang_speed=UR5E_MAX_ANG_SPEED))
     return ControllerConfig()
 
 

@@ -104,3 +104,51 @@ def test_drivers_by_embodiment():
     assert not d.drifts
     np.testing.assert_array_equal(d.T_world_odom, np.eye(4))
     u.close()
+
+
+def _flip_and_move_lag(controller=None) -> float:
+    """Largest distance [m] of the UR5e's real TCP from the commanded chunk while the chunk
+    turns the grasp by π about the tool axis and moves 0.4 m at 0.8 m/s (moving_banana seed
+    0's first chunk: the expert's grasp yaw is 3.04 rad from the start pose),
+    sent after the robot held its start pose, as in the runtime (the rate limiter is running)."""
+    from legs_f2f.wbc_driver import WbcDriverConfig
+    from wbc.messages import EEChunk
+    from wbc.se3 import rot_z
+
+    scene = make_scene("moving_banana")
+    scene.reset(0)
+    driver = WbcDriver(scene, WbcDriverConfig(controller=controller))
+    driver.reset()
+    for _ in range(10):  # holding the start pose (the runtime's first chunk comes later)
+        driver.tick(scene.time)
+        scene.step()
+    T0 = scene.sim.truth().T_world_tcp
+    ts = scene.time + 0.1 * np.arange(16)
+    T = np.repeat(T0[None], 16, axis=0)
+    T[:, :3, :3] = T0[:3, :3] @ rot_z(np.pi - 0.1)
+    T[:, :3, 3] += np.minimum(0.08 * np.arange(16), 0.4)[:, None] * np.array([0.6, 0.8, 0.0])
+    driver.add(EEChunk(seq=0, timestamps=ts, T_odom_tcp=T, gripper_width=np.zeros(16)), ts[0])
+    lag = 0.0
+    buf = driver.controller.trajectory
+    for _ in range(750):
+        t = scene.time
+        driver.tick(t)
+        scene.step()
+        p = scene.sim.truth().T_world_tcp[:3, 3]
+        lag = max(lag, float(np.linalg.norm(buf.evaluate(t).T[:3, 3] - p)))
+    scene.close()
+    return lag
+
+
+def test_ur5e_follows_a_chunk_through_a_grasp_flip():
+    """Regression: the trajectory buffer's default 6 rad/s rotation limit is twice the UR5e
+    wrist's 3.14 rad/s; the QP swung the shoulder pan to turn the tool and left the TCP ~0.5 m
+    behind the chunk (oracle on moving_banana acted on empty air). The UR5e's own limit
+    (default_controller) keeps it within a few cm."""
+    from legs_f2f.wbc_driver import UR5E_MAX_ANG_SPEED, default_controller
+    from wbc.robots import robot_spec
+
+    spec = robot_spec("ur5e")
+    wrist = spec.velocity_limits[spec.index(spec.arm_joints)].min()
+    assert default_controller("ur5e").trajectory.max_ang_speed == UR5E_MAX_ANG_SPEED < wrist
+    assert _flip_and_move_lag() < 0.15
