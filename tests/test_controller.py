@@ -325,3 +325,35 @@ def test_tracks_in_a_drifting_odom():
     # In world, off by what the estimator has not caught up with of the drift, no more.
     assert world_err < est_err + 0.01
     assert ctrl.stats.qp_failures == 0
+
+
+def test_go2_stays_standing_under_jumping_chunks():
+    """Chunks that jump 0.2-0.3 m every 0.1 s (like naive async's stale replans), with the
+    driver's stiff Go2 EE gains: balance (capture point, trunk bounds) wins over tracking."""
+    from legs_f2f.wbc_driver import default_controller
+
+    rig = Rig("go2_saber", default_controller("go2_saber"))
+    rng = np.random.default_rng(0)
+    lo, hi = np.array([-0.1, -0.3, -0.05]), np.array([0.15, 0.3, 0.45])
+    off, targets = np.zeros(3), []
+    while len(targets) < 30:
+        d = rng.normal(size=3)
+        d *= rng.uniform(0.2, 0.3) / np.linalg.norm(d)
+        if np.all((off + d >= lo) & (off + d <= hi)):
+            off = off + d
+            targets.append(_shift(rig.T_home, off))
+    lim = rig.spec.effort_limits
+    min_z, max_tilt = math.inf, 0.0
+    for k in range(1500):  # 3 s
+        if k % 50 == 0:
+            rig.send(targets[k // 50], horizon=0.3)
+        ls = rig.sim.robot.read()
+        cmd = rig.ctrl.step(ls)
+        assert np.all(np.abs(cmd.torque(ls.q, ls.dq)) <= lim + 1e-9)
+        rig.sim.robot.write(cmd)
+        rig.sim.step()
+        Tb = rig.sim.truth().T_world_base
+        min_z = min(min_z, Tb[2, 3])
+        max_tilt = max(max_tilt, math.degrees(math.acos(min(1.0, Tb[2, 2]))))
+    assert min_z > 0.2 and max_tilt < 25.0, (min_z, max_tilt)  # fell (< 0.15 m) without the fix
+    assert rig.ctrl.stats.qp_failures == 0 and rig.ctrl.stats.errors == 0

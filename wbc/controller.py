@@ -60,6 +60,10 @@ class ControllerConfig:
         trunk_x_offset: nominal trunk x offset from its pose at start, trunk frame [m].
         com_kp, com_weight: CoM task gain / weight once the CoM is outside the polygon.
         com_margin: support polygon shrink [m]; com_ramp: weight ramp distance [m].
+        com_dcm: judge balance on the capture point c + dc/omega (True) or the CoM (False).
+        ee_yield_dist, ee_yield_min: while the capture point is outside the shrunk polygon,
+            the EE weights fall linearly to ee_yield_min of theirs over ee_yield_dist [m]
+            (balance before tracking; 0: off).
         posture_kp, posture_weight: posture regularisation (dynamic).
         kin_posture_weight: posture regularisation (kinematic).
         torque_cost: PlaCo's Σ tau² weight.
@@ -116,6 +120,9 @@ class ControllerConfig:
     com_weight: float = 10.0
     com_margin: float = 0.04
     com_ramp: float = 0.01
+    com_dcm: bool = True
+    ee_yield_dist: float = 0.02
+    ee_yield_min: float = 0.02
     posture_kp: float = 25.0
     posture_weight: float = 1e-3
     kin_posture_weight: float = 1e-4

@@ -17,8 +17,9 @@ trunk orientation ('base')  soft      trunk_rot_weight (roll = pitch = 0, yaw he
 trunk position ('base')     soft      trunk_pos_weight (lean and height); both trunk
                                       weights ramp to trunk_bound_weight beyond the
                                       free zone (trunk_free_pos / trunk_free_rot)
-CoM xy in support polygon   soft      0 inside the shrunk polygon, ramping to com_weight
-                                      outside (target: the polygon's nearest point)
+CoM xy in support polygon   soft      0 while the capture point c + dc/omega is inside the
+                                      shrunk polygon, ramping to com_weight outside (the
+                                      EE weights then fall to ee_yield_min: balance first)
 posture (joints task)       soft      posture_weight, toward the nominal posture
 torque regularisation       soft      torque_cost (PlaCo's own)
 torque / joint / velocity   hard      PlaCo's limit inequalities
@@ -200,6 +201,9 @@ class DynamicsQP:
             self._com_inside = 0
             self._com_w = 0.0
             self._wp, self._wr = cfg.trunk_pos_weight, cfg.trunk_rot_weight
+            self._ee_f = 1.0
+            #: capture point's distance outside the shrunk support polygon at the last solve [m]
+            self.balance_out = 0.0
         self.latch()
 
     def latch(self) -> None:
@@ -256,7 +260,16 @@ class DynamicsQP:
         if self.floating:
             cfg = self.config
             cx, cy, cz = robot.com_world().tolist()
-            px, py, out = project_into_polygon(cx, cy, self.support)
+            # Balance is judged on the divergent component of motion (capture point)
+            # xi = c + dc/omega, omega = sqrt(g / h): a CoM still inside the polygon but moving
+            # out fast (an arm flung by a jumping target drags the trunk) is already lost.
+            xi_x, xi_y = cx, cy
+            if cfg.com_dcm:
+                vx, vy = (robot.com_jacobian()[:2] @ self.model.qd).tolist()
+                om = math.sqrt(9.81 / max(cz - self.ground_z, 0.1))
+                xi_x, xi_y = cx + vx / om, cy + vy / om
+            px, py, out = project_into_polygon(xi_x, xi_y, self.support)
+            self.balance_out = out
             if out > 0.0:
                 self._com_inside = 0
                 self._com_task(True)
@@ -269,7 +282,9 @@ class DynamicsQP:
                 if w != self._com_w:
                     self.com.configure("com", "soft", w)
                     self._com_w = w
-                self.com.target_world = np.array([px, py, cz])
+                # CoM target shifted by the capture point's excess (zero-velocity target: the
+                # task's damping brakes the CoM while its stiffness pulls it back in).
+                self.com.target_world = np.array([cx + px - xi_x, cy + py - xi_y, cz])
             # Trunk bounds: the trunk may move freely within trunk_free_pos / trunk_free_rot of
             # its reference; beyond, its weights ramp up to trunk_bound_weight (> the EE's), so
             # an EE target the trunk cannot safely help with is given up instead of the stance.
@@ -296,6 +311,22 @@ class DynamicsQP:
             if wr != self._wr:
                 self.trunk_rot.configure("trunk_rot", "soft", wr)
                 self._wr = wr
+            # Balance over the EE: while the capture point is outside the shrunk polygon the
+            # EE task's weights fall (to ee_yield_min of theirs over ee_yield_dist), so a far
+            # or jumping target cannot outweigh the CoM / trunk tasks with a stiff EE gain.
+            # Likewise once the trunk is past its bound ramp (the bound weights are full and the
+            # trunk still goes: legs straightening, tipping), over one more ramp.
+            excess = 0.0
+            if cfg.ee_yield_dist > 0.0:
+                excess = max(
+                    out / cfg.ee_yield_dist,
+                    (dev - cfg.trunk_free_pos - cfg.trunk_bound_ramp) / cfg.trunk_bound_ramp,
+                    (tilt - cfg.trunk_free_rot) / cfg.trunk_bound_ramp_rot,
+                )
+            f = max(cfg.ee_yield_min, 1.0 - excess) if excess > 0.0 else 1.0
+            if f != self._ee_f:
+                self.ee.configure("ee", "soft", cfg.ee_pos_weight * f, cfg.ee_rot_weight * f)
+                self._ee_f = f
         r = s.solve(False)
         if not r.success:
             # Joint-position and velocity limits are imposed as bounds on the next velocity;
