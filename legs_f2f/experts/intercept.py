@@ -19,7 +19,7 @@ from legs_f2f.experts.base import ExpertPolicy
 from legs_f2f.models.gripper import STROKE
 from legs_f2f.scenes.base import R_TOP_DOWN
 from legs_f2f.sim.composer import TABLE_HEIGHT
-from wbc.se3 import rot_z
+from wbc.se3 import rot_z, rotation_angle
 
 # Reach box of the UR5e's TCP over the table (base at x -0.45 m) [m].
 REACH_LO = np.array([-0.25, -0.45, TABLE_HEIGHT + 0.015])
@@ -38,12 +38,21 @@ class Phase(enum.Enum):
     AFTER = "after"
 
 
-def top_down_across(axis_world: np.ndarray) -> np.ndarray:
+def top_down_across(axis_world: np.ndarray, near: np.ndarray | None = None) -> np.ndarray:
     """(3, 3) top-down TCP rotation whose fingers open across the horizontal ``axis_world``
-    (3,) (the object's long axis), with the fingers' x axis pointing to −x world or, for an
-    axis along x, to −y."""
+    (3,) (the object's long axis).
+
+    The two-finger grasp is symmetric under a turn of π about the approach axis. With
+    ``near`` (3, 3), the one of the two closest to it is returned (the TCP's rotation when
+    the plan starts: on the UR5e the canonical one can be ~π away about the tool axis, a
+    turn the wrist needs > 1 s for); without it, the fingers' x axis points to −x world or,
+    for an axis along x, to −y.
+    """
     yaw = float(np.arctan2(axis_world[1], axis_world[0]))
     R = rot_z(yaw) @ R_TOP_DOWN  # R_TOP_DOWN opens along -y: across an axis along +x
+    if near is not None:
+        flipped = rot_z(np.pi) @ R
+        return flipped if rotation_angle(near, flipped) < rotation_angle(near, R) else R
     if R[0, 0] > 1e-6 or (abs(R[0, 0]) <= 1e-6 and R[1, 0] > 0.0):
         R = rot_z(np.pi) @ R
     return R

@@ -17,7 +17,7 @@ class MovingBananaExpert(InterceptExpert):
     scene_name = "moving_banana"
 
     def grasp_rotation(self) -> np.ndarray:
-        return top_down_across(self.scene.target_pose()[:3, 2])
+        return top_down_across(self.scene.target_pose()[:3, 2], near=self.scene.tcp_pose()[:3, :3])
 
     def grasp_now(self) -> np.ndarray:
         return self.scene.target_pose()[:3, 3] - np.array([0.0, 0.0, PAST_AXIS])

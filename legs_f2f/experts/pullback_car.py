@@ -21,7 +21,7 @@ class PullbackCarExpert(InterceptExpert):
     scene_name = "pullback_car"
 
     def grasp_rotation(self) -> np.ndarray:
-        return top_down_across(self.scene.target_pose()[:3, 0])
+        return top_down_across(self.scene.target_pose()[:3, 0], near=self.scene.tcp_pose()[:3, :3])
 
     def grasp_now(self) -> np.ndarray:
         return self.scene.target_pose()[:3, 3]
