@@ -124,7 +124,6 @@ def make_driver(scene: Scene) -> FloatingGripperDriver | WbcDriver:
     raise EpisodeError(f"no driver for robot {scene.robot!r}; known: gripper, go2_saber, ur5e")
 
 
-_driver = make_driver  # the name the runtime and the gym wrapper imported first
 
 
 def run_episode(
