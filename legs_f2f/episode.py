@@ -124,8 +124,6 @@ def make_driver(scene: Scene) -> FloatingGripperDriver | WbcDriver:
     raise EpisodeError(f"no driver for robot {scene.robot!r}; known: gripper, go2_saber, ur5e")
 
 
-
-
 def run_episode(
     scene: Scene,
     policy: Policy,
