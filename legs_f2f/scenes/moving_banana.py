@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 
 from legs_f2f.scenes.base import R_TOP_DOWN, Scene, SceneConfig, check_range
+from legs_f2f.scenes.lift_rule import LiftRule, check_lift_config
 from legs_f2f.sim.composer import TABLE_HEIGHT, ObjectSpec
 from wbc.se3 import make_T, mat_to_quat, rot_y, rot_z
 
@@ -64,8 +65,7 @@ class MovingBananaConfig(SceneConfig):
         check_range("(0, offset)", (0.0, self.offset), 0.0, 0.05)
         check_range("(0.01, ramp_s)", (0.01, self.ramp_s), 0.01, 5.0)
         check_range("(1, drive_gain)", (1.0, self.drive_gain), 1.0, 500.0)
-        check_range("(0, lift_height)", (0.0, self.lift_height), 0.0, 0.5)
-        check_range("(drop_s, hold_s)", (self.drop_s, self.hold_s), 0.01, 10.0)
+        check_lift_config(self)
 
 
 class MovingBanana(Scene):
@@ -133,9 +133,7 @@ class MovingBanana(Scene):
         self.lane_x = float(rng.uniform(*c.lane_x))
         self.yaw = float(rng.uniform(-np.pi, np.pi))
         self.offset = rng.uniform(-c.offset, c.offset, 2)
-        self._held_once = False
-        self._lost_since: float | None = None
-        self._lifted_since: float | None = None
+        self._lift = LiftRule(c.lift_height, c.hold_s, c.drop_s)
 
     def platform_velocity(self, t: float) -> float:
         """Commanded platform velocity along y at ``t`` [m/s]."""
@@ -164,24 +162,13 @@ class MovingBanana(Scene):
         return make_T(R_TOP_DOWN, np.array([-0.1, 0.0, TABLE_HEIGHT + 0.3]))
 
     def _score(self) -> tuple | None:
-        t = self.time
         p = self.target_pose()[:3, 3]
         held = self.holding()
         clearance = p[2] - BANANA_RADIUS - PLATE_TOP
         self._info = {"held": bool(held), "clearance_m": round(float(clearance), 4)}
-        if held:
-            self._held_once = True
-            self._lost_since = None
-        elif self._held_once and self._lost_since is None:
-            self._lost_since = t
-        if self._lost_since is not None and t - self._lost_since >= self.config.drop_s:
-            return False, "dropped"
-        if held and clearance >= self.config.lift_height:
-            self._lifted_since = t if self._lifted_since is None else self._lifted_since
-            if t - self._lifted_since >= self.config.hold_s:
-                return True, None, self._lifted_since
-        else:
-            self._lifted_since = None
-        if not self._held_once and (abs(p[1]) > LEAVE_Y or p[2] < PLATE_TOP - 0.02):
+        verdict = self._lift.update(self.time, held, clearance)
+        if verdict is not None:
+            return verdict
+        if not self._lift.held_once and (abs(p[1]) > LEAVE_Y or p[2] < PLATE_TOP - 0.02):
             return False, "missed"
         return None

@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 
 from legs_f2f.scenes.base import R_TOP_DOWN, Scene, SceneConfig, check_range
+from legs_f2f.scenes.lift_rule import LiftRule, check_lift_config
 from legs_f2f.sim.composer import TABLE_HEIGHT, ObjectSpec
 from wbc.se3 import make_T
 
@@ -71,8 +72,7 @@ class PullbackCarConfig(SceneConfig):
         check_range("start_x", self.start_x, -0.5, 0.5)
         check_range("(0, heading_deg)", (0.0, self.heading_deg), 0.0, 45.0)
         check_range("(1, drive_gain)", (1.0, self.drive_gain), 1.0, 200.0)
-        check_range("(0, lift_height)", (0.0, self.lift_height), 0.0, 0.5)
-        check_range("(drop_s, hold_s)", (self.drop_s, self.hold_s), 0.01, 10.0)
+        check_lift_config(self)
 
 
 class PullbackCar(Scene):
@@ -136,9 +136,7 @@ class PullbackCar(Scene):
         self.lane_x = float(rng.uniform(*c.start_x))
         dev = np.deg2rad(rng.uniform(-c.heading_deg, c.heading_deg))
         self.heading = -self.side * np.pi / 2 + dev  # yaw of the car's x axis
-        self._held_once = False
-        self._lost_since: float | None = None
-        self._lifted_since: float | None = None
+        self._lift = LiftRule(c.lift_height, c.hold_s, c.drop_s)
 
     def _place(self) -> None:
         a = self._qadr
@@ -172,24 +170,13 @@ class PullbackCar(Scene):
         return make_T(R_TOP_DOWN, np.array([-0.1, 0.0, TABLE_HEIGHT + 0.3]))
 
     def _score(self) -> tuple | None:
-        t = self.time
         p = self.target_pose()[:3, 3]
         held = self.holding()
         clearance = p[2] - RIDE_Z - TABLE_HEIGHT
         self._info = {"held": bool(held), "clearance_m": round(float(clearance), 4)}
-        if held:
-            self._held_once = True
-            self._lost_since = None
-        elif self._held_once and self._lost_since is None:
-            self._lost_since = t
-        if self._lost_since is not None and t - self._lost_since >= self.config.drop_s:
-            return False, "dropped"
-        if held and clearance >= self.config.lift_height:
-            self._lifted_since = t if self._lifted_since is None else self._lifted_since
-            if t - self._lifted_since >= self.config.hold_s:
-                return True, None, self._lifted_since
-        else:
-            self._lifted_since = None
-        if not self._held_once and (abs(p[1]) > LEAVE_Y or p[2] < TABLE_HEIGHT - 0.05):
+        verdict = self._lift.update(self.time, held, clearance)
+        if verdict is not None:
+            return verdict
+        if not self._lift.held_once and (abs(p[1]) > LEAVE_Y or p[2] < TABLE_HEIGHT - 0.05):
             return False, "missed"
         return None
