@@ -27,7 +27,7 @@ from legs_f2f.models.description import (
     pose_T,
     weld,
 )
-from legs_f2f.models.gripper import FINGER_JOINTS, build_gripper
+from legs_f2f.models.gripper import build_gripper, robot_with_gripper
 from legs_f2f.models.saber import R_LINK6_GRIPPER, SABER, build_saber
 from wbc.se3 import mat_to_quat, rpy_to_mat
 
@@ -223,14 +223,7 @@ def build(erd: Path | None = None) -> tuple[Robot, set[Path]]:
     t_flange = pose_T((SABER.flange, 0.0, 0.0), mat_to_quat(R_LINK6_GRIPPER))
     gripper = build_gripper()
     weld(link6, gripper, t_flange)
-    robot = Robot(
-        name="go2_saber",
-        root=root,
-        floating=True,
-        gripper_joints=FINGER_JOINTS,
-        coupled_joints=(FINGER_JOINTS,),
-        exclude_contacts=(("finger_left", "finger_right"),),
-    )
+    robot = robot_with_gripper("go2_saber", root, floating=True)
     robot.validate()
     return robot, {go2 / "collisions" / m for m in sorted(meshes)}
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from legs_f2f.models.description import Body, Camera, Frame, Geom, Inertial, Joint, weld
+from legs_f2f.models.description import Body, Camera, Frame, Geom, Inertial, Joint, Robot, weld
 
 STROKE = 0.08  # [m] full opening, UMI gripper ≈ 0.08 m (estimate of the printed gripper)
 FINGER_FORCE = 40.0  # [N] per finger, the force limit of the finger drive (estimate)
@@ -110,3 +110,16 @@ def build_gripper(name: str = "gripper_base") -> Body:
     body.add(_finger("left", -1.0))
     body.add(_finger("right", 1.0))
     return body
+
+
+def robot_with_gripper(name: str, root: Body, *, floating: bool) -> Robot:
+    """A :class:`Robot` carrying this gripper: its finger joints, their mechanical coupling and
+    the finger pair that never collides are declared here, once, for every embodiment."""
+    return Robot(
+        name=name,
+        root=root,
+        floating=floating,
+        gripper_joints=FINGER_JOINTS,
+        coupled_joints=(FINGER_JOINTS,),
+        exclude_contacts=(("finger_left", "finger_right"),),
+    )

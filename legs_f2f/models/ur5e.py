@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from legs_f2f.models.description import Body, Geom, Inertial, Joint, Robot, weld
-from legs_f2f.models.gripper import FINGER_JOINTS, build_gripper
+from legs_f2f.models.gripper import build_gripper, robot_with_gripper
 from wbc.se3 import make_T, mat_to_quat, rot_x, rot_y
 
 D = (0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996)  # [m]
@@ -140,13 +140,6 @@ def build() -> Robot:
             body.pos, body.quat = tuple(t[:3, 3]), tuple(mat_to_quat(t[:3, :3]))
         parent = parent.add(body)
     weld(parent, build_gripper(), dh(5))  # tool0 = C_6 in wrist_3; gripper z = tool0 z
-    robot = Robot(
-        name="ur5e",
-        root=root,
-        floating=False,
-        gripper_joints=FINGER_JOINTS,
-        coupled_joints=(FINGER_JOINTS,),
-        exclude_contacts=(("finger_left", "finger_right"),),
-    )
+    robot = robot_with_gripper("ur5e", root, floating=False)
     robot.validate()
     return robot

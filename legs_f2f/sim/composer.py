@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from legs_f2f.models.description import Body, Inertial, Robot
-from legs_f2f.models.gripper import FINGER_JOINTS, build_gripper
+from legs_f2f.models.gripper import FINGER_JOINTS, build_gripper, robot_with_gripper
 from legs_f2f.models.mjcf_writer import to_mjcf
 from legs_f2f.sim.config import SimConfig
 from wbc.robots import ROBOTS, robot_spec
@@ -85,14 +85,7 @@ class ComposedScene:
 def _floating_gripper() -> Robot:
     body = build_gripper()
     body.pos = GRIPPER_START
-    return Robot(
-        name="floating_gripper",
-        root=body,
-        floating=True,
-        gripper_joints=FINGER_JOINTS,
-        coupled_joints=(FINGER_JOINTS,),
-        exclude_contacts=(("finger_left", "finger_right"),),
-    )
+    return robot_with_gripper("floating_gripper", body, floating=True)
 
 
 def _add_object(world: mujoco.MjsBody, obj: ObjectSpec) -> None:
