@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -165,16 +165,7 @@ class ObservationBuffer:
                     f"({last.t_capture!r} s)"
                 )
             if frame.t_arrival < last.t_arrival:
-                frame = Frame(
-                    t_capture=frame.t_capture,
-                    t_arrival=last.t_arrival,
-                    T_odom_tcp=frame.T_odom_tcp,
-                    gripper_width=frame.gripper_width,
-                    image=frame.image,
-                    objects=frame.objects,
-                    object_vel=frame.object_vel,
-                    privileged=frame.privileged,
-                )
+                frame = replace(frame, t_arrival=last.t_arrival)
         self._frames.append(frame)
         return frame
 
