@@ -1,0 +1,1 @@
+"""Data the learning side reads: demonstration stores and their versions."""
