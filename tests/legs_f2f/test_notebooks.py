@@ -12,7 +12,7 @@ nbclient = pytest.importorskip("nbclient")
 pytest.importorskip("ipykernel")
 pytest.importorskip("matplotlib")
 
-NB = Path(__file__).resolve().parents[1] / "notebooks" / "wbc_tuning.ipynb"
+NB = Path(__file__).resolve().parents[2] / "notebooks" / "wbc_tuning.ipynb"
 
 
 def test_wbc_tuning_notebook_runs(monkeypatch):
