@@ -1,9 +1,11 @@
 """The privileged expert of ``pullback_car``: hover over the car, match its motion, drop
 onto the cabin, clamp, lift.
 
-The car's future is predicted from its true pose and the motor's decay law
-(``p(t+Δ) = p(t) + dir · v0·tau·(e^{−(t−t_l)/tau} − e^{−(t+Δ−t_l)/tau})``), refreshed every
-chunk, so the fingers arrive around the cabin while it moves.
+The car's future is predicted from what a camera shows, its pose and velocity now, and the
+motor's decay law with the mean time constant of the scene's config (the episode's own
+``v0``, ``tau`` and launch time are hidden): ``p(t+Δ) = p(t) + dir · v·τ̄·(1 − e^{−Δ/τ̄})``
+with ``v`` the seen speed along the car's heading; refreshed every chunk, so the fingers
+arrive around the cabin while it moves. Before the launch the car is seen at rest.
 """
 
 from __future__ import annotations
@@ -35,11 +37,9 @@ class PullbackCarExpert(InterceptExpert):
         fwd[2] = 0.0
         fwd /= max(np.linalg.norm(fwd), 1e-9)
 
-        def dist(x: float) -> float:  # distance driven from the launch to time x
-            u = max(x - s.t_launch, 0.0)
-            return s.v0 * s.tau * (1.0 - np.exp(-u / s.tau))
-
-        return T[:3, 3] + fwd * (dist(tk) - dist(t))
+        v = max(float(fwd @ s.target_velocity()[:3]), 0.0)  # the seen speed along the heading
+        tau = 0.5 * sum(s.config.tau)  # the mean decay time constant (static config) [s]
+        return T[:3, 3] + fwd * (v * tau * (1.0 - np.exp(-max(tk - t, 0.0) / tau)))
 
     def _after(self, t: float, times: np.ndarray):
         if self._t_phase == t:
