@@ -9,7 +9,8 @@ The loop, on the simulation clock (control period 2 ms, policy period 0.1 s)::
                  ├─ every camera period: on_frame(scene), video frame (scene view | wrist view)
                  └─ verdict -> tail_s more for the video -> EpisodeResult
 
-Embodiments (:func:`make_driver`): the floating gripper follows the chunks through
+Embodiments (:func:`legs_f2f.driver.make_driver`, one :class:`~legs_f2f.driver.Driver`
+interface): the floating gripper follows the chunks through
 :class:`~legs_f2f.floating_gripper.FloatingGripperDriver`; ``go2_saber`` and ``ur5e`` through
 the whole-body controller, :class:`~legs_f2f.wbc_driver.WbcDriver` (QP -> LowCmd -> the
 simulated motors, base pose estimated from the pose sensor). On the Go2 odom drifts from the
@@ -25,14 +26,15 @@ from typing import Protocol
 
 import numpy as np
 
-from legs_f2f.floating_gripper import FloatingGripperDriver
+from legs_f2f.driver import DriverError, make_driver
 from legs_f2f.scenes.base import VIEW_CAMERA, Evaluation, Scene
 from legs_f2f.sim.video import side_by_side
-from legs_f2f.wbc_driver import WbcDriver
 from wbc.messages import EEChunk
 
+__all__ = ["EpisodeConfig", "EpisodeError", "EpisodeResult", "make_driver", "run_episode"]
 
-class EpisodeError(RuntimeError):
+
+class EpisodeError(DriverError):
     """The episode cannot run (e.g. an embodiment without its controller)."""
 
 
@@ -110,20 +112,6 @@ def outcome_dict(seed: int, evaluation: Evaluation) -> dict:
     }
 
 
-def make_driver(scene: Scene) -> FloatingGripperDriver | WbcDriver:
-    """The embodiment driver of ``scene``: ``reset()``, ``add(chunk, now)``, ``tick(t)``,
-    ``width()``, ``T_world_odom``; the robots' also ``robot_state()`` (the odom estimate).
-
-    Raises:
-        EpisodeError: for an embodiment no driver knows.
-    """
-    if scene.robot == "gripper":
-        return FloatingGripperDriver(scene.sim)
-    if scene.robot in ("go2_saber", "ur5e"):
-        return WbcDriver(scene)
-    raise EpisodeError(f"no driver for robot {scene.robot!r}; known: gripper, go2_saber, ur5e")
-
-
 def run_episode(
     scene: Scene,
     policy: Policy,
@@ -159,10 +147,13 @@ def run_episode(
             f"control periods ({sc.control_dt} s)"
         )
     ticks_frame = sc.steps_per_frame // sc.steps_per_control
-    driver = make_driver(scene)
+    try:
+        driver = make_driver(scene)
+    except DriverError as e:
+        raise EpisodeError(str(e)) from None
     scene.reset(seed)
     driver.reset()
-    if isinstance(driver, WbcDriver) and driver.drifts:
+    if driver.drifts:
         policy.reset(scene, T_odom_world=driver.T_odom_world_at)
     else:
         policy.reset(scene)
@@ -202,5 +193,5 @@ def run_episode(
         duration_s=scene.time,
         chunks=chunks,
         frames=frames,
-        controller_stats=asdict(driver.stats) if isinstance(driver, WbcDriver) else None,
+        controller_stats=None if driver.stats is None else asdict(driver.stats),
     )

@@ -18,45 +18,82 @@ import argparse
 import json
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-POLICIES = ("expert",)
+
+def _h(help_: str, **kw: object) -> dict:
+    return {"help": help_, **kw}
 
 
 @dataclass(frozen=True, kw_only=True)
 class EvalConfig:
-    """One evaluation run.
+    """One evaluation run; every field is a flag of ``python -m legs_f2f.eval``
+    (:mod:`legs_f2f.cli`).
 
     Attributes:
-        scenes: scene names.
+        scenes: scene names (``--scene a,b``).
         robot: embodiment, or None for each scene's own robot.
         modes: inference modes.
-        policy: one of :data:`POLICIES`.
-        latencies: latency models to run (the given one, or the sweep).
+        policy: ``expert`` or a directory of learned checkpoints
+            (:func:`legs_f2f.policy_registry.resolve_policy`).
+        latency: ``OBS,INFERENCE,CONTROLLER`` [s] (jitter as ``0.2+-0.05`` or ``0.2~0.05``).
+        sweep_total: total latencies [s] to sweep, split in the ``latency`` proportions, or
+            None for ``latency`` alone.
         episodes: episodes per cell.
-        seed: seed of episode 0.
+        seed: seed of episode 0 (episode i uses seed + i in every cell: paired).
         clock: ``sim`` or ``wall``.
-        aggregation: for the naive modes.
+        aggregation: chunk aggregation of the naive modes.
         dt: action interval [s].
         chunk_len: actions per chunk.
+        timeout_s: episode time limit [s], or None for the scene's own.
+        out: output directory.
+        progress: show a progress bar.
+        latencies: the latency models run (derived from ``latency`` and ``sweep_total``).
     """
 
-    scenes: tuple[str, ...]
-    robot: str | None
-    modes: tuple[str, ...]
-    policy: str
-    latencies: tuple  # tuple[LatencyModel, ...]
-    episodes: int
-    seed: int
-    clock: str = "sim"
-    aggregation: str = "latest"
-    dt: float = 0.1
-    chunk_len: int = 16
+    scenes: tuple[str, ...] = field(
+        default=("carrot_handover",), metadata=_h("scene name(s), comma-separated", flag="--scene")
+    )
+    robot: str | None = field(
+        default=None, metadata=_h("embodiment (default: each scene's own robot)")
+    )
+    modes: tuple[str, ...] = field(
+        default=("sync", "naive_async", "vlash", "f2f", "oracle"),
+        metadata=_h("inference modes, comma-separated"),
+    )
+    policy: str = field(
+        default="expert", metadata=_h("'expert' or a directory of learned checkpoints")
+    )
+    latency: str = field(
+        default="0.125,0.2,0.05",
+        metadata=_h("OBS,INFERENCE,CONTROLLER [s]; jitter as 0.2+-0.05 or 0.2~0.05"),
+    )
+    sweep_total: tuple[float, ...] | None = field(
+        default=None,
+        metadata=_h("total latencies [s] to sweep, split in the --latency proportions"),
+    )
+    episodes: int = field(default=50, metadata=_h("episodes per cell"))
+    seed: int = field(default=0, metadata=_h("episode i uses seed S + i"))
+    clock: str = field(default="sim", metadata=_h("time base", choices=("sim", "wall")))
+    aggregation: str = field(
+        default="latest",
+        metadata=_h("chunk aggregation of the naive modes", choices=("latest", "weighted")),
+    )
+    dt: float = field(default=0.1, metadata=_h("action interval [s]"))
+    chunk_len: int = field(default=16, metadata=_h("actions per chunk"))
+    timeout_s: float | None = field(
+        default=None, metadata=_h("episode time limit [s] (default: the scene's)")
+    )
+    out: Path = field(default=Path("out/eval"), metadata=_h("output directory"))
+    progress: bool = field(default=True, metadata=_h("progress bar"))
+    latencies: tuple = field(init=False)  # tuple[LatencyModel, ...]
 
     def __post_init__(self) -> None:
+        from legs_f2f.policy_registry import check_policy_spec
+        from legs_f2f.runtime.latency import LatencyError, parse_latency
         from legs_f2f.runtime.modes import MODES
         from legs_f2f.scenes import SCENES
 
@@ -66,14 +103,27 @@ class EvalConfig:
         for m in self.modes:
             if m not in MODES:
                 raise ValueError(f"unknown mode {m!r}; valid modes: {', '.join(MODES)}")
-        if not self.modes or not self.scenes or not self.latencies:
-            raise ValueError("need at least one scene, mode and latency")
-        if self.policy not in POLICIES:
-            raise ValueError(f"unknown policy {self.policy!r}; valid: {', '.join(POLICIES)}")
+        if not self.modes or not self.scenes:
+            raise ValueError("need at least one scene and mode")
+        check_policy_spec(self.policy)
         if not (isinstance(self.episodes, int) and 1 <= self.episodes <= 100000):
             raise ValueError(f"episodes must be an int >= 1, got {self.episodes!r}")
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
+        if not (isinstance(self.dt, int | float) and 0.01 <= self.dt <= 1.0):
+            raise ValueError(f"dt must be in [0.01, 1] s, got {self.dt!r}")
+        if not (isinstance(self.chunk_len, int) and 2 <= self.chunk_len <= 64):
+            raise ValueError(f"chunk_len must be an int in [2, 64], got {self.chunk_len!r}")
+        if self.timeout_s is not None and not 0.1 <= self.timeout_s <= 600.0:
+            raise ValueError(f"timeout_s must be in [0.1, 600] s or None, got {self.timeout_s}")
+        base = parse_latency(self.latency)
+        lats = (base,)
+        if self.sweep_total is not None:
+            if not self.sweep_total:
+                raise LatencyError("sweep_total is empty: give seconds such as 0.1,0.2,0.4")
+            lats = tuple(base.scaled_to_total(float(x)) for x in self.sweep_total)
+        object.__setattr__(self, "latencies", lats)
+        object.__setattr__(self, "out", Path(self.out))
 
 
 def _key(rec: dict) -> tuple:
@@ -209,14 +259,24 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _make_scene(cfg: EvalConfig, name: str):
+    """Scene ``name`` on ``cfg.robot``, with ``cfg.timeout_s`` when one is set."""
+    from legs_f2f.scenes import SCENES, make_scene
+
+    config = None
+    if cfg.timeout_s is not None:
+        config = replace(SCENES[name].config_cls(), timeout_s=cfg.timeout_s)
+    return make_scene(name, robot=cfg.robot, config=config)
+
+
 def run_eval(cfg: EvalConfig, out: Path, progress: bool = True) -> list[dict]:
     """Run (or resume) every cell of ``cfg``; returns the results.json entries."""
     from tqdm import tqdm
 
+    from legs_f2f.policy_registry import resolve_policy
     from legs_f2f.runtime.modes import Mode, ModeConfig
-    from legs_f2f.runtime.planners import make_planner, make_provider
+    from legs_f2f.runtime.planners import make_provider
     from legs_f2f.runtime.runner import AsyncRunner, RunnerConfig
-    from legs_f2f.scenes import make_scene
 
     out.mkdir(parents=True, exist_ok=True)
     ep_path = out / "episodes.jsonl"
@@ -228,7 +288,7 @@ def run_eval(cfg: EvalConfig, out: Path, progress: bool = True) -> list[dict]:
     records: list[dict] = []
     with ep_path.open("a") as log:
         for scene_name in cfg.scenes:
-            scene = make_scene(scene_name, robot=cfg.robot)
+            scene = _make_scene(cfg, scene_name)
             try:
                 for lat in cfg.latencies:
                     for m in cfg.modes:
@@ -257,7 +317,13 @@ def run_eval(cfg: EvalConfig, out: Path, progress: bool = True) -> list[dict]:
                                 bar.update(1)
                                 continue
                             if runner is None:
-                                pol = make_planner(scene, m, dt=cfg.dt, horizon=cfg.chunk_len)
+                                pol = resolve_policy(
+                                    cfg.policy,
+                                    scene=scene_name,
+                                    mode=m,
+                                    dt=cfg.dt,
+                                    chunk_len=cfg.chunk_len,
+                                )
                                 runner = AsyncRunner(
                                     scene, pol, mode, RunnerConfig(clock=cfg.clock)
                                 )
@@ -281,72 +347,23 @@ def run_eval(cfg: EvalConfig, out: Path, progress: bool = True) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from legs_f2f.runtime.latency import LatencyError, parse_latency
-    from legs_f2f.runtime.modes import MODES
+    from legs_f2f.cli import add_config_args, config_from_args
+    from legs_f2f.driver import DriverError
+    from legs_f2f.policy_registry import PolicySpecError
 
     ap = argparse.ArgumentParser(
         prog="python -m legs_f2f.eval", description=__doc__.splitlines()[0]
     )
-    ap.add_argument("--scene", default="carrot_handover", help="scene name(s), comma-separated")
-    ap.add_argument("--robot", default=None, help="embodiment (default: each scene's own robot)")
-    ap.add_argument(
-        "--modes",
-        default="sync,naive_async,vlash,f2f,oracle",
-        help=f"comma-separated, from: {', '.join(MODES)}",
-    )
-    ap.add_argument("--policy", default="expert", help=f"one of: {', '.join(POLICIES)}")
-    ap.add_argument(
-        "--latency",
-        default="0.125,0.2,0.05",
-        help="OBS,INFERENCE,CONTROLLER [s]; jitter as 0.2+-0.05 or 0.2~0.05",
-    )
-    ap.add_argument(
-        "--sweep-total",
-        default=None,
-        help="total latencies [s] to sweep, split in the --latency proportions",
-    )
-    ap.add_argument("--episodes", type=int, default=50)
-    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed S + i")
-    ap.add_argument("--clock", default="sim", choices=("sim", "wall"))
-    ap.add_argument(
-        "--aggregation",
-        default="latest",
-        choices=("latest", "weighted"),
-        help="chunk aggregation of the naive modes",
-    )
-    ap.add_argument("--out", type=Path, default=Path("out/eval"))
-    ap.add_argument("--no-progress", action="store_true")
+    add_config_args(ap, EvalConfig)
     a = ap.parse_args(argv)
     try:
-        base = parse_latency(a.latency)
-        lats = [base]
-        if a.sweep_total:
-            try:
-                totals = [float(x) for x in a.sweep_total.split(",")]
-            except ValueError:
-                raise LatencyError(
-                    f"bad --sweep-total {a.sweep_total!r}: expected seconds such as 0.1,0.2,0.4"
-                ) from None
-            lats = [base.scaled_to_total(x) for x in totals]
-        cfg = EvalConfig(
-            scenes=tuple(a.scene.split(",")),
-            robot=a.robot,
-            modes=tuple(a.modes.split(",")),
-            policy=a.policy,
-            latencies=tuple(lats),
-            episodes=a.episodes,
-            seed=a.seed,
-            clock=a.clock,
-            aggregation=a.aggregation,
-        )
-        from legs_f2f.scenes import make_scene
+        cfg = config_from_args(EvalConfig, a)
+        from legs_f2f.experts import EXPERTS
 
         for s in cfg.scenes:  # fail on a robot / expert mismatch before running anything
-            from legs_f2f.experts import EXPERTS
-
-            if s not in EXPERTS:
+            if cfg.policy == "expert" and s not in EXPERTS:
                 raise ValueError(f"scene {s!r} has no expert yet; experts: {', '.join(EXPERTS)}")
-            make_scene(s, robot=cfg.robot).close()
+            _make_scene(cfg, s).close()
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -354,21 +371,18 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"evaluating {n} episodes: scenes {','.join(cfg.scenes)}, modes {','.join(cfg.modes)}, "
         f"latencies {'; '.join(str(x) for x in cfg.latencies)} s, seeds {cfg.seed}.."
-        f"{cfg.seed + cfg.episodes - 1}, clock {cfg.clock} -> {a.out}"
+        f"{cfg.seed + cfg.episodes - 1}, clock {cfg.clock} -> {cfg.out}"
     )
     try:
-        results = run_eval(cfg, a.out, progress=not a.no_progress)
-    except Exception as e:  # an embodiment that cannot be driven yet, etc.
-        from legs_f2f.episode import EpisodeError
-
-        if isinstance(e, EpisodeError):
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-        raise
+        results = run_eval(cfg, cfg.out, progress=cfg.progress)
+    except (DriverError, PolicySpecError) as e:  # an embodiment not driven, a bad bundle
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = cfg.out
     print(markdown(results), end="")
     print(
-        f"wrote {a.out / 'results.json'}, {a.out / 'results.md'}, {a.out / 'episodes.jsonl'}"
-        + (f", {a.out / 'success_vs_latency.png'}" if len(cfg.latencies) > 1 else "")
+        f"wrote {out / 'results.json'}, {out / 'results.md'}, {out / 'episodes.jsonl'}"
+        + (f", {out / 'success_vs_latency.png'}" if len(cfg.latencies) > 1 else "")
     )
     return 0
 

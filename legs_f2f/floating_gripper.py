@@ -15,8 +15,9 @@ import numpy as np
 
 from legs_f2f.models.gripper import FINGER_JOINTS, TCP_OFFSET
 from legs_f2f.sim.backend import Simulation
+from wbc.controller import ControllerStats
 from wbc.gripper import GripperConfig, GripperController
-from wbc.messages import EEChunk
+from wbc.messages import EEChunk, RobotState
 from wbc.protocol import LowCmd
 from wbc.se3 import mat_to_quat
 from wbc.trajectory import TrajectoryBuffer, TrajectoryConfig
@@ -25,7 +26,8 @@ TRACKING = TrajectoryConfig(blend_s=0.05, max_lin_speed=2.0, max_ang_speed=8.0)
 
 
 class FloatingGripperDriver:
-    """Follows chunks with the floating gripper of a ``gripper`` simulation.
+    """Follows chunks with the floating gripper of a ``gripper`` simulation (a
+    :class:`~legs_f2f.driver.Driver`).
 
     Args:
         sim: a simulation composed with the ``gripper`` embodiment.
@@ -70,6 +72,38 @@ class FloatingGripperDriver:
     def add(self, chunk: EEChunk, now: float) -> None:
         """Merge a chunk (raises ChunkError, keeping the old trajectory, if refused)."""
         self.buffer.add(chunk, now)
+
+    def robot_state(self) -> RobotState:
+        """The gripper's tracked tcp pose in odom (UMI's SLAM: the true pose) and its width.
+
+        Returns:
+            RobotState with T_odom_tcp (4, 4), the measured width [m], T_odom_base = the
+            tcp pose (the gripper has no base) and q (2,) the finger joints [m].
+        """
+        T = np.linalg.inv(self.T_world_odom) @ self.sim.truth().T_world_tcp
+        q = self.sim.data.qpos[self._qadr]
+        return RobotState(
+            t=float(self.sim.data.time),
+            T_odom_tcp=T,
+            gripper_width=float(q.sum()),
+            T_odom_base=T,
+            joint_names=FINGER_JOINTS,
+            q=q,
+        )
+
+    def T_odom_world_at(self, t: float) -> np.ndarray:  # noqa: ARG002 - odom is fixed
+        """(4, 4) where odom puts the world (fixed: the inverse of ``T_world_odom``)."""
+        return np.linalg.inv(self.T_world_odom)
+
+    @property
+    def drifts(self) -> bool:
+        """False: the gripper's odom is fixed in the world."""
+        return False
+
+    @property
+    def stats(self) -> ControllerStats | None:
+        """None: no whole-body controller."""
+        return None
 
     def tick(self, t: float) -> None:
         """Command the mocap target and the fingers for the control period starting at ``t``."""

@@ -1,7 +1,7 @@
 """Drives a scene's own robot (Go2 + Saber, UR5e) along EE chunks through the whole-body controller.
 
 The robot counterpart of :class:`~legs_f2f.floating_gripper.FloatingGripperDriver`, with the
-same four calls (``reset``, ``add``, ``tick``, ``width``). Every control tick (2 ms)::
+same :class:`~legs_f2f.driver.Driver` interface. Every control tick (2 ms)::
 
     truth.T_world_base ─▶ PoseSensor.poll ─▶ delayed, noisy T_odom_base (Go2 only)
     MujocoRobot.read() ─▶ LowState ─┐
@@ -152,10 +152,11 @@ class WbcDriver:
         Raises:
             ChunkError: if the controller refused it (the old trajectory stays).
         """
-        ctrl = self._ctrl()
-        if not ctrl.add_chunk(chunk, now):
+        try:
+            self._ctrl().add_chunk(chunk, now)
+        except ChunkError:
             self.rejected += 1
-            raise ChunkError(ctrl.stats.last_error)
+            raise
 
     def tick(self, t: float) -> None:
         """One controller tick for the control period starting at ``t`` [s]."""

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wbc.controller import ControllerConfig, WholeBodyController
-from wbc.messages import EEChunk
+from wbc.messages import ChunkError, EEChunk
 from wbc.robots import robot_spec
 from wbc.se3 import inv_T, mat_to_quat_batch, rotation_angle
 
@@ -249,7 +249,10 @@ def run_bench(
     for _ in range(n_ticks):
         t = sim.time
         if t >= next_chunk - 1e-9:
-            ctrl.add_chunk(ref.chunk(seq, t), t)
+            try:
+                ctrl.add_chunk(ref.chunk(seq, t), t)
+            except ChunkError:  # counted in the stats; the old trajectory goes on
+                pass
             seq += 1
             next_chunk += CHUNK_DT
         truth = sim.truth()

@@ -273,20 +273,20 @@ class WholeBodyController:
     def mode(self) -> str:
         return self.config.mode
 
-    def add_chunk(self, chunk: EEChunk, now: float) -> bool:
-        """Merge a chunk into the trajectory; False (and counted) if it is refused.
+    def add_chunk(self, chunk: EEChunk, now: float) -> None:
+        """Merge a chunk into the trajectory.
 
-        A refused chunk leaves the trajectory unchanged; the reason is in
-        ``stats.last_error``. Never raises.
+        Raises:
+            ChunkError: the chunk is refused (counted in ``stats.refused_chunks``, the reason
+                in ``stats.last_error``); the trajectory stays unchanged.
         """
         try:
             self.trajectory.add(chunk, now)
         except (ChunkError, TypeError, ValueError) as e:
             self.stats.refused_chunks += 1
             self.stats.last_error = f"chunk refused: {e}"
-            return False
+            raise ChunkError(self.stats.last_error) from e
         self._watchdog_fired = False
-        return True
 
     def reset(self) -> None:
         """Forget the trajectory and the stance; the next step starts afresh."""

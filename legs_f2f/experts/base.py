@@ -11,6 +11,15 @@ to be executed from ``t``. Timing::
 
 Subclasses implement :meth:`ExpertPolicy._plan`, which returns world-frame targets; the base
 class maps them to odom (``T_odom_world``, identity for the floating gripper) and packs them.
+
+Two ways to run an expert:
+
+- live (demonstrations): ``reset(scene)``, then ``act(t)`` every period; it reads the live
+  scene and continues from its own last chunk;
+- from snapshots (the runtime's privileged planners, :mod:`legs_f2f.runtime.planners`):
+  ``reset(view)`` with the first snapshot, then ``plan(view, t_anchor, anchor)`` per
+  inference; it reads only the snapshot (any object with the scene's read-only methods) and
+  starts from ``anchor``, and returns world-frame targets (the caller maps them to its odom).
 """
 
 from __future__ import annotations
@@ -81,6 +90,7 @@ class ExpertPolicy(ABC):
         self._odom: Callable[[float], np.ndarray] | None = None
         self._seq = 0
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (times (N,), pos (N, 3))
+        self._anchor: np.ndarray | None = None  # (4, 4) world, while plan() runs
 
     @property
     def period_s(self) -> float:
@@ -132,6 +142,44 @@ class ExpertPolicy(ABC):
             raise ExpertConfigError("call reset(scene) before act(t)")
         if self._odom is not None:
             self.T_odom_world = np.asarray(self._odom(t), dtype=float)
+        times, T_world, width = self._targets(t)
+        chunk = EEChunk(
+            seq=self._seq,
+            timestamps=times,
+            T_odom_tcp=self.T_odom_world @ T_world,
+            gripper_width=width,
+        )
+        self._seq += 1
+        return chunk
+
+    def plan(
+        self, view: Scene, t_anchor: float, anchor: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Plan from a snapshot of the world instead of the live scene.
+
+        Args:
+            view: what the expert may read (the scene's read-only methods, as of the
+                snapshot); it replaces the scene the expert was reset with.
+            t_anchor: the time action 0 is for [s].
+            anchor: (4, 4) world-frame tcp pose the plan starts from (not the last own plan).
+
+        Returns:
+            times (N,) [s] ``t_anchor + k·period_s``, T_world_tcp (N, 4, 4), widths (N,) [m].
+        """
+        if self.scene is None:
+            raise ExpertConfigError("call reset(view) before plan(view, t_anchor, anchor)")
+        self.scene = view
+        self._last = None
+        self._anchor = np.asarray(anchor, dtype=float)
+        try:
+            out = self._targets(t_anchor)
+        finally:
+            self._anchor = None
+        self._seq += 1
+        return out
+
+    def _targets(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """times (N,), world-frame T_world_tcp (N, 4, 4) and widths (N,) of the plan from t."""
         times = t + self.config.period_s * np.arange(self.config.horizon)
         pos, rot, width = self._plan(t, times)
         n = len(times)
@@ -141,19 +189,14 @@ class ExpertPolicy(ABC):
         T_world[:, :3, 3] = pos
         T_world[:, 3, 3] = 1.0
         self._last = (times, np.asarray(pos, float).copy())
-        chunk = EEChunk(
-            seq=self._seq,
-            timestamps=times,
-            T_odom_tcp=self.T_odom_world @ T_world,
-            gripper_width=np.broadcast_to(np.asarray(width, float), (n,)).copy(),
-        )
-        self._seq += 1
-        return chunk
+        return times, T_world, np.broadcast_to(np.asarray(width, float), (n,)).copy()
 
     def commanded_position(self, t: float) -> np.ndarray:
         """(3,) where the last chunk put the TCP at ``t`` (linear between its points), or the
-        measured TCP before the first chunk [m, world]."""
+        measured TCP before the first chunk, or the anchor of :meth:`plan` [m, world]."""
         if self._last is None:
+            if self._anchor is not None:
+                return self._anchor[:3, 3].copy()
             return self.scene.tcp_pose()[:3, 3].copy()
         times, pos = self._last
         return np.array([np.interp(t, times, pos[:, i]) for i in range(3)])

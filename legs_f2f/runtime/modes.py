@@ -174,6 +174,7 @@ class Mode:
         window: ObservationWindow,
         queue: ActionQueue,
         true_future: FutureObservation | None = None,
+        T_odom_world: np.ndarray | None = None,
     ) -> PolicyInput:
         """What the policy sees for an observation window.
 
@@ -181,6 +182,8 @@ class Mode:
             window: the delivered window (t_obs = ``window.t``).
             queue: the running actions (for s(t+H) and RTC guidance).
             true_future: the true o(t+H), required for ``oracle``.
+            T_odom_world: (4, 4) the odom the observation is expressed in (that of its
+                capture time; the oracle's: t_obs + H·δt), default identity.
         """
         c = self.config
         t_anchor = self.t_anchor(window.t)
@@ -216,6 +219,7 @@ class Mode:
             anchor_gripper_width=anchor_g,
             future=future,
             guidance=guidance,
+            T_odom_world=np.eye(4) if T_odom_world is None else np.array(T_odom_world, float),
         )
 
     def stamps(self, t_obs: float, n: int, t_resume: float | None = None) -> np.ndarray:

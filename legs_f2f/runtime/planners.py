@@ -30,11 +30,15 @@ a platform's velocity is the target's velocity as the view has it, never the sce
 of it. A view raises on anything else an expert tries to read, so nothing from "now" leaks
 in.
 
-Odom: the runner calls :meth:`PrivilegedPlanner.set_odom` before every planning call with
-the odom the robot believed in when the observation was captured (``T_odom_world`` at
-t_obs; the oracle's at t+H, when its true observation is taken); the view maps the
-observation from that odom to the world for the expert and the expert maps its plan back
-with the same transform, so a plan and the frame it came from share one odom.
+The expert is started on the first view of the episode (``expert.reset(view)``) and then
+asked ``expert.plan(view, t_anchor, anchor)`` at every inference: it never holds the live
+scene, and nothing of its own is overwritten.
+
+Odom: :attr:`PolicyInput.T_odom_world` is the odom the robot believed in when the
+observation was captured (``T_odom_world`` at t_obs; the oracle's at t+H, when its true
+observation is taken); the view maps the observation from that odom to the world for the
+expert and the plan is mapped back with the same transform, so a plan and the frame it came
+from share one odom.
 """
 
 from __future__ import annotations
@@ -48,7 +52,8 @@ from legs_f2f.experts import ExpertConfig, ExpertPolicy, make_expert
 from legs_f2f.runtime.future_providers import ConstantVelocityProvider
 from legs_f2f.runtime.policy_interface import ActionChunk, FutureObservationProvider, PolicyInput
 from legs_f2f.runtime.rtc import apply_guidance
-from legs_f2f.scenes.base import Scene
+from legs_f2f.scenes import SCENES
+from legs_f2f.scenes.base import Scene, SceneConfig
 
 VARIANTS = ("stale", "multi_frame", "future_state", "extrapolated", "oracle")
 VARIANT_OF_MODE = {
@@ -71,28 +76,24 @@ class _SceneView:
 
     def __init__(
         self,
-        scene: Scene,
+        scene: str,
+        config: SceneConfig,
         t: float,
         T_world_target: np.ndarray,
         v_world_target: np.ndarray,
         T_world_tcp: np.ndarray,
         privileged: Mapping[str, object],
     ) -> None:
-        self.name = scene.name
-        self.robot = scene.robot
-        self.target = scene.target
+        self.name = scene
+        self.target = SCENES[scene].target
         self.time = t
         self._T = T_world_target
         self._v = v_world_target
         self._tcp = T_world_tcp
-        self.config = scene.config  # static settings, known before the episode
+        self.config = config  # static settings, known before the episode
         self._holding = bool(privileged.get("holding", False))
         if "hand_phase" in privileged:
             self.hand = SimpleNamespace(phase=privileged["hand_phase"])
-        if hasattr(scene, "platform_velocity"):
-            # the platform's velocity as seen (the target rides on it), not its future plan
-            vy = float(v_world_target[1])
-            self.platform_velocity = lambda t: vy  # noqa: ARG005
 
     def target_pose(self) -> np.ndarray:
         return self._T.copy()
@@ -107,6 +108,10 @@ class _SceneView:
         """Both finger pads on the target, as observed."""
         return self._holding
 
+    def platform_velocity(self, t: float) -> float:  # noqa: ARG002 - seen now, not planned
+        """The y velocity of what the target rides on, as seen: the target's [m/s]."""
+        return float(self._v[1])
+
     def __getattr__(self, name: str) -> object:
         raise AttributeError(
             f"the privileged planner's view has no {name!r}: an expert may read only the "
@@ -119,46 +124,45 @@ class PrivilegedPlanner:
     """A scene's expert as a :class:`~legs_f2f.runtime.policy_interface.Policy`.
 
     Args:
-        scene: the scene (the runner resets it before :meth:`reset`).
+        scene: the scene's name.
         variant: one of :data:`VARIANTS`.
         expert: the expert (default: the scene's, with ``period_s = dt`` and ``horizon``).
         dt: action interval [s].
         horizon: actions per chunk.
+        scene_config: the scene's static settings the expert may read (default: the scene's
+            default config).
 
     Raises:
-        PlannerError: for an unknown variant.
+        PlannerError: for an unknown scene or variant.
     """
 
     def __init__(
         self,
-        scene: Scene,
+        scene: str,
         variant: str,
         expert: ExpertPolicy | None = None,
         dt: float = 0.1,
         horizon: int = 16,
+        scene_config: SceneConfig | None = None,
     ) -> None:
+        if scene not in SCENES:
+            raise PlannerError(f"unknown scene {scene!r}; valid scenes: {', '.join(SCENES)}")
         if variant not in VARIANTS:
             raise PlannerError(f"unknown planner variant {variant!r}; valid: {', '.join(VARIANTS)}")
         self.scene = scene
+        self.scene_config = SCENES[scene].config_cls() if scene_config is None else scene_config
         self.variant = variant
-        self.expert = expert or make_expert(scene.name, ExpertConfig(period_s=dt, horizon=horizon))
-        self._T_odom_world = np.eye(4)
+        self.expert = expert or make_expert(scene, ExpertConfig(period_s=dt, horizon=horizon))
         self._estimator = ConstantVelocityProvider()  # multi_frame: the same estimator as f2f
+        self._started = False
 
     def reset(self, seed: int) -> None:  # noqa: ARG002 - the expert is deterministic
-        self.expert.reset(self.scene, self._T_odom_world)
-
-    def set_odom(self, T_odom_world: np.ndarray) -> None:
-        """Where odom puts the world (identity for the floating gripper), for the next plans.
-
-        The runner calls it before every planning call with the odom of the observation's
-        capture time; both the view (odom -> world) and the expert's plan (world -> odom)
-        use it."""
-        self._T_odom_world = np.asarray(T_odom_world, dtype=float)
+        """Start an episode: the expert starts on the first view it is given."""
+        self._started = False
 
     def _view(self, inp: PolicyInput) -> _SceneView:
-        w, name = inp.obs, self.scene.target
-        T_wo = np.linalg.inv(self._T_odom_world)
+        w, name = inp.obs, SCENES[self.scene].target
+        T_wo = np.linalg.inv(inp.T_odom_world)
         if self.variant in ("stale", "multi_frame", "future_state"):
             if name not in w.objects:
                 raise PlannerError(f"the observation window has no pose of {name!r}")
@@ -189,23 +193,23 @@ class PrivilegedPlanner:
         R = T_wo[:3, :3]
         v_world = np.concatenate([R @ v[:3], R @ v[3:]])
         return _SceneView(
-            self.scene, inp.t_anchor, T_wo @ T, v_world, T_wo @ inp.anchor_T_odom_tcp, privileged
+            self.scene,
+            self.scene_config,
+            inp.t_anchor,
+            T_wo @ T,
+            v_world,
+            T_wo @ inp.anchor_T_odom_tcp,
+            privileged,
         )
 
     def __call__(self, inp: PolicyInput) -> ActionChunk:
         view = self._view(inp)
-        ex = self.expert
-        real = ex.scene
-        ex.scene = view
-        ex._last = None  # plan from the anchor the mode gives, not from the last own plan
-        ex._odom = None  # the odom is the observation's (set_odom), never read "now"
-        ex.T_odom_world = self._T_odom_world
-        try:
-            chunk = ex.act(inp.t_anchor)
-        finally:
-            ex.scene = real
+        if not self._started:
+            self.expert.reset(view)
+            self._started = True
+        _, T_world, width = self.expert.plan(view, inp.t_anchor, view.tcp_pose())
         n = inp.chunk_len
-        out = ActionChunk(T_odom_tcp=chunk.T_odom_tcp[:n], gripper_width=chunk.gripper_width[:n])
+        out = ActionChunk(T_odom_tcp=(inp.T_odom_world @ T_world)[:n], gripper_width=width[:n])
         return apply_guidance(out, inp.guidance)
 
 
@@ -214,8 +218,21 @@ def make_provider(mode: str) -> FutureObservationProvider | None:
     return ConstantVelocityProvider() if mode == "f2f" else None
 
 
-def make_planner(scene: Scene, mode: str, dt: float = 0.1, horizon: int = 16) -> PrivilegedPlanner:
-    """The privileged planner variant that mode ``mode`` gives its inputs to."""
+def make_planner(
+    scene: str | Scene, mode: str, dt: float = 0.1, horizon: int = 16
+) -> PrivilegedPlanner:
+    """The privileged planner variant that mode ``mode`` gives its inputs to.
+
+    Args:
+        scene: the scene's name, or a scene (its name and static config are used).
+        mode: an inference mode.
+        dt: action interval [s].
+        horizon: actions per chunk.
+    """
     if mode not in VARIANT_OF_MODE:
         raise PlannerError(f"unknown mode {mode!r}; valid: {', '.join(VARIANT_OF_MODE)}")
+    if isinstance(scene, Scene):
+        return PrivilegedPlanner(
+            scene.name, VARIANT_OF_MODE[mode], dt=dt, horizon=horizon, scene_config=scene.config
+        )
     return PrivilegedPlanner(scene, VARIANT_OF_MODE[mode], dt=dt, horizon=horizon)

@@ -7,6 +7,7 @@ A policy maps what the mode gives it to a chunk of tcp poses and gripper widths:
       t_anchor, anchor pose / width (the mode's anchor)  ─▶ gripper_width  (N,) [m]
       future: FutureObservation | None  (f2f, oracle)       a_k is the target at
       guidance: Guidance | None         (rtc)               t_anchor + k·δt
+      T_odom_world  (the odom of the observation)
 
 The runtime stamps the chunk on the robot clock (``t_k = t_obs + (k + offset)·δt``, see
 :mod:`legs_f2f.runtime.action_queue`); the policy never sees the clock it will run on, only
@@ -125,6 +126,11 @@ class PolicyInput:
         anchor_gripper_width: width the chunk starts from [m].
         future: ô(t+H) for ``f2f`` and ``oracle``, else None.
         guidance: for ``rtc``, else None.
+        T_odom_world: (4, 4) where the odom the observation is expressed in puts the world:
+            the robot's odom at the capture time t_obs (the oracle's: t_anchor, when its true
+            observation is taken). Identity where odom is the world (floating gripper, UR5e);
+            on the Go2 it drifts. Privileged (the true drift): only the privileged planners
+            read it, to map the world-frame expert through the same odom as the frame.
     """
 
     mode: str
@@ -137,6 +143,7 @@ class PolicyInput:
     anchor_gripper_width: float
     future: FutureObservation | None = None
     guidance: Guidance | None = None
+    T_odom_world: np.ndarray = field(default_factory=lambda: np.eye(4))
 
 
 @runtime_checkable

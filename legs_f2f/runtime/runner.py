@@ -16,9 +16,9 @@ Per control tick (2 ms) at robot time ``t``, in this order::
 
 Odom: a frame is expressed in the odom the robot believed in when it was captured, the
 driver's ``T_odom_world_at(t_capture)`` (the Go2's pose sensor drifts ≈ 4 mm/√s; identity
-for the floating gripper, the UR5e's odom is the world), and before every planning call a
-policy with ``set_odom`` is given that same odom of its observation's capture time (the
-oracle's: t_obs + H·δt, when its true observation is taken), never the odom of "now".
+for the floating gripper, the UR5e's odom is the world), and every policy input carries that
+same odom of its observation's capture time as ``PolicyInput.T_odom_world`` (the oracle's:
+t_obs + H·δt, when its true observation is taken), never the odom of "now".
 
 With the simulation clock every delay is exact and drawn from the episode's generator, so
 the same seed and mode give the same trajectory however slow the machine is. With the wall
@@ -35,12 +35,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from legs_f2f.episode import make_driver
+from legs_f2f.driver import Driver, make_driver
 from legs_f2f.runtime.latency import LatencyModel
 from legs_f2f.runtime.modes import Mode
 from legs_f2f.runtime.obs_buffer import Frame, ObservationBuffer, ObservationWindow
 from legs_f2f.runtime.policy_interface import ActionChunk, FutureObservation, Policy, PolicyInput
 from legs_f2f.scenes.base import Evaluation, Scene
+from legs_f2f.scenes.handover import HandoverScene
 from wbc.messages import ChunkError, EEChunk
 
 CLOCKS = ("sim", "wall")
@@ -161,16 +162,6 @@ class _Job:
     inserted: bool = False
 
 
-def _odom_world_at(driver: object, t: float) -> np.ndarray:
-    """(4, 4) T_odom_world at robot time ``t`` [s]: the driver's ``T_odom_world_at(t)`` when it
-    has one, else the inverse of its ``T_world_odom`` (now), else identity (floating gripper)."""
-    at = getattr(driver, "T_odom_world_at", None)
-    if callable(at):
-        return np.asarray(at(float(t)), dtype=float)
-    T_world_odom = getattr(driver, "T_world_odom", None)
-    return np.eye(4) if T_world_odom is None else np.linalg.inv(T_world_odom)
-
-
 class AsyncRunner:
     """Runs episodes of ``scene`` with ``policy`` through ``mode``.
 
@@ -204,26 +195,21 @@ class AsyncRunner:
 
     # --- observation ----------------------------------------------------------------------
 
-    def _capture(self, driver: object, t: float, t_arrival: float) -> Frame:
+    def _capture(self, driver: Driver, t: float, t_arrival: float) -> Frame:
         s = self.scene
-        T_ow = _odom_world_at(driver, t)  # the odom the robot believes in at capture
+        T_ow = driver.T_odom_world_at(t)  # the odom the robot believes in at capture
         truth = s.sim.truth()
-        tcp = T_ow @ truth.T_world_tcp
-        width = float(driver.width()) if hasattr(driver, "width") else 0.0
-        rs = getattr(driver, "robot_state", None)
-        if callable(rs):  # the whole-body controller's estimate, when the driver has one
-            st = rs()
-            tcp, width = np.asarray(st.T_odom_tcp), float(st.gripper_width)
+        st = driver.robot_state()  # the robot's own estimate (the gripper's: tracked pose)
+        tcp, width = np.asarray(st.T_odom_tcp), float(st.gripper_width)
         objects, vel = {}, {}
         R = T_ow[:3, :3]
         for name, T in truth.objects.items():
             objects[name] = T_ow @ T
             v = truth.object_vel[name]
             vel[name] = np.concatenate([R @ v[:3], R @ v[3:]])
-        hand = getattr(s, "hand", None)
         privileged: dict[str, object] = {"holding": bool(s.holding())}
-        if hand is not None:
-            privileged["hand_phase"] = hand.phase
+        if isinstance(s, HandoverScene):
+            privileged["hand_phase"] = s.hand.phase
         image = None
         if self.config.render:
             image = s.sim.render(self.config.camera, self.config.image_size)
@@ -238,7 +224,7 @@ class AsyncRunner:
             privileged=privileged,
         )
 
-    def _true_future(self, driver: object, t: float) -> FutureObservation:
+    def _true_future(self, driver: Driver, t: float) -> FutureObservation:
         f = self._capture(driver, t, t)
         return FutureObservation(
             t=t,
@@ -292,11 +278,10 @@ class AsyncRunner:
                         true_future = None
                         if mode.name == "oracle":
                             true_future = self._true_future(driver, t)
-                        inp = mode.build_input(j.window, queue, true_future)
-                        set_odom = getattr(self.policy, "set_odom", None)
-                        if callable(set_odom):  # the odom of the observation's capture time
-                            t_seen = t if true_future is not None else j.window.t
-                            set_odom(_odom_world_at(driver, t_seen))
+                        t_seen = t if true_future is not None else j.window.t
+                        inp = mode.build_input(  # in the odom of the observation's capture
+                            j.window, queue, true_future, driver.T_odom_world_at(t_seen)
+                        )
                         if wall:
                             j.future = pool.submit(_timed_call, self.policy, inp)
                         else:

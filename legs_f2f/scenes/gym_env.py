@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from legs_f2f import episode
+from legs_f2f.driver import DriverError, make_driver
 from legs_f2f.models.gripper import STROKE
 from legs_f2f.scenes import SCENES, SceneConfig, SceneConfigError, make_scene
 from legs_f2f.scenes.base import Evaluation, Scene
@@ -116,7 +116,7 @@ class SceneEnv:
 
     Args:
         scene_name: a registered scene (``legs_f2f.scenes.SCENES``).
-        robot: the embodiment, driven by :func:`legs_f2f.episode.make_driver`: ``gripper``
+        robot: the embodiment, driven by :func:`legs_f2f.driver.make_driver`: ``gripper``
             (the floating UMI gripper) by
             :class:`~legs_f2f.floating_gripper.FloatingGripperDriver`, ``go2_saber`` /
             ``ur5e`` by the whole-body controller (:class:`~legs_f2f.wbc_driver.WbcDriver`).
@@ -126,7 +126,7 @@ class SceneEnv:
     Raises:
         SceneConfigError: unknown scene or robot (the message lists the valid ones), bad
             config, bad image size.
-        SceneEnvError: a robot no driver of :mod:`legs_f2f.episode` can drive.
+        SceneEnvError: a robot no driver of :mod:`legs_f2f.driver` can drive.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -160,8 +160,8 @@ class SceneEnv:
                 f"({sc.control_dt} s)"
             )
         try:  # the floating gripper's driver, or the whole-body controller's for a robot
-            self._driver = episode.make_driver(self._scene)
-        except episode.EpisodeError as e:
+            self._driver = make_driver(self._scene)
+        except DriverError as e:
             self._scene.close()
             raise SceneEnvError(f"SceneEnv cannot drive robot {robot!r}: {e}") from e
         self.observation_space = _observation_space(self.image_size)
@@ -183,10 +183,7 @@ class SceneEnv:
         """(4, 4) where the robot's odom frame puts the world at ``t`` [s]: privileged (the
         true odom drift of a legged robot; identity for the gripper and the UR5e), for experts
         (``expert.reset(env.scene, env.T_odom_world_at)``) and tests only."""
-        at = getattr(self._driver, "T_odom_world_at", None)
-        if callable(at):
-            return np.asarray(at(float(t)), dtype=float)
-        return np.linalg.inv(self._driver.T_world_odom)
+        return np.asarray(self._driver.T_odom_world_at(float(t)), dtype=float)
 
     @property
     def np_random(self) -> np.random.Generator:
@@ -355,13 +352,8 @@ class SceneEnv:
 
     def _observation(self) -> dict[str, Any]:
         s, drv = self._scene, self._driver
-        robot_state = getattr(drv, "robot_state", None)
-        if callable(robot_state):  # a controller's own estimate, when the driver has one
-            st = robot_state()
-            T_odom_tcp, width = np.asarray(st.T_odom_tcp, float), float(st.gripper_width)
-        else:  # the floating gripper: its tracked pose (UMI's SLAM) and its finger joints
-            T_odom_tcp = self.T_odom_world_at(s.time) @ s.sim.truth().T_world_tcp
-            width = float(drv.width())
+        st = drv.robot_state()  # the controller's estimate; the gripper's tracked pose
+        T_odom_tcp, width = np.asarray(st.T_odom_tcp, float), float(st.gripper_width)
         return {
             "rgb": s.sim.render(WRIST_CAMERA, self.image_size),
             "eef_pos": T_odom_tcp[:3, 3].copy(),

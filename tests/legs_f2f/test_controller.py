@@ -15,7 +15,7 @@ from legs_f2f.sim.backend import Simulation
 from legs_f2f.sim.composer import compose
 from wbc.controller import ControllerConfig, WholeBodyController
 from wbc.gripper import GripperConfig, GripperController
-from wbc.messages import EEChunk
+from wbc.messages import ChunkError, EEChunk
 from wbc.qp_tasks import QPResult, project_into_polygon, shrink_polygon
 from wbc.robots import robot_spec
 from wbc.se3 import mat_to_quat_batch, mat_to_rpy, rot_y, rotation_angle
@@ -49,16 +49,13 @@ class Rig:
         d = (self.feet_pos() - self.feet0)[:, :2]
         return float(np.max(np.linalg.norm(d, axis=1)))
 
-    def send(self, T: np.ndarray, width: float = 0.06, horizon: float = 1.0) -> bool:
+    def send(self, T: np.ndarray, width: float = 0.06, horizon: float = 1.0) -> None:
         t = self.sim.time
         ts = t + np.arange(0.0, horizon + 1e-9, 0.05)
         pos = np.repeat(T[None, :3, 3], len(ts), axis=0)
         q = np.repeat(mat_to_quat_batch(T[None, :3, :3]), len(ts), axis=0)
-        ok = self.ctrl.add_chunk(
-            EEChunk.from_pos_quat(self.seq, ts, pos, q, np.full(len(ts), width)), t
-        )
+        self.ctrl.add_chunk(EEChunk.from_pos_quat(self.seq, ts, pos, q, np.full(len(ts), width)), t)
         self.seq += 1
-        return ok
 
     def run(self, seconds: float, target=None, check_torque: bool = True) -> None:
         """Run; ``target(t)`` (odom = world) is sent as a chunk every 0.1 s if given."""
@@ -178,8 +175,10 @@ def test_watchdog_and_refused_chunks(go2_rig_factory):
         np.tile([1.0, 0, 0, 0], (2, 1)),
         np.zeros(2),
     )
-    assert not rig.ctrl.add_chunk(bad, 0.0)  # too close timestamps: refused, counted
-    assert not rig.ctrl.add_chunk("not a chunk", 0.0)  # type: ignore[arg-type]
+    with pytest.raises(ChunkError, match="chunk refused"):  # too close timestamps: counted
+        rig.ctrl.add_chunk(bad, 0.0)
+    with pytest.raises(ChunkError, match="chunk refused"):
+        rig.ctrl.add_chunk("not a chunk", 0.0)  # type: ignore[arg-type]
     assert rig.ctrl.stats.refused_chunks == 2
     rig.run(1.0)
     s = rig.ctrl.stats

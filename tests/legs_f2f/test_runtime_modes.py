@@ -12,7 +12,7 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from legs_f2f.episode import EpisodeError  # noqa: E402
+from legs_f2f.driver import DriverError  # noqa: E402
 from legs_f2f.runtime.action_queue import ActionQueue, stamp  # noqa: E402
 from legs_f2f.runtime.future_providers import ConstantVelocityProvider  # noqa: E402
 from legs_f2f.runtime.latency import PAPER_LATENCY, parse_latency  # noqa: E402
@@ -173,7 +173,7 @@ def test_planner_views_see_only_what_the_mode_gives(carrot) -> None:
     with pytest.raises(AttributeError, match="view has no 'data'"):
         _ = view.data
     with pytest.raises(ValueError, match="unknown planner variant"):
-        PrivilegedPlanner(carrot, "clairvoyant")
+        PrivilegedPlanner("carrot_handover", "clairvoyant")
 
 
 def _curved_window(n: int = 6) -> ObservationBuffer:
@@ -225,20 +225,32 @@ def test_stale_views_have_no_velocity_and_multi_frame_estimates_it(carrot) -> No
 
 
 def test_planner_maps_through_the_odom_it_is_given(carrot) -> None:
-    """set_odom: the view goes odom -> world and the plan world -> odom with one transform."""
+    """PolicyInput.T_odom_world: the view goes odom -> world and the plan world -> odom with
+    one transform."""
     carrot.reset(0)
     w = _window().window(1.2, 2)
     T_ow = np.eye(4)
     T_ow[:3, 3] = [0.01, -0.02, 0.0]
     pl = make_planner(carrot, "naive_async")
     pl.reset(0)
-    pl.set_odom(T_ow)
-    view = pl._view(_input("naive_async", w, None))
+    inp = dataclasses.replace(_input("naive_async", w, None), T_odom_world=T_ow)
+    view = pl._view(inp)
     np.testing.assert_allclose(
         view.target_pose()[:3, 3], w.objects["carrot"][-1][:3, 3] - T_ow[:3, 3], atol=1e-12
     )
-    pl(_input("naive_async", w, None))
-    np.testing.assert_allclose(pl.expert.T_odom_world, T_ow)
+    world: list[np.ndarray] = []
+    plan = pl.expert.plan
+
+    def spy(view, t_anchor, anchor):  # the expert's world-frame plan, as it returned it
+        out = plan(view, t_anchor, anchor)
+        world.append(out[1])
+        np.testing.assert_allclose(anchor, view.tcp_pose())
+        np.testing.assert_allclose(anchor, np.linalg.inv(T_ow) @ inp.anchor_T_odom_tcp)
+        return out
+
+    pl.expert.plan = spy
+    chunk = pl(inp)
+    np.testing.assert_allclose(chunk.T_odom_tcp, (T_ow @ world[0])[: len(chunk)], atol=1e-12)
 
 
 def test_naive_async_plans_to_the_observed_pose_of_a_moving_target() -> None:
@@ -365,7 +377,7 @@ def test_every_mode_end_to_end_robots(robot: str) -> None:
             mode = Mode(ModeConfig(name=m), PAPER_LATENCY, make_provider(m))
             try:
                 res = AsyncRunner(scene, make_planner(scene, m), mode).run(0)
-            except EpisodeError as e:
+            except DriverError as e:
                 pytest.skip(f"{robot} cannot be driven yet: {e}")
             assert res.stats.chunks >= 2 and res.evaluation.failure != "unstable"
     finally:
@@ -373,7 +385,7 @@ def test_every_mode_end_to_end_robots(robot: str) -> None:
 
 
 class _OdomSpy:
-    """Wraps a planner; records what set_odom got and each call's observation time."""
+    """Wraps a planner; records each input's odom and observation time."""
 
     def __init__(self, inner: PrivilegedPlanner) -> None:
         self.inner = inner
@@ -383,11 +395,8 @@ class _OdomSpy:
     def reset(self, seed: int) -> None:
         self.inner.reset(seed)
 
-    def set_odom(self, T: np.ndarray) -> None:
-        self.odoms.append(np.array(T))
-        self.inner.set_odom(T)
-
     def __call__(self, inp: PolicyInput):
+        self.odoms.append(np.array(inp.T_odom_world))
         self.seen.append(inp.obs.t if inp.future is None else inp.future.t)
         return self.inner(inp)
 
@@ -415,7 +424,7 @@ def test_runner_gives_the_planner_the_odom_of_the_capture_time(monkeypatch) -> N
             mode = Mode(ModeConfig(name=m), PAPER_LATENCY, make_provider(m))
             try:
                 AsyncRunner(scene, spy, mode).run(0)
-            except EpisodeError as e:
+            except DriverError as e:
                 pytest.skip(f"go2_saber cannot be driven yet: {e}")
             assert len(spy.odoms) == len(spy.seen) >= 2
             for T, t_seen in zip(spy.odoms, spy.seen, strict=True):
