@@ -40,6 +40,7 @@ def _parser_for(tp: object, name: str):
         def split(text: str) -> tuple:
             return tuple(conv(x.strip()) for x in text.split(",") if x.strip())
 
+        split.__name__ = f"comma-separated {conv.__name__} list"
         return split
     if tp in (int, float, str, Path):
         return tp
@@ -78,6 +79,19 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str,
             choices=f.metadata.get("choices"),
             help=f"{help_} (default: {shown})" if help_ else None,
         )
+
+
+def parse_config(parser: argparse.ArgumentParser, cls: type, argv: list[str] | None, **extra):
+    """Parse ``argv`` into ``cls``; a bad flag or value raises ValueError with the message
+    (argparse's own, or the config's check) instead of exiting.
+
+    The parser must be made with ``exit_on_error=False``.
+    """
+    try:
+        ns = parser.parse_args(argv)
+    except argparse.ArgumentError as e:
+        raise ValueError(str(e)) from None
+    return config_from_args(cls, ns, **extra)
 
 
 def config_from_args(cls: type, ns: argparse.Namespace, **extra: object):

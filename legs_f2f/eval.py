@@ -347,17 +347,16 @@ def run_eval(cfg: EvalConfig, out: Path, progress: bool = True) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from legs_f2f.cli import add_config_args, config_from_args
+    from legs_f2f.cli import add_config_args, parse_config
     from legs_f2f.driver import DriverError
     from legs_f2f.policy_registry import PolicySpecError
 
     ap = argparse.ArgumentParser(
-        prog="python -m legs_f2f.eval", description=__doc__.splitlines()[0]
+        prog="python -m legs_f2f.eval", description=__doc__.splitlines()[0], exit_on_error=False
     )
     add_config_args(ap, EvalConfig)
-    a = ap.parse_args(argv)
     try:
-        cfg = config_from_args(EvalConfig, a)
+        cfg = parse_config(ap, EvalConfig, argv)
         from legs_f2f.experts import EXPERTS
 
         for s in cfg.scenes:  # fail on a robot / expert mismatch before running anything

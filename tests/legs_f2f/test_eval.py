@@ -81,7 +81,7 @@ def test_eval_writes_results_and_resumes(tmp_path: Path, capsys) -> None:
         (["--modes", "sync,warp"], "unknown mode 'warp'"),
         (["--scene", "nope"], "unknown scene 'nope'; valid scenes"),
         (["--latency", "0.1,0.2"], "three comma-separated delays"),
-        (["--sweep-total", "0.1,x"], "bad --sweep-total"),
+        (["--sweep-total", "0.1,x"], "--sweep-total: invalid comma-separated float list"),
         (["--policy", "learned"], "unknown policy 'learned'"),
     ],
 )
@@ -100,3 +100,33 @@ def test_eval_bad_input_is_a_clear_error(tmp_path: Path, capsys, args: list[str]
     ]
     assert main(argv) == 2
     assert msg in capsys.readouterr().err
+
+
+def test_eval_smoke_every_scene_every_mode(tmp_path: Path) -> None:
+    """Every scene runs through eval in every mode (short episodes on the floating gripper),
+    so a scene that only ``sim`` exercises cannot break ``eval`` (pullback_car's expert once
+    read a field the planner's view hides)."""
+    from legs_f2f.runtime.modes import MODES
+    from legs_f2f.scenes import SCENES
+
+    out = tmp_path / "smoke"
+    argv = ["--scene", ",".join(SCENES), "--robot", "gripper", "--modes", ",".join(MODES)]
+    argv += ["--episodes", "1", "--timeout-s", "0.8", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert {(r["scene"], r["mode"]) for r in res} == {(s, m) for s in SCENES for m in MODES}
+    assert len(SCENES) == 6
+
+
+def test_eval_flags_come_from_the_config(tmp_path: Path, capsys) -> None:
+    """dt and chunk_len are flags (generated from EvalConfig) and are checked."""
+    assert _run(tmp_path / "x", "--episodes", "1", "--chunk-len", "1") == 2
+    assert "chunk_len must be an int in [2, 64]" in capsys.readouterr().err
+    assert _run(tmp_path / "x", "--episodes", "1", "--dt", "5") == 2
+    assert "dt must be in" in capsys.readouterr().err
+
+
+def test_eval_policy_must_be_expert_or_a_directory(tmp_path: Path, capsys) -> None:
+    assert _run(tmp_path / "x", "--episodes", "1", "--policy", str(tmp_path / "nope")) == 2
+    err = capsys.readouterr().err
+    assert "no such directory" in err and "'expert' or a directory" in err
