@@ -1,7 +1,8 @@
 """Command-line flags generated from a command's config dataclass (one source for both).
 
-Each init field of a frozen dataclass becomes ``--field-name`` (or ``metadata["flag"]``),
-with ``metadata["help"]`` and ``metadata["choices"]``; its type says how the text is read::
+Each init field of a frozen dataclass becomes ``--field-name`` (or ``metadata["flag"]``, or an
+optional positional argument with ``metadata["positional"]``), with ``metadata["help"]`` and
+``metadata["choices"]``; its type says how the text is read::
 
     int, float, str, Path        as is
     X | None                     X, default None
@@ -54,6 +55,7 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str,
         if not f.init or f.name in skip:
             continue
         flag = f.metadata.get("flag", "--" + f.name.replace("_", "-"))
+        positional = bool(f.metadata.get("positional", False))
         default = f.default
         if default is dataclasses.MISSING and f.default_factory is not dataclasses.MISSING:
             default = f.default_factory()
@@ -71,6 +73,15 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str,
             )
             continue
         shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
+        if positional:
+            parser.add_argument(
+                f.name,
+                nargs="?",
+                type=_parser_for(tp, f.name),
+                default=default,
+                help=f"{help_} (default: {shown})" if help_ else None,
+            )
+            continue
         parser.add_argument(
             flag,
             dest=f.name,

@@ -3,7 +3,9 @@
 ``python -m legs_f2f.sim carrot_handover [--robot R --policy expert --episodes N --seed S
 --out DIR]`` runs N episodes (episode i uses seed S + i), writes ``DIR/summary.json`` and
 ``DIR/episode_<seed>.mp4`` (third-person view beside the wrist view), and prints the result.
-``python -m legs_f2f.sim stand`` runs the standing demo (Go2 + Saber stands, UR5e holds).
+``--policy DIR`` runs a learned bundle instead of the scene's expert, through the runtime with
+zero latency in ``--mode`` (no video). ``python -m legs_f2f.sim stand`` runs the standing demo
+(Go2 + Saber stands, UR5e holds). The flags are the fields of :class:`SimCommandConfig`.
 """
 
 from __future__ import annotations
@@ -12,12 +14,59 @@ import argparse
 import json
 import os
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
-POLICIES = ("expert",)
+
+def _h(help_: str, **kw: object) -> dict:
+    return {"help": help_, **kw}
 
 
-def _stand(args: argparse.Namespace) -> int:
+@dataclass(frozen=True, kw_only=True)
+class SimCommandConfig:
+    """The flags of ``python -m legs_f2f.sim`` (checked per scene in :func:`main`).
+
+    Attributes:
+        scene: ``stand`` or a scene name.
+        robot: embodiment, or None for the scene's own robot.
+        policy: ``expert`` or a directory of learned checkpoints.
+        mode: the inference mode a learned policy runs in (zero latency).
+        episodes: number of episodes.
+        seed: episode i uses seed + i.
+        out: output directory (default ``out/SCENE``).
+        video: write the MP4s (expert only).
+        duration: simulated time of the standing demo [s].
+    """
+
+    scene: str = field(default="stand", metadata=_h("stand or a scene name", positional=True))
+    robot: str | None = field(
+        default=None,
+        metadata=_h("embodiment (the scene's own robot; 'gripper' for the floating UMI gripper)"),
+    )
+    policy: str = field(
+        default="expert", metadata=_h("'expert' or a directory of learned checkpoints")
+    )
+    mode: str = field(default="sync", metadata=_h("inference mode of a learned policy"))
+    episodes: int = field(default=1, metadata=_h("number of episodes"))
+    seed: int = field(default=0, metadata=_h("episode i uses seed SEED + i"))
+    out: Path | None = field(default=None, metadata=_h("output directory (out/SCENE)"))
+    video: bool = field(default=True, metadata=_h("write the MP4s"))
+    duration: float = field(default=4.0, metadata=_h("[s] simulated time (stand)"))
+
+    def __post_init__(self) -> None:
+        from legs_f2f.policy_registry import check_policy_spec
+        from legs_f2f.runtime.modes import MODES
+
+        check_policy_spec(self.policy)
+        if self.mode not in MODES:
+            raise ValueError(f"unknown mode {self.mode!r}; valid modes: {', '.join(MODES)}")
+        if not (isinstance(self.episodes, int) and self.episodes >= 1):
+            raise ValueError(f"--episodes must be >= 1, got {self.episodes!r}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ValueError(f"--seed must be >= 0, got {self.seed!r}")
+
+
+def _stand(args: SimCommandConfig) -> int:
     from tqdm import tqdm
 
     from legs_f2f.sim.demo import DemoConfig, run_demo
@@ -42,23 +91,19 @@ def _stand(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
+    from legs_f2f.cli import add_config_args, parse_config
     from legs_f2f.scenes import SCENES
 
     names = ("stand", *SCENES)
-    ap = argparse.ArgumentParser(prog="python -m legs_f2f.sim", description=__doc__.splitlines()[0])
-    ap.add_argument("scene", nargs="?", default="stand", help=f"one of: {', '.join(names)}")
-    ap.add_argument(
-        "--robot",
-        default=None,
-        help="embodiment (default: the scene's own robot; 'gripper' for the floating UMI gripper)",
+    ap = argparse.ArgumentParser(
+        prog="python -m legs_f2f.sim", description=__doc__.splitlines()[0], exit_on_error=False
     )
-    ap.add_argument("--policy", default="expert", help=f"one of: {', '.join(POLICIES)}")
-    ap.add_argument("--episodes", type=int, default=1, help="number of episodes")
-    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i")
-    ap.add_argument("--out", type=Path, default=None, help="output directory (default out/SCENE)")
-    ap.add_argument("--no-video", action="store_true", help="do not write the MP4s")
-    ap.add_argument("--duration", type=float, default=4.0, help="[s] simulated time (stand)")
-    args = ap.parse_args(argv)
+    add_config_args(ap, SimCommandConfig)
+    try:
+        args = parse_config(ap, SimCommandConfig, argv)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if args.scene not in names:
         print(
             f"error: unknown scene {args.scene!r}; valid scenes: {', '.join(names)}",
@@ -76,15 +121,8 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    if args.policy not in POLICIES:
-        print(
-            f"error: unknown policy {args.policy!r}; valid policies: {', '.join(POLICIES)}",
-            file=sys.stderr,
-        )
-        return 2
-    if args.episodes < 1 or args.seed < 0:
-        print("error: --episodes must be >= 1 and --seed >= 0", file=sys.stderr)
-        return 2
+    if args.policy != "expert":
+        return _learned(args, robot)
 
     from tqdm import tqdm
 
@@ -96,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     scene = cls(robot=robot)
     policy = make_expert(args.scene)
-    ep_cfg = EpisodeConfig(record_video=not args.no_video)
+    ep_cfg = EpisodeConfig(record_video=args.video)
     fps = round(1.0 / scene.config.sim.camera_dt)
     details, videos = [], []
     bar = tqdm(
@@ -117,6 +155,46 @@ def main(argv: list[str] | None = None) -> int:
             videos.append(str(path))
         bar.set_postfix(success=f"{sum(d['success'] for d in details)}/{len(details)}")
     scene.close()
+    _summarise(args, robot, out, details, videos)
+    return 0
+
+
+def _learned(args: SimCommandConfig, robot: str) -> int:
+    """A learned bundle through the runtime with zero latency in ``args.mode`` (no video)."""
+    from legs_f2f.driver import DriverError
+    from legs_f2f.policy_registry import PolicySpecError, resolve_policy
+    from legs_f2f.runtime.latency import LatencyModel
+    from legs_f2f.runtime.modes import Mode, ModeConfig
+    from legs_f2f.runtime.planners import make_provider
+    from legs_f2f.runtime.runner import AsyncRunner, RunnerConfig
+    from legs_f2f.scenes import make_scene
+
+    try:
+        policy = resolve_policy(args.policy, scene=args.scene, mode=args.mode)
+    except PolicySpecError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = args.out or Path("out") / args.scene
+    out.mkdir(parents=True, exist_ok=True)
+    scene = make_scene(args.scene, robot=robot)
+    mode = Mode(ModeConfig(name=args.mode), LatencyModel(0.0, 0.0, 0.0), make_provider(args.mode))
+    runner = AsyncRunner(scene, policy, mode, RunnerConfig(render=True))
+    try:
+        details = [runner.run(s).to_dict() for s in range(args.seed, args.seed + args.episodes)]
+    except DriverError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        scene.close()
+    for d in details:
+        d.pop("runtime", None)
+    _summarise(args, robot, out, details, [])
+    return 0
+
+
+def _summarise(
+    args: SimCommandConfig, robot: str, out: Path, details: list[dict], videos: list[str]
+) -> None:
     times = [d["execution_time_s"] for d in details if d["success"]]
     summary = {
         "scene": args.scene,
@@ -137,7 +215,6 @@ def main(argv: list[str] | None = None) -> int:
         f"{summary['success_rate']:.2f} over {len(details)} episode(s); wrote "
         f"{out / 'summary.json'}" + (f" and {len(videos)} video(s)" if videos else "")
     )
-    return 0
 
 
 if __name__ == "__main__":

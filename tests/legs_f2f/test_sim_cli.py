@@ -53,4 +53,10 @@ def test_unknown_names_are_clear_errors(capsys):
     assert main(["pullback_car", "--robot", "go2_saber"]) == 2
     assert "valid robots: ur5e, gripper" in capsys.readouterr().err
     assert main(["pullback_car", "--policy", "learned"]) == 2
-    assert "valid policies: expert" in capsys.readouterr().err
+    assert "unknown policy 'learned': no such directory; valid: 'expert' or a directory" in (
+        capsys.readouterr().err
+    )
+    assert main(["pullback_car", "--episodes", "0"]) == 2
+    assert "--episodes must be >= 1" in capsys.readouterr().err
+    assert main(["pullback_car", "--seed", "x"]) == 2
+    assert "--seed: invalid int value" in capsys.readouterr().err
