@@ -18,9 +18,10 @@ Per step (N steps, H×W images, K keypoints), in UMI's names and ours:
     flow_valid                 (N, K)       bool
     flow_tracked               (N, K)       bool    keypoint measured at t
 
-Poses are in the frame the scene gives them in (world for the floating gripper, where odom
-and world coincide). Flow labels come from ``object_mask`` and are computed when the episode
-is finished, before it is stored.
+The keys, shapes, dtypes and frames are declared in :mod:`policy.obs_schema` (``STORE``); an
+array not declared there is refused. Poses are in the frame the scene gives them in (world
+for the floating gripper, where odom and world coincide). Flow labels come from
+``object_mask`` and are computed when the episode is finished, before it is stored.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import numpy as np
 
 from legs_f2f.data.frames import Frame
 from policy.flow_labels import FlowLabelConfig, label_episode
+from policy.obs_schema import STORE_KEYS
 from wbc.se3 import mat_to_quat, so3_log
 
 
@@ -126,7 +128,7 @@ class EpisodeRecorder:
             config=self.config.flow,
             rng=np.random.default_rng(self.config.flow.seed),
         )
-        return {
+        out = {
             "camera0_rgb": np.stack([f.rgb for f in frames]),
             "camera0_rgb_nogripper": np.stack([f.rgb_nogripper for f in frames]),
             "object_mask": masks.astype(bool),
@@ -145,6 +147,10 @@ class EpisodeRecorder:
             "flow_valid": lab.valid,
             "flow_tracked": lab.tracked,
         }
+        undeclared = sorted(set(out) - set(STORE_KEYS))
+        if undeclared:
+            raise RecorderError(f"arrays {undeclared} are not declared in policy.obs_schema.STORE")
+        return out
 
 
 __all__ = ["EpisodeRecorder", "RecorderConfig", "RecorderError"]

@@ -28,6 +28,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from legs_f2f.runtime.obs_buffer import ObservationWindow
+from policy.obs_schema import BY_KEY
+from wbc.se3 import so3_log
 
 
 class PolicyOutputError(ValueError):
@@ -144,6 +146,28 @@ class PolicyInput:
     future: FutureObservation | None = None
     guidance: Guidance | None = None
     T_odom_world: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+
+def store_observation(window: ObservationWindow) -> dict[str, np.ndarray]:
+    """The window under the demonstration store's keys (:data:`policy.obs_schema.
+    POLICY_OBSERVATION`), with the store's dtypes: what a learned policy reads at inference
+    is what it read in training.
+
+    Returns:
+        ``robot0_eef_pos`` (T, 3) float32 [m, odom], ``robot0_eef_rot_axis_angle`` (T, 3)
+        float32 [rad, odom], ``robot0_gripper_width`` (T, 1) float32 [m], ``timestamp`` (T,)
+        float64 [s] and, when the window has images, ``camera0_rgb`` (T, H, W, 3) uint8.
+    """
+    T = window.T_odom_tcp
+    out = {
+        "robot0_eef_pos": T[:, :3, 3],
+        "robot0_eef_rot_axis_angle": np.stack([so3_log(R) for R in T[:, :3, :3]]),
+        "robot0_gripper_width": window.gripper_width[:, None],
+        "timestamp": window.timestamps,
+    }
+    if window.images is not None:
+        out["camera0_rgb"] = window.images
+    return {k: np.ascontiguousarray(v, dtype=BY_KEY[k].dtype) for k, v in out.items()}
 
 
 @runtime_checkable

@@ -35,12 +35,13 @@ from legs_f2f.driver import DriverError, make_driver
 from legs_f2f.models.gripper import STROKE
 from legs_f2f.scenes import SCENES, SceneConfig, SceneConfigError, make_scene
 from legs_f2f.scenes.base import Evaluation, Scene
+from policy.obs_schema import GYM_ACTION, GYM_ACTION_KEYS, GYM_OBSERVATION
 from wbc.messages import MAX_CHUNK_LEN, ChunkError, EEChunk
 from wbc.se3 import mat_to_quat_batch
 
 POLICY_PERIOD_S = 0.1  # [s] one env step; dict actions are stamped t + k·POLICY_PERIOD_S
 WRIST_CAMERA = "wrist_cam"
-ACTION_KEYS = ("pos", "quat_wxyz", "gripper_width")
+ACTION_KEYS = GYM_ACTION_KEYS  # ("pos", "quat_wxyz", "gripper_width"), policy.obs_schema
 WIDTH_MARGIN = 0.005  # [m] the measured width may read slightly outside [0, STROKE]
 
 
@@ -88,25 +89,41 @@ class Box:
         return bool(np.all(a >= self.low) and np.all(a <= self.high))
 
 
+_OBS_BOUNDS = {  # key -> (low, high); keys, shapes and dtypes are policy.obs_schema's
+    "rgb": (0, 255),
+    "eef_pos": (-math.inf, math.inf),
+    "eef_quat_wxyz": (-1.0, 1.0),
+    "gripper_width": (-WIDTH_MARGIN, STROKE + WIDTH_MARGIN),
+    "t": (0.0, math.inf),
+}
+_ACTION_BOUNDS = {
+    "pos": (-math.inf, math.inf),
+    "quat_wxyz": (-1.0 - 1e-3, 1.0 + 1e-3),
+    "gripper_width": (0.0, math.inf),  # wider than STROKE is clipped by the fingers' range
+}
+
+
 def _observation_space(image_size: tuple[int, int]) -> dict[str, Box]:
-    h, w = image_size
-    inf = math.inf
+    dims = {"H": image_size[0], "W": image_size[1]}
     return {
-        "rgb": Box(shape=(h, w, 3), dtype="uint8", low=0, high=255),
-        "eef_pos": Box(shape=(3,), dtype="float64", low=-inf, high=inf),
-        "eef_quat_wxyz": Box(shape=(4,), dtype="float64", low=-1.0, high=1.0),
-        "gripper_width": Box(
-            shape=(1,), dtype="float64", low=-WIDTH_MARGIN, high=STROKE + WIDTH_MARGIN
-        ),
-        "t": Box(shape=(), dtype="float64", low=0.0, high=inf),
+        f.key: Box(
+            shape=tuple(dims.get(d, d) for d in f.shape),
+            dtype=f.dtype,
+            low=_OBS_BOUNDS[f.key][0],
+            high=_OBS_BOUNDS[f.key][1],
+        )
+        for f in GYM_OBSERVATION
     }
 
 
 ACTION_SPACE: dict[str, Box] = {
-    "pos": Box(shape=(None, 3), dtype="float64", low=-math.inf, high=math.inf),
-    "quat_wxyz": Box(shape=(None, 4), dtype="float64", low=-1.0 - 1e-3, high=1.0 + 1e-3),
-    # Wider than STROKE is accepted and clipped by the fingers' range.
-    "gripper_width": Box(shape=(None,), dtype="float64", low=0.0, high=math.inf),
+    f.key: Box(
+        shape=tuple(None if d == "N" else d for d in f.shape),
+        dtype=f.dtype,
+        low=_ACTION_BOUNDS[f.key][0],
+        high=_ACTION_BOUNDS[f.key][1],
+    )
+    for f in GYM_ACTION
 }
 """The dict action: N (1..MAX_CHUNK_LEN) points, tcp pose in odom and width [m]."""
 
