@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -173,10 +173,6 @@ class ControllerConfig:
     def ee_rot_kd_value(self) -> float:
         return 2.0 * math.sqrt(self.ee_rot_kp) if self.ee_rot_kd is None else self.ee_rot_kd
 
-    def with_(self, **kw) -> ControllerConfig:
-        """A copy with some fields replaced."""
-        return replace(self, **kw)
-
 
 @dataclass
 class ControllerStats:
@@ -201,13 +197,6 @@ class ControllerStats:
     errors: int = 0
     clamped: int = 0
     last_error: str = ""
-
-
-class _TickTimer:
-    """Per-term timings of the last tick [s] (``state``, ``estimator``, ``trajectory``, ...)."""
-
-    def __init__(self) -> None:
-        self.terms: dict[str, float] = {}
 
 
 class WholeBodyController:

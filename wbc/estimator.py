@@ -42,6 +42,7 @@ import numpy as np
 from wbc.frames import RobotFrames
 from wbc.protocol import LowState
 from wbc.robots import RobotSpec
+from wbc.se3 import quat_to_rows
 
 __all__ = [
     "BaseEstimate",
@@ -144,25 +145,6 @@ class EstimatorConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise EstimatorError(f"EstimatorConfig.{name} must be in [0, 1], got {v}")
-
-
-def _quat_to_rows(q: np.ndarray) -> list[list[float]]:
-    """Unit quaternion wxyz (4,) -> the rows of its (3, 3) matrix as Python floats."""
-    w, x, y, z = np.asarray(q, dtype=float).tolist()
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not (n > 0.0 and math.isfinite(n)):
-        raise EstimatorError("LowState.imu_quat is zero or not finite")
-    w, x, y, z = w / n, x / n, y / n, z / n
-    return [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ]
-
-
-def _quat_to_mat(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion wxyz (4,) -> (3, 3), scalar arithmetic (a few µs cheaper than se3's)."""
-    return np.array(_quat_to_rows(q))
 
 
 def _yawed(c: float, s: float, r: list[list[float]]) -> list[list[float]]:
@@ -323,7 +305,10 @@ class StateEstimator:
         # The per-tick math below is on Python floats (3-vectors, 3x3 rows): each numpy call
         # on a (3,) array costs ~1 us, about twenty of them were half of this update.
         # Orientation: IMU-world base orientation, then the odom yaw offset.
-        rows_wi = _quat_to_rows(low_state.imu_quat)
+        try:
+            rows_wi = quat_to_rows(low_state.imu_quat)
+        except ValueError:
+            raise EstimatorError("LowState.imu_quat is zero or not finite") from None
         if self._imu_is_base:
             rows_wb = rows_wi
             R_wb = np.array(rows_wi)

@@ -21,8 +21,8 @@ import numpy as np
 import placo
 
 from wbc.placo_model import PlacoModel
-from wbc.qp_tasks import convex_hull, shrink_polygon
-from wbc.se3 import inv_T, rot_z, so3_exp, so3_log
+from wbc.se3 import inv_T, so3_exp, so3_log
+from wbc.stance import latch_stance
 
 if TYPE_CHECKING:  # pragma: no cover
     from wbc.controller import ControllerConfig
@@ -96,25 +96,16 @@ class KinematicIK:
         if not self.floating:
             return
         cfg = self.config
-        pts = []
-        for f, t in zip(self.feet, self.foot_tasks, strict=False):
-            p = self.model.frame(self.model.contact_frames[f])[:3, 3]
+        st = latch_stance(self.model, cfg.com_margin, cfg.trunk_height, cfg.trunk_x_offset)
+        for t, p in zip(self.foot_tasks, st.feet, strict=True):
             t.target_world = p
-            pts.append((float(p[0]), float(p[1])))
-        hull = convex_hull(pts)
-        # PlaCo wants the polygon clockwise; convex_hull gives it counter-clockwise.
-        self.com_poly.polygon = [np.array(p) for p in reversed(hull)]
-        self.support = shrink_polygon(hull, cfg.com_margin)
-        T_base = self.model.frame("base")
-        yaw = math.atan2(T_base[1, 0], T_base[0, 0])
-        self.trunk_rot.R_world_frame = rot_z(yaw)
-        ground = float(np.mean([self.model.frame(f)[2, 3] for f in self.feet]))
-        off = rot_z(yaw) @ np.array([cfg.trunk_x_offset, 0.0, 0.0])
-        h = T_base[2, 3] - ground if cfg.trunk_height is None else cfg.trunk_height
-        ref = np.array([T_base[0, 3] + off[0], T_base[1, 3] + off[1], ground + h])
-        self.trunk_pos.target_world = ref
-        self.trunk_ref = ref
-        self.ground_z = ground
+        # PlaCo wants the polygon clockwise; the hull is counter-clockwise.
+        self.com_poly.polygon = [np.array(p) for p in reversed(st.hull)]
+        self.support = st.support
+        self.trunk_rot.R_world_frame = st.R_trunk
+        self.trunk_pos.target_world = st.trunk_ref
+        self.trunk_ref = st.trunk_ref
+        self.ground_z = st.ground_z
 
     def step(
         self, T_target: np.ndarray, T_meas_base: np.ndarray | None = None

@@ -39,7 +39,8 @@ import numpy as np
 import placo
 
 from wbc.placo_model import PlacoModel
-from wbc.se3 import rot_z
+from wbc.polygon import project_into_polygon
+from wbc.stance import latch_stance
 
 if TYPE_CHECKING:  # pragma: no cover
     from wbc.controller import ControllerConfig
@@ -52,69 +53,6 @@ class QPResult:
     success: bool
     tau: np.ndarray
     qdd: np.ndarray
-
-
-def shrink_polygon(pts: list[tuple[float, float]], margin: float) -> list[tuple[float, float]]:
-    """Move each vertex of a convex polygon toward its centroid by ``margin`` [m]."""
-    cx = sum(p[0] for p in pts) / len(pts)
-    cy = sum(p[1] for p in pts) / len(pts)
-    out = []
-    for x, y in pts:
-        dx, dy = x - cx, y - cy
-        d = math.hypot(dx, dy)
-        k = max(d - margin, 0.0) / d if d > 1e-9 else 0.0
-        out.append((cx + k * dx, cy + k * dy))
-    return out
-
-
-def convex_hull(pts: list[tuple[float, float]]) -> list[tuple[float, float]]:
-    """Counter-clockwise convex hull of 2-D points (monotone chain)."""
-    p = sorted(set(pts))
-    if len(p) <= 2:
-        return p
-
-    def cross(o, a, b):
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    lower: list = []
-    for q in p:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], q) <= 0:
-            lower.pop()
-        lower.append(q)
-    upper: list = []
-    for q in reversed(p):
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], q) <= 0:
-            upper.pop()
-        upper.append(q)
-    return lower[:-1] + upper[:-1]
-
-
-def project_into_polygon(
-    x: float, y: float, poly: list[tuple[float, float]]
-) -> tuple[float, float, float]:
-    """Nearest point of a CCW convex polygon to (x, y), and the distance outside (0 inside)."""
-    n = len(poly)
-    inside = True
-    for i in range(n):
-        ax, ay = poly[i]
-        bx, by = poly[(i + 1) % n]
-        if (bx - ax) * (y - ay) - (by - ay) * (x - ax) < 0.0:
-            inside = False
-            break
-    if inside:
-        return x, y, 0.0
-    best = (x, y, math.inf)
-    for i in range(n):
-        ax, ay = poly[i]
-        bx, by = poly[(i + 1) % n]
-        ex, ey = bx - ax, by - ay
-        ll = ex * ex + ey * ey
-        s = 0.0 if ll < 1e-12 else min(max(((x - ax) * ex + (y - ay) * ey) / ll, 0.0), 1.0)
-        px, py = ax + s * ex, ay + s * ey
-        d = math.hypot(x - px, y - py)
-        if d < best[2]:
-            best = (px, py, d)
-    return best
 
 
 class DynamicsQP:
@@ -211,25 +149,17 @@ class DynamicsQP:
         if not self.floating:
             return
         cfg = self.config
-        pts = []
-        for f, t in zip(self.feet, self.foot_tasks, strict=False):
-            p = self.model.frame(self.model.contact_frames[f])[:3, 3]
+        st = latch_stance(self.model, cfg.com_margin, cfg.trunk_height, cfg.trunk_x_offset)
+        for t, p in zip(self.foot_tasks, st.feet, strict=True):
             t.target_world = p
             t.dtarget_world = np.zeros(3)
             t.ddtarget_world = np.zeros(3)
-            pts.append((float(p[0]), float(p[1])))
-        self.feet_xy = pts
-        self.support = shrink_polygon(convex_hull(pts), cfg.com_margin)
-        T_base = self.model.frame("base")
-        yaw = math.atan2(T_base[1, 0], T_base[0, 0])
-        self.trunk_rot.R_world_frame = rot_z(yaw)
-        ground = float(np.mean([self.model.frame(f)[2, 3] for f in self.feet]))
+        self.support = st.support
+        self.trunk_rot.R_world_frame = st.R_trunk
         # Trunk nominal: where it stands at latch (plus trunk_x_offset), same height.
-        off = rot_z(yaw) @ np.array([cfg.trunk_x_offset, 0.0, 0.0])
-        h = T_base[2, 3] - ground if cfg.trunk_height is None else cfg.trunk_height
-        self.trunk_ref = np.array([T_base[0, 3] + off[0], T_base[1, 3] + off[1], ground + h])
+        self.trunk_ref = st.trunk_ref
         self.trunk_pos.target_world = self.trunk_ref
-        self.ground_z = ground
+        self.ground_z = st.ground_z
 
     def set_ee_target(self, T: np.ndarray, v: np.ndarray, w: np.ndarray, a: np.ndarray) -> None:
         """EE target pose (4, 4), velocity, angular velocity and acceleration in odom."""

@@ -9,6 +9,8 @@ Nothing here imports mujoco, torch or pinocchio.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _EPS = 1e-12
@@ -68,6 +70,27 @@ def quat_to_mat(q: np.ndarray) -> np.ndarray:
         axis=-1,
     )
     return r.reshape(q.shape[:-1] + (3, 3))
+
+
+def quat_to_rows(q: np.ndarray) -> list[list[float]]:
+    """Unit quaternion wxyz (4,) -> the rows of its (3, 3) matrix as Python floats.
+
+    :func:`quat_to_mat` for one quaternion, in scalar arithmetic (the controller's hot path:
+    a few µs cheaper than numpy on (4,)); normalised first.
+
+    Raises:
+        ValueError: a zero or non-finite quaternion.
+    """
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (n > 0.0 and math.isfinite(n)):
+        raise ValueError(f"quaternion {q!r} is zero or not finite")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
 
 
 def mat_to_quat(r: np.ndarray) -> np.ndarray:

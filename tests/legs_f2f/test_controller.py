@@ -16,7 +16,8 @@ from legs_f2f.sim.composer import compose
 from wbc.controller import ControllerConfig, WholeBodyController
 from wbc.gripper import GripperConfig, GripperController
 from wbc.messages import ChunkError, EEChunk
-from wbc.qp_tasks import QPResult, project_into_polygon, shrink_polygon
+from wbc.polygon import project_into_polygon, shrink_polygon
+from wbc.qp_tasks import QPResult
 from wbc.robots import robot_spec
 from wbc.se3 import mat_to_quat_batch, mat_to_rpy, rot_y, rotation_angle
 
