@@ -30,6 +30,7 @@ from legs_f2f.sim.pose_sensor import PoseSensor, PoseSensorConfig
 from wbc.controller import ControllerConfig, ControllerStats, WholeBodyController
 from wbc.frames import RobotFrames
 from wbc.messages import ChunkError, EEChunk, RobotState
+from wbc.qp_tasks import QPConfig
 from wbc.robots import robot_spec
 from wbc.se3 import inv_T
 from wbc.trajectory import TrajectoryConfig
@@ -42,7 +43,7 @@ SENSOR_STREAM = 2  # [-] second key of the pose sensor's generator: default_rng(
 # defaults (900 / 600) track free motion well, but a torque-level task's stiffness against a
 # force on the object is kp times the small task-space inertia of the wrist: in
 # tape_measure_hold a 2-7 N pull at the case's mouth turned the TCP by ~3° (the rule's limit)
-# in 24 of 100 seeds. 2500 / 2500 keeps the turn near 1.2° (see .notes/wbc_episodes.md).
+# in 24 of 100 seeds. 2500 / 2500 keeps the turn near 1.2°.
 GO2_EE_KP = 2500.0
 GO2_EE_ROT_KP = 2500.0
 
@@ -57,7 +58,7 @@ UR5E_MAX_ANG_SPEED = 2.5
 def default_controller(robot: str) -> ControllerConfig:
     """The controller settings the driver uses for ``robot`` unless told otherwise."""
     if robot == "go2_saber":
-        return ControllerConfig(ee_kp=GO2_EE_KP, ee_rot_kp=GO2_EE_ROT_KP)
+        return ControllerConfig(qp=QPConfig(ee_kp=GO2_EE_KP, ee_rot_kp=GO2_EE_ROT_KP))
     if robot == "ur5e":
         return ControllerConfig(trajectory=TrajectoryConfig(max_ang_speed=UR5E_MAX_ANG_SPEED))
     return ControllerConfig()

@@ -29,11 +29,11 @@ import numpy as np
 
 from wbc.estimator import EstimatorConfig, StateEstimator
 from wbc.gripper import GripperConfig, GripperController
-from wbc.ik_tasks import KinematicIK
+from wbc.ik_tasks import IKConfig, KinematicIK
 from wbc.messages import ChunkError, EEChunk
 from wbc.placo_model import PlacoModel, as_index
 from wbc.protocol import LowCmd, LowState
-from wbc.qp_tasks import DynamicsQP, QPResult
+from wbc.qp_tasks import DynamicsQP, QPConfig, QPResult
 from wbc.robots import RobotSpec, robot_spec
 from wbc.trajectory import TrajectoryBuffer, TrajectoryConfig
 
@@ -47,39 +47,9 @@ class ControllerConfig:
     Attributes:
         mode: ``"dynamic"`` (torque QP) or ``"kinematic"`` (IK + joint PD).
         control_dt: tick period [s].
-        mu: friction coefficient of the foot contacts [-].
-        ee_kp, ee_kd: EE position gains [1/s²], [1/s] (kd None: critically damped).
-        ee_rot_kp, ee_rot_kd: EE orientation gains.
-        ee_pos_weight, ee_rot_weight: soft weights of the EE frame task.
-        trunk_kp: trunk pose gain [1/s²] (critically damped).
-        trunk_rot_weight, trunk_pos_weight: soft weights of the trunk orientation / position.
-        trunk_height: nominal trunk height above the feet [m] (None: as at start).
-        trunk_free_pos, trunk_free_rot: trunk deviation from its reference [m] / tilt [rad]
-            allowed at the low trunk weights; beyond, the weights ramp (over
-            trunk_bound_ramp [m] / trunk_bound_ramp_rot [rad]) to trunk_bound_weight.
-        trunk_x_offset: nominal trunk x offset from its pose at start, trunk frame [m].
-        com_kp, com_weight: CoM task gain / weight once the CoM is outside the polygon.
-        com_margin: support polygon shrink [m]; com_ramp: weight ramp distance [m].
-        com_dcm: judge balance on the capture point c + dc/omega (True) or the CoM (False).
-        ee_yield_dist, ee_yield_min: while the capture point is outside the shrunk polygon,
-            the EE weights fall linearly to ee_yield_min of theirs over ee_yield_dist [m]
-            (balance before tracking; 0: off).
-        posture_kp, posture_weight: posture regularisation (dynamic).
-        kin_posture_weight: posture regularisation (kinematic).
-        torque_cost: PlaCo's Σ tau² weight.
-        contact_force_weight: Σ f² weight.
-        contact_tangential_weight: Σ f_t² weight (keeps the feet from creeping).
-        qdd_safe: safe deceleration used by the joint-limit constraint [rad/s²].
         damping_kd: low-gain joint damping in dynamic mode, per N·m of effort limit
             [N·m·s/rad per N·m].
         kin_kp, kin_kd: joint PD of the kinematic mode, per N·m of effort limit.
-        kin_correction_tau: time constant of the kinematic mode's base correction [s]
-            (reference base <- estimated base, applied to the EE target; 0: off).
-        kin_correction_max, kin_correction_max_rot: bounds of that correction [m], [rad].
-        kin_max_speed, kin_max_rot_speed: fastest the kinematic reference's tcp moves toward
-            its target [m/s], [rad/s].
-        kin_ff_acc_tau: low-pass time constant of the reference acceleration in the kinematic
-            mode's inverse-dynamics feed-forward [s] (0: gravity and stance forces only).
         hold_kp, hold_kd: joint PD of the QP-failure hold, per N·m of effort limit.
         torque_margin: fraction of the effort limit kept in reserve [-].
         watchdog_s: hold after this long without an accepted chunk [s].
@@ -95,50 +65,15 @@ class ControllerConfig:
         gripper: finger PD and force limit.
         trajectory: trajectory buffer settings.
         estimator: estimator settings.
+        qp: the dynamic mode's QP (tasks, gains, weights): :class:`wbc.qp_tasks.QPConfig`.
+        ik: the kinematic mode's IK: :class:`wbc.ik_tasks.IKConfig`.
     """
 
     mode: Literal["dynamic", "kinematic"] = "dynamic"
     control_dt: float = 0.002
-    mu: float = 0.6
-    ee_kp: float = 900.0
-    ee_kd: float | None = None
-    ee_rot_kp: float = 600.0
-    ee_rot_kd: float | None = None
-    ee_pos_weight: float = 1.0
-    ee_rot_weight: float = 0.3
-    trunk_kp: float = 100.0
-    trunk_rot_weight: float = 0.2
-    trunk_pos_weight: float = 0.2
-    trunk_height: float | None = None
-    trunk_free_pos: float = 0.06
-    trunk_free_rot: float = 0.25
-    trunk_bound_weight: float = 5.0
-    trunk_bound_ramp: float = 0.03
-    trunk_bound_ramp_rot: float = 0.15
-    trunk_x_offset: float = 0.0
-    com_kp: float = 100.0
-    com_weight: float = 10.0
-    com_margin: float = 0.04
-    com_ramp: float = 0.01
-    com_dcm: bool = True
-    ee_yield_dist: float = 0.02
-    ee_yield_min: float = 0.02
-    posture_kp: float = 25.0
-    posture_weight: float = 1e-3
-    kin_posture_weight: float = 1e-4
-    torque_cost: float = 1e-4
-    contact_force_weight: float = 1e-6
-    contact_tangential_weight: float = 1e-3
-    qdd_safe: float = 5.0
     damping_kd: float = 0.01
     kin_kp: float = 8.0
     kin_kd: float = 0.3
-    kin_correction_tau: float = 0.02
-    kin_correction_max: float = 0.02
-    kin_correction_max_rot: float = 0.05
-    kin_max_speed: float = 0.8
-    kin_max_rot_speed: float = 3.0
-    kin_ff_acc_tau: float = 0.02
     hold_kp: float = 2.0
     hold_kd: float = 0.05
     torque_margin: float = 0.0
@@ -152,26 +87,22 @@ class ControllerConfig:
     gripper: GripperConfig = field(default_factory=GripperConfig)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    qp: QPConfig = field(default_factory=QPConfig)
+    ik: IKConfig = field(default_factory=IKConfig)
 
     def __post_init__(self) -> None:
         if self.mode not in ("dynamic", "kinematic"):
             raise ValueError(
                 f"ControllerConfig.mode must be 'dynamic' or 'kinematic', got {self.mode!r}"
             )
-        for name in ("control_dt", "mu", "ee_kp", "ee_rot_kp", "trunk_kp", "watchdog_s"):
+        for name in ("control_dt", "watchdog_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0.0):
                 raise ValueError(f"ControllerConfig.{name} must be finite and > 0, got {v!r}")
         if not 0.0 <= self.torque_margin < 1.0:
             raise ValueError("ControllerConfig.torque_margin must be in [0, 1)")
-
-    @property
-    def ee_kd_value(self) -> float:
-        return 2.0 * math.sqrt(self.ee_kp) if self.ee_kd is None else self.ee_kd
-
-    @property
-    def ee_rot_kd_value(self) -> float:
-        return 2.0 * math.sqrt(self.ee_rot_kp) if self.ee_rot_kd is None else self.ee_rot_kd
+        if not isinstance(self.qp, QPConfig) or not isinstance(self.ik, IKConfig):
+            raise ValueError("ControllerConfig.qp / .ik must be a QPConfig / an IKConfig")
 
 
 @dataclass
@@ -227,7 +158,9 @@ class WholeBodyController:
         self.qp: DynamicsQP | None = None
         self.ik: KinematicIK | None = None
         if cfg.mode == "kinematic":
-            self.ik = KinematicIK(PlacoModel(sp, motor_dynamics=cfg.motor_dynamics), cfg)
+            self.ik = KinematicIK(
+                PlacoModel(sp, motor_dynamics=cfg.motor_dynamics), cfg.ik, cfg.control_dt
+            )
         self.trajectory = TrajectoryBuffer(cfg.trajectory)
         gi = sp.index(sp.gripper_joints)
         self._gi = as_index(gi)
@@ -335,7 +268,7 @@ class WholeBodyController:
         self.model.write(est.T_odom_base, est.v_base, est.w_base, q, dq)
         if self.config.mode == "dynamic":
             if self.qp is None:
-                self.qp = DynamicsQP(self.model, self.config)
+                self.qp = DynamicsQP(self.model, self.config.qp, self.config.control_dt)
             else:
                 self.qp.latch()
             ref = self.qp

@@ -15,7 +15,7 @@ posture_weight), joint position and velocity limits (hard).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import numpy as np
 import placo
@@ -24,8 +24,41 @@ from wbc.placo_model import PlacoModel
 from wbc.se3 import inv_T, so3_exp, so3_log
 from wbc.stance import latch_stance
 
-if TYPE_CHECKING:  # pragma: no cover
-    from wbc.controller import ControllerConfig
+
+@dataclass(frozen=True, kw_only=True)
+class IKConfig:
+    """Settings of :class:`KinematicIK` (the controller's kinematic mode).
+
+    Attributes:
+        ee_pos_weight, ee_rot_weight: soft weights of the EE frame task.
+        trunk_rot_weight, trunk_pos_weight: soft weights of the trunk orientation / position.
+        trunk_height: nominal trunk height above the feet [m] (None: as at start).
+        trunk_x_offset: nominal trunk x offset from its pose at start, trunk frame [m].
+        com_margin: margin of the CoM polygon constraint [m].
+        posture_weight: posture regularisation.
+        correction_tau: time constant of the base correction [s] (reference base <-
+            estimated base, applied to the EE target; 0: off).
+        correction_max, correction_max_rot: bounds of that correction [m], [rad].
+        max_speed, max_rot_speed: fastest the reference's tcp moves toward its target
+            [m/s], [rad/s].
+        ff_acc_tau: low-pass time constant of the reference acceleration in the
+            inverse-dynamics feed-forward [s] (0: gravity and stance forces only).
+    """
+
+    ee_pos_weight: float = 1.0
+    ee_rot_weight: float = 0.3
+    trunk_rot_weight: float = 0.2
+    trunk_pos_weight: float = 0.2
+    trunk_height: float | None = None
+    trunk_x_offset: float = 0.0
+    com_margin: float = 0.04
+    posture_weight: float = 1e-4
+    correction_tau: float = 0.02
+    correction_max: float = 0.02
+    correction_max_rot: float = 0.05
+    max_speed: float = 0.8
+    max_rot_speed: float = 3.0
+    ff_acc_tau: float = 0.02
 
 
 class KinematicIK:
@@ -33,12 +66,14 @@ class KinematicIK:
 
     Args:
         model: a PlacoModel used only by the IK (its state is the reference).
-        config: the controller configuration.
+        config: the IK's settings.
+        control_dt: the controller's tick period [s].
     """
 
-    def __init__(self, model: PlacoModel, config: ControllerConfig) -> None:
+    def __init__(self, model: PlacoModel, config: IKConfig, control_dt: float) -> None:
         self.model = model
         self.config = config
+        self.control_dt = float(control_dt)
         self.floating = model.spec.floating
         self.feet = model.spec.feet
         self._built = False
@@ -60,7 +95,7 @@ class KinematicIK:
         cfg, robot = self.config, self.model.robot
         s = placo.KinematicsSolver(robot)
         self.solver = s
-        s.dt = cfg.control_dt
+        s.dt = self.control_dt
         s.mask_fbase(not self.floating)
         s.enable_joint_limits(True)  # hard
         s.enable_velocity_limits(True)  # hard
@@ -73,7 +108,7 @@ class KinematicIK:
         self.posture.set_joints(
             {j: float(v) for j, v in zip(self.model.joints, nominal, strict=False)}
         )
-        self.posture.configure("posture", "soft", cfg.kin_posture_weight)
+        self.posture.configure("posture", "soft", cfg.posture_weight)
         self.foot_tasks = []
         if self.floating:
             for f in self.feet:
@@ -117,24 +152,24 @@ class KinematicIK:
         *real* tcp (measured base ∘ reference joints) lands on the target: it absorbs the odom
         drift under the feet and the trunk's sag / tilt on the PD's compliance, which the
         open-loop reference does not see. The reference tcp then moves toward it at most
-        kin_max_speed / kin_max_rot_speed (a jump in the target would otherwise move the
+        max_speed / max_rot_speed (a jump in the target would otherwise move the
         reference in one tick and the stiff PD would kick the feet).
         """
         cfg = self.config
-        dt = cfg.control_dt
+        dt = self.control_dt
         robot = self.model.robot
-        if self.floating and T_meas_base is not None and cfg.kin_correction_tau > 0.0:
+        if self.floating and T_meas_base is not None and cfg.correction_tau > 0.0:
             E = robot.get_T_world_frame("base") @ inv_T(T_meas_base)
-            a = dt / (cfg.kin_correction_tau + dt)
+            a = dt / (cfg.correction_tau + dt)
             self.corr_p += a * (E[:3, 3] - self.corr_p)
             self.corr_w += a * (so3_log(E[:3, :3]) - self.corr_w)
             # Bounded: it is there for drift and sag, not to chase a push.
             n = math.sqrt(float(self.corr_p @ self.corr_p))
-            if n > cfg.kin_correction_max:
-                self.corr_p *= cfg.kin_correction_max / n
+            if n > cfg.correction_max:
+                self.corr_p *= cfg.correction_max / n
             n = math.sqrt(float(self.corr_w @ self.corr_w))
-            if n > cfg.kin_correction_max_rot:
-                self.corr_w *= cfg.kin_correction_max_rot / n
+            if n > cfg.correction_max_rot:
+                self.corr_w *= cfg.correction_max_rot / n
             R = so3_exp(self.corr_w)
             T = np.empty((4, 4))
             T[:3, :3] = R @ T_target[:3, :3]
@@ -146,7 +181,7 @@ class KinematicIK:
         en = math.sqrt(float(e @ e))
         w = so3_log(T_target[:3, :3] @ T_tcp[:3, :3].T)
         wn = math.sqrt(float(w @ w))
-        dp, dr = cfg.kin_max_speed * dt, cfg.kin_max_rot_speed * dt
+        dp, dr = cfg.max_speed * dt, cfg.max_rot_speed * dt
         if en > dp or wn > dr:
             T = np.array(T_target, dtype=float)
             if en > dp:
@@ -160,20 +195,20 @@ class KinematicIK:
         q = np.asarray(robot.state.q[7:])
         dq = (q - self.q_prev) / dt
         self.q_prev = q.copy()
-        if cfg.kin_ff_acc_tau > 0.0:
+        if cfg.ff_acc_tau > 0.0:
             v = np.array(robot.state.qd)
-            a = dt / (cfg.kin_ff_acc_tau + dt)
+            a = dt / (cfg.ff_acc_tau + dt)
             self.acc += a * ((v - self.v_prev) / dt - self.acc)
             self.v_prev = v
         return q, dq
 
     def feedforward(self) -> np.ndarray:
         """(nj,) feed-forward torques at the reference: its inverse dynamics (gravity, and with
-        kin_ff_acc_tau > 0 the inertial and Coriolis terms of its low-passed motion plus the
+        ff_acc_tau > 0 the inertial and Coriolis terms of its low-passed motion plus the
         motors' armature and damping), and on the quadruped minus the stance forces that
         carry the base's share (vertical, minimum-norm split over the four feet)."""
         robot = self.model.robot
-        if self.config.kin_ff_acc_tau > 0.0:
+        if self.config.ff_acc_tau > 0.0:
             tau = robot.mass_matrix() @ self.acc + robot.non_linear_effects()
             tau[6:] += self.model.damping[6:] * robot.state.qd[6:]
         else:

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 import placo
@@ -41,9 +40,6 @@ import placo
 from wbc.placo_model import PlacoModel
 from wbc.polygon import project_into_polygon
 from wbc.stance import latch_stance
-
-if TYPE_CHECKING:  # pragma: no cover
-    from wbc.controller import ControllerConfig
 
 
 @dataclass
@@ -55,17 +51,95 @@ class QPResult:
     qdd: np.ndarray
 
 
+@dataclass(frozen=True, kw_only=True)
+class QPConfig:
+    """Settings of :class:`DynamicsQP` (the controller's dynamic mode; gains in SI units,
+    weights dimensionless).
+
+    Attributes:
+        mu: friction coefficient of the foot contacts [-].
+        ee_kp, ee_kd: EE position gains [1/s²], [1/s] (kd None: critically damped).
+        ee_rot_kp, ee_rot_kd: EE orientation gains.
+        ee_pos_weight, ee_rot_weight: soft weights of the EE frame task.
+        trunk_kp: trunk pose gain [1/s²] (critically damped).
+        trunk_rot_weight, trunk_pos_weight: soft weights of the trunk orientation / position.
+        trunk_height: nominal trunk height above the feet [m] (None: as at start).
+        trunk_free_pos, trunk_free_rot: trunk deviation from its reference [m] / tilt [rad]
+            allowed at the low trunk weights; beyond, the weights ramp (over
+            trunk_bound_ramp [m] / trunk_bound_ramp_rot [rad]) to trunk_bound_weight.
+        trunk_x_offset: nominal trunk x offset from its pose at start, trunk frame [m].
+        com_kp, com_weight: CoM task gain / weight once the CoM is outside the polygon.
+        com_margin: support polygon shrink [m]; com_ramp: weight ramp distance [m].
+        com_dcm: judge balance on the capture point c + dc/omega (True) or the CoM (False).
+        ee_yield_dist, ee_yield_min: while the capture point is outside the shrunk polygon,
+            the EE weights fall linearly to ee_yield_min of theirs over ee_yield_dist [m]
+            (balance before tracking; 0: off).
+        posture_kp, posture_weight: posture regularisation.
+        torque_cost: PlaCo's Σ tau² weight.
+        contact_force_weight: Σ f² weight.
+        contact_tangential_weight: Σ f_t² weight (keeps the feet from creeping).
+        qdd_safe: safe deceleration used by the joint-limit constraint [rad/s²].
+    """
+
+    mu: float = 0.6
+    ee_kp: float = 900.0
+    ee_kd: float | None = None
+    ee_rot_kp: float = 600.0
+    ee_rot_kd: float | None = None
+    ee_pos_weight: float = 1.0
+    ee_rot_weight: float = 0.3
+    trunk_kp: float = 100.0
+    trunk_rot_weight: float = 0.2
+    trunk_pos_weight: float = 0.2
+    trunk_height: float | None = None
+    trunk_free_pos: float = 0.06
+    trunk_free_rot: float = 0.25
+    trunk_bound_weight: float = 5.0
+    trunk_bound_ramp: float = 0.03
+    trunk_bound_ramp_rot: float = 0.15
+    trunk_x_offset: float = 0.0
+    com_kp: float = 100.0
+    com_weight: float = 10.0
+    com_margin: float = 0.04
+    com_ramp: float = 0.01
+    com_dcm: bool = True
+    ee_yield_dist: float = 0.02
+    ee_yield_min: float = 0.02
+    posture_kp: float = 25.0
+    posture_weight: float = 1e-3
+    torque_cost: float = 1e-4
+    contact_force_weight: float = 1e-6
+    contact_tangential_weight: float = 1e-3
+    qdd_safe: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("mu", "ee_kp", "ee_rot_kp", "trunk_kp"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0.0):
+                raise ValueError(f"QPConfig.{name} must be finite and > 0, got {v!r}")
+
+    @property
+    def ee_kd_value(self) -> float:
+        return 2.0 * math.sqrt(self.ee_kp) if self.ee_kd is None else self.ee_kd
+
+    @property
+    def ee_rot_kd_value(self) -> float:
+        return 2.0 * math.sqrt(self.ee_rot_kp) if self.ee_rot_kd is None else self.ee_rot_kd
+
+
 class DynamicsQP:
     """The torque-level QP of one robot (floating base with four feet, or fixed base).
 
     Args:
         model: the PlaCo model (its state is written by the controller before each solve).
-        config: the controller's configuration.
+        config: the QP's settings.
+        control_dt: the controller's tick period [s].
     """
 
-    def __init__(self, model: PlacoModel, config: ControllerConfig) -> None:
+    def __init__(self, model: PlacoModel, config: QPConfig, control_dt: float) -> None:
         self.model = model
         self.config = config
+        self.control_dt = float(control_dt)
         self.floating = model.spec.floating
         self.feet = model.spec.feet
         #: solves that needed the joint / velocity limits relaxed to be feasible
@@ -76,7 +150,7 @@ class DynamicsQP:
         cfg, robot = self.config, self.model.robot
         s = placo.DynamicsSolver(robot)
         self.solver = s
-        s.dt = cfg.control_dt
+        s.dt = self.control_dt
         s.torque_cost = cfg.torque_cost  # soft: Σ tau² (PlaCo's regularisation)
         s.mask_fbase(not self.floating)
         s.enable_torque_limits(True)  # hard

@@ -5,12 +5,21 @@ Like :mod:`wbc.bench`, the simulator is only imported when a sweep runs.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 
 from wbc.bench import run_bench
 from wbc.controller import ControllerConfig
+from wbc.qp_tasks import QPConfig
+
+
+def _with(base: ControllerConfig, kw: dict) -> ControllerConfig:
+    """``base`` with fields replaced: QPConfig fields in ``base.qp``, the others in ``base``."""
+    qp_names = {f.name for f in fields(QPConfig)}
+    qp_kw = {k: v for k, v in kw.items() if k in qp_names}
+    top = {k: v for k, v in kw.items() if k not in qp_names}
+    return replace(base, qp=replace(base.qp, **qp_kw), **top)
 
 
 def sweep(
@@ -25,8 +34,9 @@ def sweep(
     """Run the suite once per value of ``field``; one row of figures per run.
 
     Args:
-        field: a ControllerConfig field (``ee_kp``, ``ee_pos_weight``, ``trunk_pos_weight``...);
-            ``trunk_weight`` sets both trunk weights.
+        field: a field of the dynamic mode's :class:`~wbc.qp_tasks.QPConfig` (``ee_kp``,
+            ``ee_pos_weight``, ``trunk_pos_weight``...; ``trunk_weight`` sets both trunk
+            weights) or of :class:`~wbc.controller.ControllerConfig` (``watchdog_s``...).
         values: the values to try.
         robot: the robot.
         base: the configuration the others are kept at (defaults when None).
@@ -45,7 +55,7 @@ def sweep(
             kw.update(trunk_pos_weight=v, trunk_rot_weight=v)
         else:
             kw[field] = v
-        res = run_bench(robot, replace(base, **kw), scale=scale)
+        res = run_bench(robot, _with(base, kw), scale=scale)
         log = res.pop("log")
         res.pop("details")
         tr = res["tracking"]
