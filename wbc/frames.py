@@ -1,6 +1,6 @@
 """Every transform of the stack in one place, built on a Pinocchio model of the robot's URDF.
 
-Frames (DESIGN.md): ``odom`` (where the state estimate says things are), ``base`` (the
+Frames: ``odom`` (where the state estimate says things are), ``base`` (the
 robot's root link: the Go2 trunk, the UR5e ``base_link``), ``arm_base`` (the arm mount; the
 root link itself on the UR5e), ``tcp`` (gripper centre, UMI convention) and ``cam`` (wrist
 camera, OpenCV convention)::

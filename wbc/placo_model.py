@@ -7,7 +7,7 @@
 - PlaCo's model always has a free-flyer root; on a fixed base it is set to ``T_odom_base``
   and masked by the solvers.
 
-Conventions (DESIGN.md): PlaCo's ``world`` is the controller's ``odom``. The base quaternion
+Conventions: PlaCo's ``world`` is the controller's ``odom``. The base quaternion
 goes from wxyz to Pinocchio's xyzw through :func:`wbc.se3.quat_wxyz_to_xyzw` only; base
 velocities arrive already in the base frame (the estimator does the conversion).
 """

@@ -1,6 +1,6 @@
 """Rigid-body math on plain numpy arrays: rotations, quaternions (wxyz) and 4x4 transforms.
 
-Conventions (DESIGN.md): quaternions are stored ``w, x, y, z`` (MuJoCo order) and converted to
+Conventions: quaternions are stored ``w, x, y, z`` (MuJoCo order) and converted to
 Pinocchio's ``x, y, z, w`` only through :func:`quat_wxyz_to_xyzw` / :func:`quat_xyzw_to_wxyz`.
 A transform ``T_a_b`` maps coordinates in frame ``b`` into frame ``a``.
 
