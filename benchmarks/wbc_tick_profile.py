@@ -2,8 +2,8 @@
 
     python benchmarks/wbc_tick_profile.py [--robot go2_saber] [--scale 1.0] [--repeats 3]
 
-Runs the closed-loop benchmark (:func:`wbc.bench.run_bench`) ``--repeats`` times and prints,
-per run and as the median over runs, the tick p50 / p99 and the p50 / p99 of each term the
+Runs the closed-loop benchmark (:func:`legs_f2f.wbc_bench.run_bench`) ``--repeats`` times and
+prints, per run and as the median over runs, the tick p50 / p99 and the p50 / p99 of each term the
 controller times (``estimator``, ``state``, ``trajectory``, ``qp``, ``command``) plus
 ``state_copy`` (reading the simulator's state). Then, at the final state of a run, the PlaCo
 ``DynamicsSolver.solve`` call alone, repeated ``--solve-reps`` times (its warm-cache floor).
@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from wbc.bench import run_bench
+from legs_f2f.wbc_bench import run_bench
 from wbc.controller import ControllerConfig, WholeBodyController
 from wbc.robots import robot_spec
 

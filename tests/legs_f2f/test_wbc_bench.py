@@ -1,25 +1,16 @@
-"""Smoke run of the closed-loop benchmark, and its import rule."""
+"""Smoke run of the controller's closed-loop benchmark (legs_f2f.wbc_bench)."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def test_importing_bench_pulls_no_simulator():
-    code = "import sys, wbc.bench; print(any(m in sys.modules for m in ('mujoco', 'legs_f2f')))"
-    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "False"
-
-
 def test_bench_smoke(tmp_path):
     out = tmp_path / "out.json"
-    from wbc.bench import main
+    from legs_f2f.wbc_bench import main
 
     assert main(["--robot", "ur5e", "--scale", "0.1", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
@@ -33,7 +24,7 @@ def test_bench_smoke(tmp_path):
 
 
 def test_bench_go2_push_smoke():
-    from wbc.bench import run_bench
+    from legs_f2f.wbc_bench import run_bench
 
     res = run_bench("go2_saber", scale=0.1)
     res.pop("log")

@@ -1,6 +1,6 @@
 """Gain and weight sweeps of the controller on the benchmark suite (used by the notebook).
 
-Like :mod:`wbc.bench`, the simulator is only imported when a sweep runs.
+The suite is :mod:`legs_f2f.wbc_bench` (closed loop on the MuJoCo model).
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from dataclasses import fields, replace
 
 import numpy as np
 
-from wbc.bench import run_bench
+from legs_f2f.wbc_bench import run_bench
 from wbc.controller import ControllerConfig
 from wbc.qp_tasks import QPConfig
 
