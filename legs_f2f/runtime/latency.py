@@ -145,8 +145,9 @@ class LatencyModel:
     controller: Delay | float
 
     def __post_init__(self) -> None:
-        for name in ("obs", "inference", "controller"):
-            object.__setattr__(self, name, _delay(getattr(self, name), name))
+        object.__setattr__(self, "obs", _delay(self.obs, "obs"))
+        object.__setattr__(self, "inference", _delay(self.inference, "inference"))
+        object.__setattr__(self, "controller", _delay(self.controller, "controller"))
 
     @property
     def total(self) -> float:
