@@ -28,6 +28,7 @@ from legs_f2f.runtime.policy_interface import (
     Guidance,
     Policy,
     PolicyInput,
+    store_observation,
 )
 from legs_f2f.runtime.rtc import apply_guidance, soft_prefix_weights
 
@@ -60,4 +61,5 @@ __all__ = [
     "parse_latency",
     "soft_prefix_weights",
     "stamp",
+    "store_observation",
 ]
