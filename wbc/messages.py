@@ -338,11 +338,15 @@ def _unpack_array(x: Any, name: str) -> np.ndarray:
     if not isinstance(shape, list) or len(shape) > _MAX_NDIM:
         raise MessageError(f"field {name!r}: shape must be a list of at most {_MAX_NDIM} ints")
     for d in shape:
-        if isinstance(d, bool) or not isinstance(d, int) or not 0 <= d <= MAX_MESSAGE_BYTES:
+        if isinstance(d, bool) or not isinstance(d, int) or not 0 <= d <= _MAX_ARRAY_ITEMS:
             raise MessageError(f"field {name!r}: bad shape {shape!r}")
     if not isinstance(data, bytes):
         raise MessageError(f"field {name!r}: data must be bytes, got {type(data).__name__}")
     n = math.prod(shape)
+    if n > _MAX_ARRAY_ITEMS:
+        raise MessageError(
+            f"field {name!r}: shape {shape} holds {n} values, more than {_MAX_ARRAY_ITEMS}"
+        )
     if len(data) != 8 * n:
         raise MessageError(
             f"field {name!r}: shape {shape} needs {8 * n} B of float64, got {len(data)} B"
@@ -350,11 +354,151 @@ def _unpack_array(x: Any, name: str) -> np.ndarray:
     return np.frombuffer(data, dtype="<f8").astype(np.float64).reshape(shape)
 
 
-def decode(data: bytes) -> EEChunk | RobotState:
+# The reader below parses only the subset of msgpack the schema uses, looking at each
+# item's first byte before unpacking it, so a hostile message can never make msgpack build
+# a large structure (1 MiB of nested empty arrays is a million Python lists): the work is
+# bounded by the schema (<= _MAX_FIELDS fields, lists of <= MAX_JOINTS scalars), not by the
+# input. msgpack's own max_*_len bounds stay on as a second line.
+_K_INT, _K_FLOAT, _K_STR, _K_BIN, _K_ARRAY, _K_MAP, _K_NIL, _K_BOOL, _K_EXT, _K_BAD = range(10)
+_KIND_NAMES = ("int", "float", "str", "bin", "array", "map", "nil", "bool", "ext", "reserved")
+
+
+def _kind_table() -> bytes:
+    k = bytearray([_K_INT]) * 256  # 0x00-0x7f positive fixint, 0xe0-0xff negative fixint
+    k[0x80:0x90] = bytes([_K_MAP]) * 16
+    k[0x90:0xA0] = bytes([_K_ARRAY]) * 16
+    k[0xA0:0xC0] = bytes([_K_STR]) * 32
+    k[0xC0] = _K_NIL
+    k[0xC1] = _K_BAD
+    k[0xC2] = k[0xC3] = _K_BOOL
+    k[0xC4:0xC7] = bytes([_K_BIN]) * 3
+    k[0xC7:0xCA] = bytes([_K_EXT]) * 3
+    k[0xCA] = k[0xCB] = _K_FLOAT
+    k[0xD4:0xD9] = bytes([_K_EXT]) * 5
+    k[0xD9:0xDC] = bytes([_K_STR]) * 3
+    k[0xDC] = k[0xDD] = _K_ARRAY
+    k[0xDE] = k[0xDF] = _K_MAP
+    return bytes(k)
+
+
+_KIND = _kind_table()
+_SCALARS = frozenset((_K_INT, _K_FLOAT, _K_STR, _K_BIN, _K_NIL, _K_BOOL))
+_MAX_FIELDS = 2 + max(len(fields(c)) for c in _TYPES.values())  # + "v" and "type"
+_MAX_ARRAY_ITEMS = 16 * MAX_CHUNK_LEN  # most float64 values any array field holds
+_MAX_STR_BYTES = 4 * MAX_NAME_LEN  # a joint name of MAX_NAME_LEN 4-byte UTF-8 characters
+_MAX_KEY_REPR = 40  # characters of an unknown key shown in an error
+
+
+class _Reader:
+    """Schema-bounded msgpack reader over one message's bytes."""
+
+    def __init__(self, raw: bytes) -> None:
+        self.raw = raw
+        self.up = msgpack.Unpacker(
+            None,
+            raw=False,
+            use_list=True,
+            strict_map_key=True,
+            ext_hook=_refuse_ext,
+            timestamp=0,
+            max_buffer_size=MAX_MESSAGE_BYTES,
+            max_str_len=_MAX_STR_BYTES,
+            max_bin_len=MAX_MESSAGE_BYTES,
+            max_array_len=MAX_JOINTS,
+            max_map_len=_MAX_FIELDS,
+            max_ext_len=0,
+        )
+        self.up.feed(raw)
+
+    def kind(self) -> int:
+        pos = self.up.tell()
+        if pos >= len(self.raw):
+            raise MessageError("not a valid msgpack message: truncated")
+        k = _KIND[self.raw[pos]]
+        if k == _K_EXT:
+            raise MessageError("msgpack extension type is not allowed")
+        if k == _K_BAD:
+            raise MessageError(f"not a valid msgpack message: reserved byte at {pos}")
+        return k
+
+    def scalar(self, where: str) -> Any:
+        k = self.kind()
+        if k not in _SCALARS:
+            raise MessageError(f"{where}: expected a scalar, got a msgpack {_KIND_NAMES[k]}")
+        return self.up.unpack()
+
+    def key(self) -> str:
+        if self.kind() != _K_STR:
+            raise MessageError("not a valid msgpack message: map keys must be str")
+        return self.up.unpack()
+
+    def value(self, where: str) -> Any:
+        """A field: a scalar, a list of <= MAX_JOINTS scalars, or a map of <= 2 entries whose
+        values are scalars or lists of <= _MAX_NDIM scalars (the array layout)."""
+        k = self.kind()
+        if k in _SCALARS:
+            return self.up.unpack()
+        if k == _K_ARRAY:
+            n = self.up.read_array_header()
+            if n > MAX_JOINTS:
+                raise MessageError(f"{where}: list of {n} items, more than {MAX_JOINTS}")
+            return [self.scalar(where) for _ in range(n)]
+        n = self.up.read_map_header()
+        if n > 2:
+            raise MessageError(f"field {where!r} must be a map with keys 'shape' and 'data'")
+        out: dict[str, Any] = {}
+        for _ in range(n):
+            key = self.key()
+            if self.kind() == _K_ARRAY:
+                m = self.up.read_array_header()
+                if m > _MAX_NDIM:
+                    raise MessageError(
+                        f"field {where!r}: shape must be a list of at most {_MAX_NDIM} ints"
+                    )
+                out[key] = [self.scalar(where) for _ in range(m)]
+            else:
+                out[key] = self.scalar(where)
+        return out
+
+    def message(self) -> dict[str, Any]:
+        k = self.kind()
+        if k != _K_MAP:
+            raise MessageError(
+                f"not a valid msgpack message: it must be a msgpack map, got {_KIND_NAMES[k]}"
+            )
+        n = self.up.read_map_header()
+        if n > _MAX_FIELDS:
+            raise MessageError(
+                f"not a valid msgpack message: a map of {n} fields, more than {_MAX_FIELDS}"
+            )
+        body: dict[str, Any] = {}
+        for _ in range(n):
+            key = self.key()
+            if key in body:
+                raise MessageError(f"field {_short(key)} appears twice")
+            body[key] = self.value(key)
+        if self.up.tell() != len(self.raw):
+            raise MessageError(
+                f"not a valid msgpack message: {len(self.raw) - self.up.tell()} B of trailing data"
+            )
+        return body
+
+
+def _short(key: Any) -> str:
+    r = repr(key)
+    return r if len(r) <= _MAX_KEY_REPR else r[: _MAX_KEY_REPR - 3] + "..."
+
+
+def decode(data: bytes | bytearray | memoryview) -> EEChunk | RobotState:
     """Decode and validate bytes produced by :func:`encode`.
 
+    Any input ends, within a few milliseconds, in the message or in :class:`MessageError`:
+    the size cap counts bytes (``memoryview.nbytes``, whatever its item size), and the
+    reader parses only the schema's subset of msgpack (see :class:`_Reader`), never building
+    a structure from a hostile message.
+
     Args:
-        data: the received bytes.
+        data: the received bytes (bytes, bytearray or any memoryview).
 
     Returns:
         The message, exactly as it was encoded.
@@ -366,38 +510,31 @@ def decode(data: bytes) -> EEChunk | RobotState:
     """
     if not isinstance(data, bytes | bytearray | memoryview):
         raise MessageError(f"expected bytes, got {type(data).__name__}")
-    if len(data) > MAX_MESSAGE_BYTES:
-        raise MessageError(f"message is {len(data)} B, more than {MAX_MESSAGE_BYTES} B")
-    if len(data) == 0:
+    view = memoryview(data)
+    if view.nbytes > MAX_MESSAGE_BYTES:
+        raise MessageError(f"message is {view.nbytes} B, more than {MAX_MESSAGE_BYTES} B")
+    if view.nbytes == 0:
         raise MessageError("message is empty")
+    raw = data if isinstance(data, bytes) else view.tobytes()
     try:
-        body = msgpack.unpackb(
-            bytes(data),
-            raw=False,
-            use_list=True,
-            strict_map_key=True,
-            ext_hook=_refuse_ext,
-            timestamp=0,
-        )
+        body = _Reader(raw).message()
     except MessageError:
         raise
     except (msgpack.UnpackException, ValueError, TypeError, UnicodeDecodeError) as e:
         raise MessageError(f"not a valid msgpack message: {type(e).__name__}: {e}") from None
-    if not isinstance(body, dict):
-        raise MessageError(f"message must be a msgpack map, got {type(body).__name__}")
     version = body.get("v")
     if isinstance(version, bool) or not isinstance(version, int):
         raise MessageError("message has no integer schema version 'v'")
     if version != SCHEMA_VERSION:
         raise MessageError(f"schema version {version}, this side speaks {SCHEMA_VERSION}")
     tag = body.get("type")
-    if tag not in _TYPES:
-        raise MessageError(f"unknown message type {tag!r}; expected one of {sorted(_TYPES)}")
+    if not isinstance(tag, str) or tag not in _TYPES:
+        raise MessageError(f"unknown message type {_short(tag)}; expected one of {sorted(_TYPES)}")
     cls = _TYPES[tag]
     expected = {f.name for f in fields(cls)} | {"v", "type"}
     if set(body) != expected:
         missing = sorted(expected - set(body))
-        extra = sorted(str(k) for k in set(body) - expected)
+        extra = sorted(k[:_MAX_KEY_REPR] for k in set(body) - expected)
         raise MessageError(f"{tag}: missing fields {missing}, unknown fields {extra}")
     kwargs: dict[str, Any] = {}
     for f in fields(cls):
