@@ -1,11 +1,13 @@
 """Policy side <-> controller interface: ``EEChunk`` goes down, ``RobotState`` comes up.
 
+A third, small message, :class:`Control`, carries link requests down (``hello``, ``estop``).
+
 Both messages are frozen dataclasses that validate themselves on construction, so an
 instance that exists is well formed. Their arrays are float64 copies marked read-only.
 
 On the wire (:func:`encode` / :func:`decode`) a message is one msgpack map::
 
-    {"v": SCHEMA_VERSION, "type": "EEChunk" | "RobotState", <fields>}
+    {"v": SCHEMA_VERSION, "type": "EEChunk" | "RobotState" | "Control", <fields>}
 
 with every array written as ``{"shape": [d0, d1, ...], "data": <raw little-endian float64>}``
 and scalars as msgpack ints / floats (float64, so the round trip is bit-exact). Decoding
@@ -284,6 +286,42 @@ class RobotState:
         _check_finite(self.q, "q", RobotStateError)
 
 
+CONTROL_COMMANDS = ("hello", "estop")
+"""What a :class:`Control` may ask: ``hello`` (register for RobotState, no effect on the
+robot) or ``estop`` (the controller goes to joint damping and stays there until restarted)."""
+
+MAX_REASON_LEN = 256
+"""Longest :attr:`Control.reason` [characters]."""
+
+
+class ControlError(ValueError):
+    """A Control message that is malformed."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Control:
+    """A link-level request from the policy side to the controller.
+
+    Attributes:
+        command: one of :data:`CONTROL_COMMANDS`.
+        reason: free text for the log, at most MAX_REASON_LEN characters.
+
+    Raises:
+        ControlError: on construction, naming the problem.
+    """
+
+    command: str
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.command, str) or self.command not in CONTROL_COMMANDS:
+            raise ControlError(
+                f"command must be one of {CONTROL_COMMANDS}, got {_short(self.command)}"
+            )
+        if not isinstance(self.reason, str) or len(self.reason) > MAX_REASON_LEN:
+            raise ControlError(f"reason must be a str of at most {MAX_REASON_LEN} characters")
+
+
 # --------------------------------------------------------------------------------------------
 # Wire codec
 # --------------------------------------------------------------------------------------------
@@ -291,8 +329,10 @@ class RobotState:
 _ARRAY_FIELDS = {
     "EEChunk": ("timestamps", "T_odom_tcp", "gripper_width"),
     "RobotState": ("T_odom_tcp", "T_odom_base", "q"),
+    "Control": (),
 }
-_TYPES: dict[str, type] = {"EEChunk": EEChunk, "RobotState": RobotState}
+_TYPES: dict[str, type] = {"EEChunk": EEChunk, "RobotState": RobotState, "Control": Control}
+_STR_FIELDS = frozenset(("command", "reason"))
 _MAX_NDIM = 3
 
 
@@ -301,11 +341,15 @@ def _pack_array(a: np.ndarray) -> dict[str, Any]:
     return {"shape": list(a.shape), "data": a.tobytes()}
 
 
-def encode(msg: EEChunk | RobotState) -> bytes:
+Message = EEChunk | RobotState | Control
+
+
+def encode(msg: Message) -> bytes:
     """Encode a message as msgpack bytes (see the module docstring for the layout).
 
     Args:
-        msg: an :class:`EEChunk` or a :class:`RobotState` (already validated by construction).
+        msg: an :class:`EEChunk`, a :class:`RobotState` or a :class:`Control` (already
+            validated by construction).
 
     Returns:
         The encoded bytes, at most MAX_MESSAGE_BYTES long.
@@ -314,8 +358,8 @@ def encode(msg: EEChunk | RobotState) -> bytes:
         MessageError: if ``msg`` is of another type or too large to send.
     """
     tag = type(msg).__name__
-    if type(msg) not in (EEChunk, RobotState):
-        raise MessageError(f"cannot encode a {tag}; expected EEChunk or RobotState")
+    if type(msg) not in (EEChunk, RobotState, Control):
+        raise MessageError(f"cannot encode a {tag}; expected EEChunk, RobotState or Control")
     body: dict[str, Any] = {"v": SCHEMA_VERSION, "type": tag}
     for f in fields(msg):
         v = getattr(msg, f.name)
@@ -489,7 +533,7 @@ def _short(key: Any) -> str:
     return r if len(r) <= _MAX_KEY_REPR else r[: _MAX_KEY_REPR - 3] + "..."
 
 
-def decode(data: bytes | bytearray | memoryview) -> EEChunk | RobotState:
+def decode(data: bytes | bytearray | memoryview) -> Message:
     """Decode and validate bytes produced by :func:`encode`.
 
     Any input ends, within a few milliseconds, in the message or in :class:`MessageError`:
@@ -545,6 +589,10 @@ def decode(data: bytes | bytearray | memoryview) -> EEChunk | RobotState:
             if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
                 raise MessageError(f"{tag}.joint_names must be a list of str")
             kwargs[f.name] = tuple(v)
+        elif f.name in _STR_FIELDS:
+            if not isinstance(v, str):
+                raise MessageError(f"{tag}.{f.name} must be a str, got {type(v).__name__}")
+            kwargs[f.name] = v
         elif f.name == "seq":
             if isinstance(v, bool) or not isinstance(v, int):
                 raise MessageError(f"{tag}.seq must be an int, got {type(v).__name__}")
@@ -555,7 +603,7 @@ def decode(data: bytes | bytearray | memoryview) -> EEChunk | RobotState:
             kwargs[f.name] = v
     try:
         return cls(**kwargs)
-    except (ChunkError, RobotStateError) as e:
+    except (ChunkError, RobotStateError, ControlError) as e:
         raise MessageError(f"invalid {tag}: {e}") from e
 
 

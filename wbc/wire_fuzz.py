@@ -70,6 +70,8 @@ def _one(kind: str, rng: np.random.Generator, good: bytes) -> bytes:
     if kind == "nan":
         body = _body(good)
         arrays = [k for k, v in body.items() if isinstance(v, dict)]
+        if not arrays:  # a message without arrays (Control): change a field's type instead
+            return _one("wrong_type", rng, good)
         key = arrays[int(rng.integers(0, len(arrays)))]
         a = np.frombuffer(body[key]["data"], dtype="<f8").copy()
         a[int(rng.integers(0, a.size))] = (np.nan, np.inf, -np.inf)[int(rng.integers(0, 3))]
@@ -78,6 +80,8 @@ def _one(kind: str, rng: np.random.Generator, good: bytes) -> bytes:
     if kind == "huge_array":
         body = _body(good)
         arrays = [k for k, v in body.items() if isinstance(v, dict)]
+        if not arrays:  # a message without arrays (Control): change a field's type instead
+            return _one("wrong_type", rng, good)
         key = arrays[int(rng.integers(0, len(arrays)))]
         n = int(rng.integers(1 << 14, MAX_MESSAGE_BYTES // 8 - 64))
         if rng.random() < 0.5:
@@ -131,3 +135,65 @@ def hostile_messages(
     for i in range(n):
         kind = kinds[i % len(kinds)]
         yield kind, _one(kind, rng, good[int(rng.integers(0, len(good)))])
+
+
+def flood(endpoint: str, n: int, seed: int, duration_s: float) -> int:
+    """Send ``n`` hostile messages to ``endpoint`` from a DEALER, as fast as it takes them,
+    for at most ``duration_s`` [s]; the number handed to the socket."""
+    import time
+
+    import zmq
+
+    from wbc.messages import Control, EEChunk, RobotState, encode
+
+    c = EEChunk.from_pos_quat(
+        1, np.array([0.0, 0.1]), np.zeros((2, 3)), np.tile([1.0, 0, 0, 0], (2, 1)), np.zeros(2)
+    )
+    s = RobotState(
+        t=0.0,
+        T_odom_tcp=np.eye(4),
+        gripper_width=0.0,
+        T_odom_base=np.eye(4),
+        joint_names=("a",),
+        q=np.zeros(1),
+    )
+    good = [encode(c), encode(s), encode(Control(command="hello"))]
+    msgs = [m for _, m in hostile_messages(np.random.default_rng(seed), n, good)]
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.DEALER)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.RECONNECT_IVL, 5)  # [ms] back at once after an oversize drop
+    sock.connect(endpoint)
+    sent, t_stop = 0, time.monotonic() + duration_s
+    for m in msgs:
+        while time.monotonic() < t_stop:
+            try:
+                sock.send(m, zmq.NOBLOCK)
+                sent += 1
+                break
+            except zmq.Again:
+                time.sleep(0.0005)
+    sock.close(0)
+    ctx.term()
+    return sent
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m wbc.wire_fuzz ENDPOINT N [--seed S --duration D]``: flood a chunk link."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m wbc.wire_fuzz", description=main.__doc__)
+    ap.add_argument("endpoint")
+    ap.add_argument("n", type=int)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--duration", type=float, default=10.0, help="[s] give up after this long")
+    a = ap.parse_args(argv)
+    sent = flood(a.endpoint, a.n, a.seed, a.duration)
+    print(f"sent {sent} of {a.n} hostile messages to {a.endpoint}")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

@@ -1,0 +1,167 @@
+"""wbc.chunk_link: loopback round trip, CurveZMQ refusal, and a hostile flood at 500 Hz.
+
+The flood here sends 2000 hostile messages (every kind of wbc.wire_fuzz); the 10^4 count
+of the issue is ``python benchmarks/onboard_link.py --fuzz 10000``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from wbc.chunk_link import (
+    ChunkLinkClient,
+    ChunkLinkConfig,
+    ChunkLinkError,
+    ChunkLinkServer,
+    is_loopback,
+)
+from wbc.keys import KeyFileError, make_client, make_keys
+from wbc.messages import Control, EEChunk, RobotState
+
+
+def _chunk(seq: int = 1) -> EEChunk:
+    return EEChunk.from_pos_quat(
+        seq, np.array([0.0, 0.1]), np.zeros((2, 3)), np.tile([1.0, 0, 0, 0], (2, 1)), np.zeros(2)
+    )
+
+
+def _state(t: float = 0.0) -> RobotState:
+    return RobotState(
+        t=t,
+        T_odom_tcp=np.eye(4),
+        gripper_width=0.0,
+        T_odom_base=np.eye(4),
+        joint_names=("a", "b"),
+        q=np.zeros(2),
+    )
+
+
+def _poll_for(srv: ChunkLinkServer, seconds: float) -> list:
+    got, t_end = [], time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        got += srv.poll()
+        time.sleep(0.002)
+    return got
+
+
+def test_is_loopback() -> None:
+    assert is_loopback("tcp://127.0.0.1:5555") and is_loopback("tcp://[::1]:5")
+    assert is_loopback("tcp://localhost:1") and is_loopback("ipc:///tmp/x")
+    assert not is_loopback("tcp://0.0.0.0:5555") and not is_loopback("tcp://*:5555")
+    assert not is_loopback("tcp://192.168.123.18:5555")
+    for bad in ("udp://1.2.3.4:5", "tcp://host", "5555"):
+        with pytest.raises(ChunkLinkError):
+            is_loopback(bad)
+
+
+def test_round_trip_on_loopback() -> None:
+    with ChunkLinkServer(ChunkLinkConfig(endpoint="tcp://127.0.0.1:0")) as srv:
+        with ChunkLinkClient(srv.endpoint) as cli:
+            cli.send_chunk(_chunk(7))
+            cli.estop("test")
+            got = _poll_for(srv, 0.5)
+            kinds = [type(m).__name__ for m in got]
+            assert kinds == ["Control", "EEChunk", "Control"]  # hello, chunk, estop
+            assert got[1].seq == 7 and got[2] == Control(command="estop", reason="test")
+            assert srv.publish(_state(1.5), force=True)
+            s = cli.wait_state(1.0)
+            assert s is not None and s.t == 1.5
+            assert srv.stats.malformed == 0 and srv.stats.chunks == 1
+
+
+def test_non_loopback_bind_needs_keys(tmp_path) -> None:
+    for ep in ("tcp://0.0.0.0:0", "tcp://*:0"):
+        with pytest.raises(ChunkLinkError, match="needs CurveZMQ keys"):
+            ChunkLinkServer(ChunkLinkConfig(endpoint=ep))
+    with pytest.raises(ChunkLinkError, match="server.key_secret"):
+        ChunkLinkServer(ChunkLinkConfig(endpoint="tcp://0.0.0.0:0", keys_dir=tmp_path))
+    make_keys(tmp_path)
+    with pytest.raises(KeyFileError, match="already exists"):
+        make_keys(tmp_path)
+    srv = ChunkLinkServer(ChunkLinkConfig(endpoint="tcp://0.0.0.0:0", keys_dir=tmp_path))
+    srv.close()
+
+
+def test_wrong_curve_key_gets_nothing_through(tmp_path) -> None:
+    good_dir, bad_dir = tmp_path / "k", tmp_path / "intruder"
+    make_keys(good_dir)
+    make_client(bad_dir, "client")  # a pair the server has never authorised
+    shutil.copy(good_dir / "server.key", bad_dir / "server.key")  # it even knows the server
+    with ChunkLinkServer(ChunkLinkConfig(endpoint="tcp://127.0.0.1:0", keys_dir=good_dir)) as srv:
+        bad = ChunkLinkClient(srv.endpoint, keys_dir=bad_dir)
+        plain = ChunkLinkClient(srv.endpoint)  # no encryption at all
+        for c in (bad, plain):
+            for i in range(5):
+                c.send_chunk(_chunk(100 + i))
+        got = _poll_for(srv, 1.0)
+        assert got == []
+        assert srv.stats.received == 0 and srv.stats.auth_failures >= 2
+        good = ChunkLinkClient(srv.endpoint, keys_dir=good_dir)
+        good.send_chunk(_chunk(5))
+        got = _poll_for(srv, 1.0)
+        assert [m.seq for m in got if isinstance(m, EEChunk)] == [5]
+        srv.publish(_state(2.0), force=True)
+        assert good.wait_state(1.0) is not None
+        assert bad.wait_state(0.2) is None and plain.wait_state(0.2) is None
+        for c in (bad, plain, good):
+            c.close()
+
+
+def test_hostile_flood_keeps_the_loop_rate() -> None:
+    rate_hz, n_msgs = 500.0, 2000
+    with ChunkLinkServer(ChunkLinkConfig(endpoint="tcp://127.0.0.1:0")) as srv:
+        attacker = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "wbc.wire_fuzz",
+                srv.endpoint,
+                str(n_msgs),
+                "--seed",
+                "3",
+                "--duration",
+                "4",
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        legit = ChunkLinkClient(srv.endpoint)
+        period, ticks, poll_s = 1.0 / rate_hz, 0, []
+        legit_seen = []
+        t0 = time.perf_counter()
+        next_t = t0
+        while attacker.poll() is None or ticks < 500:
+            next_t += period
+            t_poll = time.perf_counter()
+            got = srv.poll()  # must not raise
+            poll_s.append(time.perf_counter() - t_poll)
+            legit_seen += [m.seq for m in got if isinstance(m, EEChunk) and m.seq >= 1000]
+            srv.publish(_state(ticks * period))
+            if ticks % 50 == 0:
+                legit.send_chunk(_chunk(1000 + ticks))
+            ticks += 1
+            d = next_t - time.perf_counter()
+            if d > 0:
+                time.sleep(d)
+            assert time.perf_counter() - t0 < 20.0, "the attacker did not finish"
+        elapsed = time.perf_counter() - t0
+        out = attacker.communicate(timeout=5)[0]
+        st = srv.stats
+        achieved = ticks / elapsed
+        assert f"sent {n_msgs} of {n_msgs}" in out, out
+        assert achieved > 0.9 * rate_hz, f"loop ran at {achieved:.0f} Hz under the flood"
+        # The link's share of a tick: its budget (0.3 ms) plus one decode; margin for a
+        # shared machine (the loop's own lateness there is dominated by other processes).
+        p99 = float(np.percentile(poll_s, 99))
+        assert p99 < 0.25 * period, f"poll p99 {p99 * 1e3:.2f} ms"
+        assert st.received > 0 and st.malformed + st.rate_limited > 0.5 * st.received
+        assert st.chunks + st.controls + st.malformed + st.rate_limited == st.received
+        assert legit_seen, "no legitimate chunk got through during the flood"
+        assert legit.poll(0.1) is not None or legit.latest is not None  # state kept flowing
+        legit.close()
