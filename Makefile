@@ -14,7 +14,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --upgrade pip
 	# CPU build of torch (lies on this disk); an open range would pull a CUDA build of several GB.
 	$(BIN)/pip install torch==2.13.0
-	$(BIN)/pip install -e ".[all,dev]"
+	$(BIN)/pip install -e ".[all,dev,robot]"
+	# The robot extra drags in opencv-python (unused by the SDK), which overwrites the cv2/ of
+	# the policy's opencv-python-headless: remove it and reinstall the headless files.
+	$(BIN)/pip uninstall -y opencv-python
+	$(BIN)/pip install --force-reinstall --no-deps \
+		"opencv-python-headless==$$($(BIN)/python -c "import importlib.metadata as m; print(m.version('opencv-python-headless'))")"
+	$(BIN)/python -c "import cv2, unitree_sdk2py"
 	touch $(STAMP)
 
 venv: $(STAMP)

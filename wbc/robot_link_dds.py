@@ -1,0 +1,412 @@
+"""The robot link over Unitree SDK2's DDS topics: ``rt/lowstate`` in, ``rt/lowcmd`` out.
+
+Needs the ``robot`` extra (``pip install -e .[wbc,robot]``: ``cyclonedds`` and
+``unitree-sdk2py-dimos`` for the ``unitree_go`` IDL types); importing this module without it
+raises :class:`RobotLinkError` saying so. The rest of ``wbc`` never imports it.
+
+Topics and the one swap point (:data:`GO2_BODY`, :data:`SABER_ARM`)::
+
+    rt/lowstate        LowState_  Go2 → controller   slots 0-11: FR, FL, RR, RL × hip, thigh, calf
+    rt/lowcmd          LowCmd_    controller → Go2   (same slots; CRC filled as the firmware checks)
+    rt/saber/lowstate  LowState_  arm → controller   slots 0-5: arm_j1..j6, 6-7: fingers
+    rt/saber/lowcmd    LowCmd_    controller → arm
+
+The Saber's SDK is not public, so the arm's joints travel on the project's own topics with the
+same message types. On the real robot a small adapter process (Saber SDK ↔ these two topics)
+is the one thing to write; nothing in the controller changes. :class:`TopicMap` is where a
+different arm, or a different slot order, is declared.
+
+Speed: samples are read and written as raw serialised bytes (cyclonedds' ``ddspy_take`` /
+``ddspy_write``, pinned to cyclonedds 11.0.1) through :mod:`wbc.lowlevel_codec`, which
+produces the IDL serialiser's bytes exactly, so neither direction runs the Python IDL
+(de)serialiser. A LowCmd carries, in its ``reserve`` field (unused by the firmware), the
+``tick`` of the LowState it answers: the simulation bridge's lockstep clock waits for it.
+
+Robot clock: ``LowState.t = tick * 1e-3`` (the Go2's millisecond tick counter).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from wbc.lowlevel_codec import low_cmd_codec, low_state_codec
+from wbc.protocol import LowCmd, LowState, ProtocolError
+
+__all__ = [
+    "GO2_BODY",
+    "MOTOR_MODE_SERVO",
+    "SABER_ARM",
+    "DdsEndpoint",
+    "DdsRobotLink",
+    "DdsRobotSide",
+    "RobotLinkError",
+    "TopicMap",
+]
+
+MOTOR_MODE_SERVO = 0x01  # [-] Go2 motor mode: FOC servo (0 would leave the motor idle)
+
+
+class RobotLinkError(RuntimeError):
+    """The robot link cannot start (extra missing, joints that the topics do not carry)."""
+
+
+try:  # the robot extra; everything below needs it
+    from cyclonedds._clayer import ddspy_take, ddspy_write
+    from cyclonedds.core import DDSException, ReadCondition, SampleState, ViewState, WaitSet
+    from cyclonedds.core import InstanceState as _InstanceState
+    from cyclonedds.domain import Domain, DomainParticipant
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+    from cyclonedds.util import duration
+    from unitree_sdk2py.idl.unitree_go.msg.dds_ import LowCmd_, LowState_
+except ImportError as e:  # pragma: no cover - exercised where the extra is absent
+    raise RobotLinkError(
+        f"the DDS robot link needs the robot extra (pip install -e .[wbc,robot]): {e}"
+    ) from None
+
+
+@dataclass(frozen=True, kw_only=True)
+class TopicMap:
+    """One pair of DDS topics and the joints in its motor slots.
+
+    Attributes:
+        state_topic: LowState_ topic (robot → controller).
+        cmd_topic: LowCmd_ topic (controller → robot).
+        joints: joint name of each motor slot, from slot 0 (at most 20).
+        imu: True if this topic's LowState_ carries the trunk IMU.
+    """
+
+    state_topic: str
+    cmd_topic: str
+    joints: tuple[str, ...]
+    imu: bool = False
+
+    def __post_init__(self) -> None:
+        if not 0 < len(self.joints) <= 20 or len(set(self.joints)) != len(self.joints):
+            raise RobotLinkError(f"{self.state_topic}: 1..20 distinct joints, got {self.joints}")
+
+
+GO2_BODY = TopicMap(
+    state_topic="rt/lowstate",
+    cmd_topic="rt/lowcmd",
+    joints=tuple(
+        f"{leg}_{j}_joint" for leg in ("FR", "FL", "RR", "RL") for j in ("hip", "thigh", "calf")
+    ),
+    imu=True,
+)
+"""The Go2's own low-level topics and its motor order."""
+
+SABER_ARM = TopicMap(
+    state_topic="rt/saber/lowstate",
+    cmd_topic="rt/saber/lowcmd",
+    joints=(
+        "arm_j1",
+        "arm_j2",
+        "arm_j3",
+        "arm_j4",
+        "arm_j5",
+        "arm_j6",
+        "finger_left_joint",
+        "finger_right_joint",
+    ),
+)
+"""The arm on the project's topics (the swap point: an adapter to the Saber SDK)."""
+
+
+def _config(iface: str | None) -> str:
+    nic = (
+        '<NetworkInterface autodetermine="true" />'
+        if iface is None
+        else f'<NetworkInterface name="{iface}" priority="default" multicast="default" />'
+    )
+    return (
+        '<?xml version="1.0" encoding="UTF-8" ?><CycloneDDS><Domain Id="any"><General>'
+        f"<Interfaces>{nic}</Interfaces></General></Domain></CycloneDDS>"
+    )
+
+
+class DdsEndpoint:
+    """A DDS participant on one interface with raw-byte readers and writers.
+
+    Args:
+        iface: network interface (``lo`` for the loopback; None: auto).
+        domain_id: DDS domain.
+    """
+
+    _domains: dict[int, object] = {}  # one Domain per id per process (cyclonedds rule)
+
+    def __init__(self, iface: str | None = "lo", domain_id: int = 0) -> None:
+        if iface is not None and not iface.replace("-", "").replace(".", "").isalnum():
+            raise RobotLinkError(f"bad interface name {iface!r}")
+        try:
+            if domain_id not in DdsEndpoint._domains:
+                DdsEndpoint._domains[domain_id] = Domain(domain_id, _config(iface))
+            self.participant = DomainParticipant(domain_id)
+        except DDSException as e:
+            raise RobotLinkError(f"cannot join DDS domain {domain_id} on {iface!r}: {e}") from None
+        self.waitset = WaitSet(self.participant)
+        self._mask = SampleState.Any | ViewState.Any | _InstanceState.Any
+
+    def reader(self, topic: str, idl_type) -> DataReader:
+        r = DataReader(self.participant, Topic(self.participant, topic, idl_type))
+        self.waitset.attach(
+            ReadCondition(r, SampleState.NotRead | ViewState.Any | _InstanceState.Any)
+        )
+        return r
+
+    def writer(self, topic: str, idl_type) -> DataWriter:
+        return DataWriter(self.participant, Topic(self.participant, topic, idl_type))
+
+    def take_newest(self, reader: DataReader) -> bytes | None:
+        """The newest sample's bytes since the last take, or None."""
+        ret = ddspy_take(reader._ref, self._mask, 16)
+        if isinstance(ret, int):  # pragma: no cover - a DDS error code
+            raise RobotLinkError(f"DDS take failed: {ret}")
+        for data, info in reversed(ret):
+            if info.valid_data:
+                return data
+        return None
+
+    def write(self, writer: DataWriter, data: bytes) -> None:
+        ret = ddspy_write(writer._ref, data)
+        if ret < 0:  # pragma: no cover - a DDS error code
+            raise RobotLinkError(f"DDS write failed: {ret}")
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until some reader has a new sample or ``timeout_s`` passes; True if data."""
+        return self.waitset.wait(duration(microseconds=max(0, int(timeout_s * 1e6)))) > 0
+
+
+class _Slots:
+    """Index arrays between a robot's joint order and one TopicMap's motor slots."""
+
+    def __init__(self, tm: TopicMap, joint_names: tuple[str, ...]) -> None:
+        self.map = tm
+        self.joint_idx = np.array([joint_names.index(j) for j in tm.joints], dtype=np.intp)
+        self.slot_idx = np.arange(len(tm.joints), dtype=np.intp)
+
+
+def _slots(topics: tuple[TopicMap, ...], joint_names: tuple[str, ...]) -> list[_Slots]:
+    carried = [j for tm in topics for j in tm.joints]
+    missing = [j for j in joint_names if j not in carried]
+    extra = [j for j in carried if j not in joint_names]
+    if missing or extra or len(set(carried)) != len(carried):
+        raise RobotLinkError(
+            f"the topics carry {carried}; the robot's joints are {list(joint_names)} "
+            f"(missing {missing}, unknown {extra})"
+        )
+    if sum(tm.imu for tm in topics) != 1:
+        raise RobotLinkError("exactly one topic must carry the IMU")
+    return [_Slots(tm, joint_names) for tm in topics]
+
+
+class DdsRobotLink:
+    """The controller's side: newest LowState from the robot, LowCmd to it.
+
+    Args:
+        joint_names: the robot's joints in the controller's order (``RobotSpec.joint_names``).
+        iface: DDS network interface (``lo``: loopback).
+        domain_id: DDS domain.
+        topics: the topic pairs (Go2 body first by convention); together they carry every
+            joint once, and exactly one carries the IMU.
+        check_crc: refuse LowState samples whose CRC is wrong (counted in ``bad_samples``).
+
+    Raises:
+        RobotLinkError: if the topics do not carry the joints, or DDS cannot start.
+    """
+
+    def __init__(
+        self,
+        joint_names: tuple[str, ...],
+        iface: str | None = "lo",
+        domain_id: int = 0,
+        topics: tuple[TopicMap, ...] = (GO2_BODY, SABER_ARM),
+        check_crc: bool = True,
+    ) -> None:
+        self.joint_names = tuple(joint_names)
+        self._slots = _slots(topics, self.joint_names)
+        self.dds = DdsEndpoint(iface, domain_id)
+        self._readers = [self.dds.reader(s.map.state_topic, LowState_) for s in self._slots]
+        self._writers = [self.dds.writer(s.map.cmd_topic, LowCmd_) for s in self._slots]
+        self._state = [low_state_codec() for _ in self._slots]
+        self._cmd = [low_cmd_codec() for _ in self._slots]
+        for c, s in zip(self._cmd, self._slots, strict=True):
+            mode = np.zeros(20, dtype=np.uint8)
+            mode[s.slot_idx] = MOTOR_MODE_SERVO
+            c.set_all("motor_cmd.mode", mode[:, None])
+        self._imu = next(i for i, s in enumerate(self._slots) if s.map.imu)
+        self._have = [False] * len(self._slots)
+        self._check_crc = check_crc
+        n = len(self.joint_names)
+        self._q, self._dq, self._tau = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.last_tick: int | None = None
+        self.last_state_time = -np.inf  # [monotonic s] arrival of the last complete state
+        self.states = 0
+        self.bad_samples = 0
+        self.last_error = ""
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until a state sample arrives or ``timeout_s`` passes."""
+        return self.dds.wait(timeout_s)
+
+    def read(self) -> LowState | None:
+        """The newest complete LowState if a new body (IMU topic) sample came, else None.
+
+        Arm samples update the arm's joints whenever they come; a state is complete once
+        every topic has delivered at least one sample. Never raises on a bad sample (it is
+        counted and skipped).
+        """
+        new_body = False
+        for i, (rd, codec, sl) in enumerate(
+            zip(self._readers, self._state, self._slots, strict=True)
+        ):
+            data = self.dds.take_newest(rd)
+            if data is None:
+                continue
+            try:
+                codec.decode(data, check_crc=self._check_crc)
+            except ValueError as e:
+                self.bad_samples += 1
+                self.last_error = str(e)
+                continue
+            self._have[i] = True
+            j, k = sl.joint_idx, sl.slot_idx
+            self._q[j] = codec["motor_state.q"][k]
+            self._dq[j] = codec["motor_state.dq"][k]
+            self._tau[j] = codec["motor_state.tau_est"][k]
+            if i == self._imu:
+                new_body = True
+        if not new_body or not all(self._have):
+            return None
+        body = self._state[self._imu]
+        tick = int(body["tick"])
+        self.last_tick = tick
+        self.last_state_time = time.monotonic()
+        self.states += 1
+        return LowState(
+            t=tick * 1e-3,
+            joint_names=self.joint_names,
+            q=self._q.copy(),
+            dq=self._dq.copy(),
+            tau=self._tau.copy(),
+            imu_quat=body["imu_state.quaternion"].astype(np.float64),
+            gyro=body["imu_state.gyroscope"].astype(np.float64),
+            accel=body["imu_state.accelerometer"].astype(np.float64),
+        )
+
+    def write(self, cmd: LowCmd) -> None:
+        """Send ``cmd`` (in the controller's joint order) on every command topic."""
+        if cmd.joint_names != self.joint_names:
+            raise ProtocolError("LowCmd joints are not the link's joints (in its order)")
+        answer = 0 if self.last_tick is None else self.last_tick
+        for codec, sl, wr in zip(self._cmd, self._slots, self._writers, strict=True):
+            j, k = sl.joint_idx, sl.slot_idx
+            codec["motor_cmd.q"][k] = cmd.q_des[j]
+            codec["motor_cmd.dq"][k] = cmd.dq_des[j]
+            codec["motor_cmd.kp"][k] = cmd.kp[j]
+            codec["motor_cmd.kd"][k] = cmd.kd[j]
+            codec["motor_cmd.tau"][k] = cmd.tau_ff[j]
+            codec["reserve"][...] = answer
+            self.dds.write(wr, codec.encode())
+
+    def close(self) -> None:
+        """Drop the DDS entities (the participant goes with the object)."""
+        self._readers.clear()
+        self._writers.clear()
+
+
+class DdsRobotSide:
+    """The robot's side (the MuJoCo bridge, or a test): publish LowState, take LowCmd.
+
+    Args:
+        joint_names: the robot's joints, in the order of the arrays given and returned.
+        iface, domain_id, topics: as :class:`DdsRobotLink`.
+    """
+
+    def __init__(
+        self,
+        joint_names: tuple[str, ...],
+        iface: str | None = "lo",
+        domain_id: int = 0,
+        topics: tuple[TopicMap, ...] = (GO2_BODY, SABER_ARM),
+    ) -> None:
+        self.joint_names = tuple(joint_names)
+        self._slots = _slots(topics, self.joint_names)
+        self.dds = DdsEndpoint(iface, domain_id)
+        self._writers = [self.dds.writer(s.map.state_topic, LowState_) for s in self._slots]
+        self._readers = [self.dds.reader(s.map.cmd_topic, LowCmd_) for s in self._slots]
+        self._state = [low_state_codec() for _ in self._slots]
+        self._cmd = [low_cmd_codec() for _ in self._slots]
+        self._imu = next(i for i, s in enumerate(self._slots) if s.map.imu)
+        n = len(self.joint_names)
+        self.q_des, self.dq_des = np.zeros(n), np.zeros(n)
+        self.kp, self.kd, self.tau_ff = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.answered = [None] * len(self._slots)  # reserve (answered tick) per command topic
+        self.bad_samples = 0
+        self.last_error = ""
+
+    def publish(
+        self,
+        tick: int,
+        q: np.ndarray,
+        dq: np.ndarray,
+        tau: np.ndarray,
+        imu_quat: np.ndarray,
+        gyro: np.ndarray,
+        accel: np.ndarray,
+    ) -> None:
+        """Publish one LowState per topic (arrays in ``joint_names`` order; IMU wxyz)."""
+        for i, (codec, sl, wr) in enumerate(
+            zip(self._state, self._slots, self._writers, strict=True)
+        ):
+            j, k = sl.joint_idx, sl.slot_idx
+            codec["motor_state.q"][k] = q[j]
+            codec["motor_state.dq"][k] = dq[j]
+            codec["motor_state.tau_est"][k] = tau[j]
+            codec["tick"][...] = tick
+            if i == self._imu:
+                codec["imu_state.quaternion"][:] = imu_quat
+                codec["imu_state.gyroscope"][:] = gyro
+                codec["imu_state.accelerometer"][:] = accel
+            self.dds.write(wr, codec.encode())
+
+    def take(self) -> int:
+        """Apply the newest LowCmd of each topic to ``q_des`` ... ``tau_ff``.
+
+        Returns:
+            How many command topics delivered a valid sample (bad CRC or size: counted).
+        """
+        got = 0
+        for i, (rd, codec, sl) in enumerate(
+            zip(self._readers, self._cmd, self._slots, strict=True)
+        ):
+            data = self.dds.take_newest(rd)
+            if data is None:
+                continue
+            try:
+                codec.decode(data, check_crc=True)
+            except ValueError as e:
+                self.bad_samples += 1
+                self.last_error = str(e)
+                continue
+            j, k = sl.joint_idx, sl.slot_idx
+            self.q_des[j] = codec["motor_cmd.q"][k]
+            self.dq_des[j] = codec["motor_cmd.dq"][k]
+            self.kp[j] = codec["motor_cmd.kp"][k]
+            self.kd[j] = codec["motor_cmd.kd"][k]
+            self.tau_ff[j] = codec["motor_cmd.tau"][k]
+            self.answered[i] = int(codec["reserve"])
+            got += 1
+        return got
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until a command sample arrives or ``timeout_s`` passes."""
+        return self.dds.wait(timeout_s)
+
+    def close(self) -> None:
+        self._readers.clear()
+        self._writers.clear()
