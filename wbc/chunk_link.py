@@ -5,8 +5,9 @@ DEALER (:class:`ChunkLinkClient`). Every frame is one :mod:`wbc.messages` messag
 no pickle)::
 
     policy ── EEChunk / Control("hello" | "estop") ──▶ controller   (any time)
-    policy ◀── RobotState ───────────────────────────── controller   (state_rate_hz, and one
-                                                                      right after each chunk)
+    policy ◀── RobotState ───────────────────────────── controller   (state_rate_hz)
+    policy ◀── Control("sync") ──────────────────────── controller   (answer to a sync, once
+                                                                      all before it is handled)
 
 Security and robustness:
 
@@ -250,6 +251,7 @@ class ChunkLinkServer:
         self._msgs = _Bucket(cfg.max_messages_per_s, cfg.burst_s, now)
         self._bytes = _Bucket(cfg.max_bytes_per_s, cfg.burst_s, now)
         self._peers: dict[bytes, float] = {}  # identity -> last heard [monotonic s]
+        self._syncs: list[tuple[bytes, Control]] = []  # to answer in flush_syncs
         self._last_state = -math.inf
 
     @property
@@ -309,8 +311,23 @@ class ChunkLinkServer:
                 st.chunks += 1
             else:
                 st.controls += 1
+                if msg.command == "sync" and len(self._syncs) < cfg.max_per_poll:
+                    self._syncs.append((ident, msg))
             out.append(msg)
         return out
+
+    def flush_syncs(self) -> int:
+        """Answer the ``sync`` Controls of the last polls (call once their messages are
+        handled: a client's sync then means "all I sent before it is in"); how many."""
+        n = 0
+        for ident, msg in self._syncs:
+            try:
+                self._sock.send_multipart((ident, encode(msg)), zmq.NOBLOCK)
+                n += 1
+            except zmq.ZMQError:
+                self.stats.send_dropped += 1
+        self._syncs.clear()
+        return n
 
     def _drain_monitor(self) -> None:
         while True:
@@ -418,6 +435,8 @@ class ChunkLinkClient:
         self.malformed = 0
         self._hello_period = hello_period_s
         self._last_sent = -math.inf
+        self._sync_n = 0
+        self._synced = ""
         self.hello()
 
     def send(self, msg: EEChunk | Control) -> bool:
@@ -440,6 +459,26 @@ class ChunkLinkClient:
     def estop(self, reason: str = "") -> bool:
         """Ask the controller for joint damping (it stays there until restarted)."""
         return self.send(Control(command="estop", reason=reason[:200]))
+
+    def sync(self, timeout_s: float = 1.0) -> bool:
+        """Wait until the controller has handled everything sent before this call.
+
+        Returns:
+            True when the controller answered within ``timeout_s`` [s] (RobotStates that
+            arrive meanwhile are kept in :attr:`latest`).
+        """
+        self._sync_n += 1
+        token = str(self._sync_n)
+        if not self.send(Control(command="sync", reason=token)):
+            return False
+        t_end = time.monotonic() + timeout_s
+        while True:
+            if self._synced == token:
+                return True
+            left = t_end - time.monotonic()
+            if left <= 0:
+                return False
+            self.poll(min(left, self._hello_period))
 
     def poll(self, timeout_s: float = 0.0) -> RobotState | None:
         """Read everything that arrived, waiting up to ``timeout_s`` for the first frame.
@@ -466,6 +505,8 @@ class ChunkLinkClient:
             if isinstance(msg, RobotState):
                 newest = self.latest = msg
                 self.states += 1
+            elif isinstance(msg, Control) and msg.command == "sync":
+                self._synced = msg.reason
         return newest
 
     def wait_state(self, timeout_s: float) -> RobotState | None:

@@ -286,9 +286,10 @@ class RobotState:
         _check_finite(self.q, "q", RobotStateError)
 
 
-CONTROL_COMMANDS = ("hello", "estop")
+CONTROL_COMMANDS = ("hello", "estop", "sync")
 """What a :class:`Control` may ask: ``hello`` (register for RobotState, no effect on the
-robot) or ``estop`` (the controller goes to joint damping and stays there until restarted)."""
+robot), ``estop`` (the controller goes to joint damping and stays there until restarted) or
+``sync`` (answered with the same Control once everything sent before it is handled)."""
 
 MAX_REASON_LEN = 256
 """Longest :attr:`Control.reason` [characters]."""
