@@ -456,6 +456,10 @@ class ChunkLinkClient:
         """Register with the controller so that RobotState comes."""
         return self.send(Control(command="hello"))
 
+    def reset(self) -> bool:
+        """Ask the controller to forget its trajectory and re-zero odom where the base is."""
+        return self.send(Control(command="reset"))
+
     def estop(self, reason: str = "") -> bool:
         """Ask the controller for joint damping (it stays there until restarted)."""
         return self.send(Control(command="estop", reason=reason[:200]))

@@ -286,10 +286,11 @@ class RobotState:
         _check_finite(self.q, "q", RobotStateError)
 
 
-CONTROL_COMMANDS = ("hello", "estop", "sync")
+CONTROL_COMMANDS = ("hello", "estop", "sync", "reset")
 """What a :class:`Control` may ask: ``hello`` (register for RobotState, no effect on the
-robot), ``estop`` (the controller goes to joint damping and stays there until restarted) or
-``sync`` (answered with the same Control once everything sent before it is handled)."""
+robot), ``estop`` (the controller goes to joint damping and stays there until restarted),
+``sync`` (answered with the same Control once everything sent before it is handled) or
+``reset`` (forget the trajectory, re-zero odom at the current base pose, hold)."""
 
 MAX_REASON_LEN = 256
 """Longest :attr:`Control.reason` [characters]."""

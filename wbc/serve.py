@@ -8,6 +8,7 @@
 Each tick, driven by the robot's LowState (at most ``--rate`` ticks a second)::
 
     chunk link ─▶ EEChunk ─▶ controller.add_chunk      Control("estop") ─▶ damping, latched
+                                                       Control("reset") ─▶ controller.reset
     robot link ─▶ LowState ─▶ controller.step ─▶ LowCmd ─▶ robot link
                               └─▶ RobotState (50 Hz) ─▶ chunk link
 
@@ -171,6 +172,9 @@ class Server:
                 else:
                     self.status.chunks_refused += 1
                     log.warning("chunk %d refused: %s", m.seq, self.controller.stats.last_error)
+            elif isinstance(m, Control) and m.command == "reset":
+                self.controller.reset()
+                log.info("reset over the chunk link: odom re-zeroed at the current base pose")
             elif isinstance(m, Control) and m.command == "estop" and not self.status.estop:
                 self.status.estop = True
                 log.error("E-STOP requested over the chunk link (%s): joint damping", m.reason)

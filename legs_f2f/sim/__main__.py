@@ -58,6 +58,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="output directory (default out/SCENE)")
     ap.add_argument("--no-video", action="store_true", help="do not write the MP4s")
     ap.add_argument("--duration", type=float, default=4.0, help="[s] simulated time (stand)")
+    ap.add_argument(
+        "--controller",
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help="controller "
+        "out of process (python -m wbc.serve); this process bridges the robot on DDS lo",
+    )
     args = ap.parse_args(argv)
     if args.scene not in names:
         print(
@@ -97,6 +104,10 @@ def main(argv: list[str] | None = None) -> int:
     scene = cls(robot=robot)
     policy = make_expert(args.scene)
     ep_cfg = EpisodeConfig(record_video=not args.no_video)
+    if args.controller:  # lockstep bridge + chunk link in place of the in-process driver
+        from legs_f2f.remote_driver import RemoteDriver, run_remote_episode
+
+        remote = RemoteDriver(scene, args.controller)
     fps = round(1.0 / scene.config.sim.camera_dt)
     details, videos = [], []
     bar = tqdm(
@@ -104,7 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     for seed in bar:
         try:
-            r = run_episode(scene, policy, seed, ep_cfg)
+            if args.controller:
+                r = run_remote_episode(scene, policy, seed, remote, ep_cfg)
+            else:
+                r = run_episode(scene, policy, seed, ep_cfg)
         except EpisodeError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2

@@ -1,0 +1,242 @@
+"""Drives a scene's robot through a whole-body controller in another process (``wbc.serve``).
+
+The out-of-process counterpart of :class:`~legs_f2f.wbc_driver.WbcDriver`, with the same
+calls (``reset``, ``add``, ``tick``, ``width``, ``robot_state``, ``T_world_odom_at``, ...).
+The simulation process is then the robot and the policy side::
+
+    sim process                                           python -m wbc.serve
+    MujocoBridge ── LowState_ (DDS rt/lowstate, ...) ──▶  controller
+                 ◀─ LowCmd_  (DDS rt/lowcmd, ...) ────
+    policy ─── EEChunk + sync (ZeroMQ chunk link) ────▶
+           ◀── RobotState ────────────────────────────
+
+With the bridge's lockstep clock and :meth:`RemoteDriver.add` waiting for the controller
+to confirm each chunk (a ``sync``), the chunk is in the controller's trajectory before the
+state of the tick it is added at, as in-process: the run is deterministic.
+
+Odom: the served controller has no pose sensor; its odom is where the base stood, gravity
+aligned, when it was last reset (:meth:`RemoteDriver.reset` sends ``reset``).
+:meth:`T_world_odom_at` is that frame (privileged, for the expert and the scoring).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from legs_f2f.scenes.base import Scene
+from legs_f2f.sim.bridge import BridgeConfig, MujocoBridge
+from wbc.chunk_link import ChunkLinkClient
+from wbc.messages import EEChunk, RobotState
+from wbc.se3 import inv_T, rot_z
+
+__all__ = ["RemoteDriver", "RemoteDriverError", "RemoteStats"]
+
+
+class RemoteDriverError(RuntimeError):
+    """The remote driver cannot run (floating gripper, used before reset)."""
+
+
+@dataclass
+class RemoteStats:
+    """What the simulation side saw of the remote controller.
+
+    Attributes:
+        chunks_sent: chunks handed to the chunk link.
+        sync_timeouts: chunks the controller did not confirm in time (it may be gone).
+        answered, timeouts, holds, bad_commands: the bridge's counters (lockstep answers,
+            waits that ran out, damping holds begun, refused LowCmd samples).
+    """
+
+    chunks_sent: int = 0
+    sync_timeouts: int = 0
+    answered: int = 0
+    timeouts: int = 0
+    holds: int = 0
+    bad_commands: int = 0
+
+
+class RemoteDriver:
+    """Follows chunks with a scene's robot through a controller served elsewhere.
+
+    Args:
+        scene: a scene built for ``go2_saber`` or ``ur5e``.
+        endpoint: the controller's chunk link (``tcp://HOST:PORT``).
+        bridge: clock and DDS settings of the robot bridge (lockstep by default).
+        keys_dir: CurveZMQ client keys (``python -m wbc.keys``), or None on loopback.
+        sync_timeout_s: longest wait for the controller to confirm a chunk [s].
+        connect_timeout_s: longest wait for the controller at the first reset [s] (it may
+            still be starting).
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        endpoint: str,
+        bridge: BridgeConfig | None = None,
+        keys_dir: Path | str | None = None,
+        sync_timeout_s: float = 1.0,
+        connect_timeout_s: float = 60.0,
+    ) -> None:
+        if scene.robot == "gripper":
+            raise RemoteDriverError("the floating gripper has no controller to serve")
+        self.scene = scene
+        self.bridge = MujocoBridge(scene.sim, bridge)
+        self.link: ChunkLinkClient | None = ChunkLinkClient(endpoint, keys_dir=keys_dir)
+        self.sync_timeout_s = sync_timeout_s
+        self.connect_timeout_s = connect_timeout_s
+        self.spec_floating = scene.sim.scene.embodiment == "go2_saber"
+        self._T_world_odom = np.eye(4)
+        self._counts = RemoteStats()
+        self._reset_done = False
+
+    # --- episode ----------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Start an episode (after ``scene.reset(seed)``): the controller forgets its
+        trajectory and re-zeroes odom at the base pose it will read next."""
+        truth = self.scene.sim.truth()
+        T = truth.T_world_base
+        if self.spec_floating:  # gravity-aligned odom at the base: yaw and position only
+            yaw = float(np.arctan2(T[1, 0], T[0, 0]))
+            self._T_world_odom = np.eye(4)
+            self._T_world_odom[:3, :3] = rot_z(yaw)
+            self._T_world_odom[:3, 3] = T[:3, 3]
+        else:
+            self._T_world_odom = np.eye(4)
+        if self.link is not None:
+            self.link.reset()
+            wait = self.sync_timeout_s if self._reset_done else self.connect_timeout_s
+            if not self.link.sync(wait):
+                self._counts.sync_timeouts += 1
+        self._reset_done = True
+
+    def add(self, chunk: EEChunk, now: float) -> None:
+        """Send a chunk (odom frame) and wait until the controller has taken it in."""
+        self._check()
+        if self.link is None:
+            return
+        self.link.send_chunk(chunk)
+        self._counts.chunks_sent += 1
+        if not self.link.sync(self.sync_timeout_s):
+            self._counts.sync_timeouts += 1
+
+    def tick(self, t: float) -> None:
+        """Publish the state at ``t`` and apply the controller's answer (or the damping hold)."""
+        self._check()
+        self.bridge.exchange()
+
+    def drop_chunk_link(self) -> None:
+        """Close the chunk link (what losing the network to the controller looks like)."""
+        if self.link is not None:
+            self.link.close()
+            self.link = None
+
+    def close(self) -> None:
+        self.drop_chunk_link()
+        self.bridge.close()
+
+    # --- what the robot reports --------------------------------------------------------------
+
+    def width(self) -> float:
+        """Measured gripper width (sum of the finger joints) [m]."""
+        ls = self.scene.sim.robot.read()
+        return float(sum(ls.q[ls.index(j)] for j in ("finger_left_joint", "finger_right_joint")))
+
+    def robot_state(self) -> RobotState | None:
+        """The newest RobotState the controller sent (its own estimate), or None yet."""
+        if self.link is None:
+            return None
+        self.link.poll(0.0)
+        return self.link.latest
+
+    def T_world_odom_at(self, t: float) -> np.ndarray:
+        """(4, 4) the controller's odom in world (privileged: expert and scoring)."""
+        return self._T_world_odom.copy()
+
+    def T_odom_world_at(self, t: float) -> np.ndarray:
+        """(4, 4) the inverse of :meth:`T_world_odom_at`."""
+        return inv_T(self._T_world_odom)
+
+    @property
+    def drifts(self) -> bool:
+        """True: the policy must be given :meth:`T_odom_world_at` (odom is not the world)."""
+        return self.spec_floating
+
+    @property
+    def T_world_odom(self) -> np.ndarray:
+        return self.T_world_odom_at(self.scene.time)
+
+    @property
+    def stats(self) -> RemoteStats:
+        st = self._counts
+        b = self.bridge.stats
+        st.answered, st.timeouts, st.holds, st.bad_commands = (
+            b.answered,
+            b.timeouts,
+            b.holds,
+            b.bad_commands,
+        )
+        return st
+
+    def stats_dict(self) -> dict:
+        return asdict(self.stats)
+
+    def _check(self) -> None:
+        if not self._reset_done:
+            raise RemoteDriverError("call reset() (after scene.reset(seed)) before driving")
+
+
+def run_remote_episode(scene: Scene, policy, seed: int, driver: RemoteDriver, config=None):
+    """:func:`legs_f2f.episode.run_episode` with ``driver`` in place of the in-process one.
+
+    The loop is run_episode's (the same order of act, tick and step); it folds into
+    run_episode once that takes a driver. Returns an
+    :class:`~legs_f2f.episode.EpisodeResult` whose ``controller_stats`` are
+    :class:`RemoteStats`.
+    """
+    from legs_f2f.episode import EpisodeConfig, EpisodeError, EpisodeResult
+    from legs_f2f.scenes.base import VIEW_CAMERA
+    from legs_f2f.sim.video import side_by_side
+
+    config = EpisodeConfig() if config is None else config
+    sc = scene.config.sim
+    ticks_policy = round(policy.period_s / sc.control_dt)
+    if ticks_policy < 1 or abs(ticks_policy * sc.control_dt - policy.period_s) > 1e-9:
+        raise EpisodeError(f"policy period {policy.period_s} s is not a whole number of ticks")
+    ticks_frame = sc.steps_per_frame // sc.steps_per_control
+    scene.reset(seed)
+    driver.reset()
+    policy.reset(scene, T_odom_world=driver.T_odom_world_at)
+    frames, chunks, tick, t_end = [], 0, 0, None
+    max_ticks = int(np.ceil((scene.config.timeout_s + config.tail_s + 1.0) / sc.control_dt))
+    while tick < max_ticks:
+        t = scene.time
+        if tick % ticks_policy == 0 and t_end is None:
+            driver.add(policy.act(t), t)
+            scene.mark_action(t)
+            chunks += 1
+        driver.tick(t)
+        ev = scene.step()
+        tick += 1
+        if config.record_video and tick % ticks_frame == 0:
+            frames.append(
+                side_by_side(
+                    scene.sim.render(VIEW_CAMERA, config.view_size),
+                    scene.sim.render("wrist_cam", config.view_size),
+                )
+            )
+        if ev.done and t_end is None:
+            t_end = scene.time
+        if t_end is not None and scene.time >= t_end + config.tail_s:
+            break
+    return EpisodeResult(
+        seed=int(seed),
+        evaluation=scene.evaluate(),
+        duration_s=scene.time,
+        chunks=chunks,
+        frames=frames,
+        controller_stats=driver.stats_dict(),
+    )
