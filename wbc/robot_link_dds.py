@@ -214,6 +214,10 @@ class DdsRobotLink:
         topics: the topic pairs (Go2 body first by convention); together they carry every
             joint once, and exactly one carries the IMU.
         check_crc: refuse LowState samples whose CRC is wrong (counted in ``bad_samples``).
+        match_ticks: a state is complete only when every topic's newest sample carries the
+            body's tick (the bridge stamps all topics with it; an arm adapter should stamp the
+            arm's LowState_ with the Go2 tick it last saw). False: the arm's newest sample,
+            whatever its tick.
 
     Raises:
         RobotLinkError: if the topics do not carry the joints, or DDS cannot start.
@@ -226,9 +230,11 @@ class DdsRobotLink:
         domain_id: int = 0,
         topics: tuple[TopicMap, ...] = (GO2_BODY, SABER_ARM),
         check_crc: bool = True,
+        match_ticks: bool = True,
     ) -> None:
         self.joint_names = tuple(joint_names)
         self._slots = _slots(topics, self.joint_names)
+        self._match = match_ticks
         self.dds = DdsEndpoint(iface, domain_id)
         self._readers = [self.dds.reader(s.map.state_topic, LowState_) for s in self._slots]
         self._writers = [self.dds.writer(s.map.cmd_topic, LowCmd_) for s in self._slots]
@@ -240,6 +246,7 @@ class DdsRobotLink:
             c.set_all("motor_cmd.mode", mode[:, None])
         self._imu = next(i for i, s in enumerate(self._slots) if s.map.imu)
         self._have = [False] * len(self._slots)
+        self._fresh = [False] * len(self._slots)
         self._check_crc = check_crc
         n = len(self.joint_names)
         self._q, self._dq, self._tau = np.zeros(n), np.zeros(n), np.zeros(n)
@@ -257,10 +264,9 @@ class DdsRobotLink:
         """The newest complete LowState if a new body (IMU topic) sample came, else None.
 
         Arm samples update the arm's joints whenever they come; a state is complete once
-        every topic has delivered at least one sample. Never raises on a bad sample (it is
-        counted and skipped).
+        every topic has delivered a sample (of the body's tick, with ``match_ticks``). Never
+        raises on a bad sample (it is counted and skipped).
         """
-        new_body = False
         for i, (rd, codec, sl) in enumerate(
             zip(self._readers, self._state, self._slots, strict=True)
         ):
@@ -274,16 +280,18 @@ class DdsRobotLink:
                 self.last_error = str(e)
                 continue
             self._have[i] = True
+            self._fresh[i] = True
             j, k = sl.joint_idx, sl.slot_idx
             self._q[j] = codec["motor_state.q"][k]
             self._dq[j] = codec["motor_state.dq"][k]
             self._tau[j] = codec["motor_state.tau_est"][k]
-            if i == self._imu:
-                new_body = True
-        if not new_body or not all(self._have):
+        if not self._fresh[self._imu] or not all(self._have):
             return None
         body = self._state[self._imu]
         tick = int(body["tick"])
+        if self._match and any(int(c["tick"]) != tick for c in self._state):
+            return None  # the other topics' samples of this tick are still on their way
+        self._fresh = [False] * len(self._slots)
         self.last_tick = tick
         self.last_state_time = time.monotonic()
         self.states += 1

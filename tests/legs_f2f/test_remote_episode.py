@@ -1,0 +1,190 @@
+"""The controller in another process: ``python -m wbc.serve`` drives the simulated Go2 + Saber
+through the DDS bridge (lockstep) while this process is the robot and the policy side.
+
+- the carrot handover with the expert succeeds with the controller out of process;
+- the chunk link dies mid-episode: the controller's watchdog holds, the robot keeps standing;
+- the controller dies mid-episode: the bridge's lockstep wait runs out, damping hold, no crash;
+- the bridge (a ``python -m legs_f2f.sim.bridge`` process) dies: the controller says the robot
+  link is lost, stops commanding, and exits cleanly on SIGTERM.
+
+Needs the robot extra (skipped without it; ``make venv`` installs it).
+"""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytest.importorskip(
+    "unitree_sdk2py", reason="the robot extra (unitree-sdk2py-dimos) is not installed"
+)
+
+from legs_f2f.episode import EpisodeConfig  # noqa: E402
+from legs_f2f.experts import make_expert  # noqa: E402
+from legs_f2f.remote_driver import RemoteDriver, run_remote_episode  # noqa: E402
+from legs_f2f.scenes import SCENES  # noqa: E402
+from legs_f2f.sim.bridge import BridgeConfig  # noqa: E402
+from legs_f2f.wbc_driver import GO2_EE_KP, GO2_EE_ROT_KP  # noqa: E402
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _serve(domain: int, port: int, log, robot_timeout: float = 2.0) -> subprocess.Popen:
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "wbc.serve",
+            "--robot",
+            "go2_saber",
+            "--robot-link",
+            "dds:lo",
+            "--dds-domain",
+            str(domain),
+            "--chunk-link",
+            f"tcp://127.0.0.1:{port}",
+            "--ee-kp",
+            str(GO2_EE_KP),
+            "--ee-rot-kp",
+            str(GO2_EE_ROT_KP),
+            "--log",
+            str(log),
+            "--robot-timeout",
+            str(robot_timeout),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def _finish(proc: subprocess.Popen) -> tuple[int, str]:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        out = proc.communicate(timeout=15)[0]
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out = proc.communicate()[0]
+    return proc.returncode, out
+
+
+def test_carrot_handover_with_the_controller_in_another_process(tmp_path) -> None:
+    port, domain = _free_port(), 51
+    proc = _serve(domain, port, tmp_path / "serve.log")
+    scene = SCENES["carrot_handover"](robot="go2_saber")
+    drv = RemoteDriver(
+        scene,
+        f"tcp://127.0.0.1:{port}",
+        BridgeConfig(clock="lockstep", timeout_s=30.0, domain_id=domain),
+    )
+    try:
+        r = run_remote_episode(
+            scene, make_expert("carrot_handover"), 0, drv, EpisodeConfig(record_video=False)
+        )
+    finally:
+        drv.close()
+        scene.close()
+        rc, out = _finish(proc)
+    st = r.controller_stats
+    assert r.evaluation.success, (r.to_dict(), st, out[-2000:])
+    assert st["timeouts"] == 0 and st["holds"] == 0 and st["bad_commands"] == 0, st
+    assert st["sync_timeouts"] == 0 and st["chunks_sent"] == r.chunks
+    assert rc == 0 and f"{r.chunks} chunks, 0 refused" in out, out[-2000:]
+
+
+def test_chunk_link_then_controller_die_mid_episode(tmp_path) -> None:
+    port, domain = _free_port(), 52
+    proc = _serve(domain, port, tmp_path / "serve.log")
+    scene = SCENES["carrot_handover"](robot="go2_saber")
+    drv = RemoteDriver(
+        scene,
+        f"tcp://127.0.0.1:{port}",
+        BridgeConfig(clock="lockstep", timeout_s=30.0, domain_id=domain),
+    )
+    expert = make_expert("carrot_handover")
+    try:
+        scene.reset(0)
+        drv.reset()
+        expert.reset(scene, T_odom_world=drv.T_odom_world_at)
+        dt = scene.config.sim.control_dt
+        for k in range(round(1.6 / dt)):  # chunks for 0.4 s, then the chunk link is gone
+            t = scene.time
+            if k % 50 == 0 and t < 0.4:
+                drv.add(expert.act(t), t)
+            if k == round(0.45 / dt):
+                drv.drop_chunk_link()
+            drv.tick(t)
+            scene.step()
+        st = drv.stats
+        assert st.timeouts == 0 and not drv.bridge.holding, "the controller stopped answering"
+        assert scene.sim.truth().T_world_base[2, 3] > 0.2, "the robot did not keep standing"
+        proc.kill()  # the controller dies
+        proc.wait(10)
+        drv.bridge.config = BridgeConfig(clock="lockstep", timeout_s=0.05, domain_id=domain)
+        for _ in range(20):
+            drv.tick(scene.time)
+            scene.step()
+        assert drv.bridge.holding and drv.stats.holds == 1 and drv.stats.timeouts >= 20
+    finally:
+        drv.close()
+        scene.close()
+        _finish(proc)
+    text = (tmp_path / "serve.log").read_text()
+    assert "watchdog 1" in text or "watchdog: 1" in text or "'watchdog': 1" in text, text[-1500:]
+
+
+def test_bridge_dies_and_the_controller_stops_commanding(tmp_path) -> None:
+    port, domain = _free_port(), 53
+    proc = _serve(domain, port, tmp_path / "serve.log", robot_timeout=0.2)
+    bridge = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "legs_f2f.sim.bridge",
+            "--robot",
+            "go2_saber",
+            "--scene",
+            "carrot_handover",
+            "--dds-iface",
+            "lo",
+            "--dds-domain",
+            str(domain),
+            "--clock",
+            "lockstep",
+            "--timeout",
+            "5",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        t_end = time.monotonic() + 60.0
+        log = tmp_path / "serve.log"
+        while time.monotonic() < t_end:  # until the controller has ticked for a second
+            if log.exists() and "robot ok" in log.read_text():
+                break
+            assert bridge.poll() is None and proc.poll() is None
+            time.sleep(0.2)
+        assert "robot ok" in log.read_text()
+        bridge.kill()
+        bridge.wait(10)
+        time.sleep(1.5)
+        assert proc.poll() is None, "the controller exited when the robot went away"
+    finally:
+        if bridge.poll() is None:
+            bridge.kill()
+        rc, out = _finish(proc)
+    assert rc == 0, out[-2000:]
+    assert "robot link lost" in out and "not commanding" in out, out[-2000:]
+    assert "robot link lost 1 time(s)" in out, out[-2000:]
