@@ -157,6 +157,7 @@ class Server:
         self._last_state: LowState | None = None
         self._stop = False
         self._lost = False
+        self._t_status, self._ticks_status = time.monotonic(), 0
 
     # -- the loop ------------------------------------------------------------------------
 
@@ -193,9 +194,9 @@ class Server:
             q=ls.q,
         )
 
-    def _wait_state(self, slice_s: float) -> LowState | None:
-        """Poll the links until a LowState comes, the robot link times out, or stop."""
-        while not self._stop:
+    def _wait_state(self, slice_s: float, t_stop: float) -> LowState | None:
+        """Poll the links until a LowState comes, or stop (or ``t_stop``, monotonic s)."""
+        while not self._stop and time.monotonic() < t_stop:
             self._service_link()
             ls = self.robot.read()
             if ls is not None:
@@ -216,6 +217,7 @@ class Server:
                     f"robot link lost: no LowState for {age * 1e3:.0f} ms; not commanding",
                     flush=True,
                 )
+            self._maybe_report(time.monotonic())
             self.robot.wait(slice_s)
         return None
 
@@ -237,13 +239,12 @@ class Server:
         gc.freeze()  # start-up objects leave the collector's sight
         gc.disable()
         t_start = time.monotonic()
-        t_status, ticks_status = t_start, 0
+        t_stop = math.inf if duration_s is None else t_start + duration_s
+        self._t_status, self._ticks_status = t_start, 0
         next_tick = t_start
         try:
             while not self._stop:
-                if duration_s is not None and time.monotonic() - t_start > duration_s:
-                    break
-                ls = self._wait_state(slice_s)
+                ls = self._wait_state(slice_s, t_stop)
                 if ls is None:
                     break
                 t0 = time.perf_counter()
@@ -253,10 +254,7 @@ class Server:
                 if self.chunks.peers:
                     self.chunks.publish(self._robot_state(ls))
                 now = time.monotonic()
-                if now - t_status >= cfg.status_period_s:
-                    self._report(now - t_status, self.status.ticks - ticks_status)
-                    t_status, ticks_status = now, self.status.ticks
-                    gc.collect(0)
+                self._maybe_report(now)
                 # At most rate_hz: a robot publishing faster is read at this rate.
                 next_tick = max(next_tick + period, now - period)
                 d = next_tick - time.monotonic()
@@ -276,6 +274,12 @@ class Server:
                 return
             time.sleep(min(left, 0.0005))
 
+    def _maybe_report(self, now: float) -> None:
+        if now - self._t_status >= self.config.status_period_s:
+            self._report(now - self._t_status, self.status.ticks - self._ticks_status)
+            self._t_status, self._ticks_status = now, self.status.ticks
+            gc.collect(0)
+
     def _report(self, dt: float, ticks: int) -> None:
         st = self.status
         n = min(self._nring, self._ring.size)
@@ -293,14 +297,14 @@ class Server:
         }
         ls = self.chunks.stats
         st.chunks_refused = cs.refused_chunks + ls.refused
+        robot = "ok" if st.robot_link_ok else ("LOST" if st.ticks else "waiting for LowState")
         line = (
             f"rate {st.rate_hz:6.1f} Hz | tick p50 {st.tick_p50_us:5.0f} us"
             f" p99 {st.tick_p99_us:5.0f} us"
             f" | chunks {st.chunks} received, {st.chunks_refused} refused"
             f" ({ls.malformed} malformed, {ls.rate_limited} over rate, {ls.auth_failures} auth)"
             f" | fallbacks holds {cs.holds} watchdog {cs.watchdog_timeouts} qp {cs.qp_failures}"
-            f" errors {cs.errors} | robot {'ok' if st.robot_link_ok else 'LOST'}"
-            + (" | E-STOP" if st.estop else "")
+            f" errors {cs.errors} | robot {robot}" + (" | E-STOP" if st.estop else "")
         )
         print(line, flush=True)
         log.info(line)
