@@ -30,9 +30,10 @@ from legs_f2f.scenes.base import Scene
 from legs_f2f.sim.bridge import BridgeConfig, MujocoBridge
 from wbc.chunk_link import ChunkLinkClient
 from wbc.messages import EEChunk, RobotState
+from wbc.robots import FINGER_JOINTS
 from wbc.se3 import inv_T, rot_z
 
-__all__ = ["RemoteDriver", "RemoteDriverError", "RemoteStats"]
+__all__ = ["RemoteDriver", "RemoteDriverError", "RemoteStats", "run_remote_episode"]
 
 
 class RemoteDriverError(RuntimeError):
@@ -143,7 +144,7 @@ class RemoteDriver:
     def width(self) -> float:
         """Measured gripper width (sum of the finger joints) [m]."""
         ls = self.scene.sim.robot.read()
-        return float(sum(ls.q[ls.index(j)] for j in ("finger_left_joint", "finger_right_joint")))
+        return float(sum(ls.q[ls.index(j)] for j in FINGER_JOINTS))
 
     def robot_state(self) -> RobotState | None:
         """The newest RobotState the controller sent (its own estimate), or None yet."""

@@ -16,7 +16,7 @@ import numpy as np
 
 from wbc.messages import MAX_MESSAGE_BYTES, SCHEMA_VERSION
 
-__all__ = ["KINDS", "hostile_messages"]
+__all__ = ["KINDS", "flood", "hostile_messages"]
 
 KINDS = (
     "random",  # random bytes of random length

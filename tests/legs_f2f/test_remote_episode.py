@@ -188,3 +188,30 @@ def test_bridge_dies_and_the_controller_stops_commanding(tmp_path) -> None:
     assert rc == 0, out[-2000:]
     assert "robot link lost" in out and "not commanding" in out, out[-2000:]
     assert "robot link lost 1 time(s)" in out, out[-2000:]
+
+
+def test_sim_cli_runs_the_episode_with_the_controller_out_of_process(tmp_path) -> None:
+    port = _free_port()
+    proc = _serve(0, port, tmp_path / "serve.log")  # the CLI's bridge uses DDS domain 0 on lo
+    try:
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "legs_f2f.sim",
+                "carrot_handover",
+                "--no-video",
+                "--out",
+                str(tmp_path / "out"),
+                "--controller",
+                f"tcp://127.0.0.1:{port}",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+    finally:
+        rc, out = _finish(proc)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "success rate 1.00" in r.stdout, r.stdout[-2000:]
+    assert rc == 0 and "0 refused" in out
