@@ -153,7 +153,7 @@ class Server:
         )
         self._ring = np.zeros(max(16, int(2 * config.rate_hz * config.status_period_s)))
         self._nring = 0
-        self._t = 0.0  # robot clock of the last state [s]
+        self._t: float | None = None  # robot clock of the last state [s] (None: since reset)
         self._last_state: LowState | None = None
         self._stop = False
         self._lost = False
@@ -168,13 +168,16 @@ class Server:
     def _service_link(self) -> None:
         for m in self.chunks.poll():
             if isinstance(m, EEChunk):
-                if self.controller.add_chunk(m, self._t):
+                # Merged at the robot time of the last state (before any: the chunk's start).
+                now = m.t_start if self._t is None else self._t
+                if self.controller.add_chunk(m, now):
                     self.status.chunks += 1
                 else:
                     self.status.chunks_refused += 1
                     log.warning("chunk %d refused: %s", m.seq, self.controller.stats.last_error)
             elif isinstance(m, Control) and m.command == "reset":
                 self.controller.reset()
+                self._t = None
                 log.info("reset over the chunk link: odom re-zeroed at the current base pose")
             elif isinstance(m, Control) and m.command == "estop" and not self.status.estop:
                 self.status.estop = True
