@@ -168,6 +168,7 @@ def _walk(layout, prefix: str, cdr: int, c: int, out: list[_Leaf]) -> tuple[int,
 
 
 _BITREV = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+_BITREV_NP = np.frombuffer(_BITREV, dtype=np.uint8)
 
 
 def crc32_words(words: bytes | np.ndarray) -> int:
@@ -233,6 +234,15 @@ class FixedCodec:
         self._groups = groups
         self._src = np.array(src, dtype=np.intp)
         self._dst = np.array(dst, dtype=np.intp)
+        # The CRC in one gather: each sample byte goes straight to its place in the C struct
+        # with every 32-bit word's bytes reversed (most significant first) and each byte's
+        # bits reversed, so zlib's reflected CRC-32 of that buffer is the firmware's CRC
+        # reflected (see crc32_words); the crc word itself is left out.
+        keep = self._dst < self.c_size - 4
+        d = self._dst[keep]
+        self._crc_src = self._src[keep]
+        self._crc_dst = 4 * (d // 4) + 3 - d % 4
+        self._crc_buf = np.zeros(self.c_size - 4, dtype=np.uint8)
         self._crc = self._views["crc"]
         self._crc_off = 4 + groups["crc"][0].cdr
 
@@ -263,10 +273,14 @@ class FixedCodec:
             [np.frombuffer(self._buf[4 + lf.cdr : 4 + lf.cdr + size].tobytes(), dt) for lf in lfs]
         )
 
+    def _crc_of(self, raw: np.ndarray) -> int:
+        self._crc_buf[self._crc_dst] = _BITREV_NP[raw[self._crc_src]]
+        r = zlib.crc32(self._crc_buf) ^ 0xFFFFFFFF
+        return int.from_bytes(r.to_bytes(4, "little").translate(_BITREV), "big")
+
     def crc(self) -> int:
         """The firmware CRC of the sample now in the buffer."""
-        self._c[self._dst] = self._buf[self._src]
-        return crc32_words(self._c[: self.c_size - 4])
+        return self._crc_of(self._buf)
 
     def c_struct(self) -> bytes:
         """The sample laid out as the C struct (what the CRC covers)."""
@@ -292,8 +306,7 @@ class FixedCodec:
         if raw[1] != 0x01 or raw[0] != 0 or raw[2] != 0 or raw[3] != 0:
             raise CodecError(f"{self.name} sample is not little-endian CDR (header {raw[:4]})")
         if check_crc:
-            self._c[self._dst] = raw[self._src]
-            want = crc32_words(self._c[: self.c_size - 4])
+            want = self._crc_of(raw)
             got = int(raw[self._crc_off : self._crc_off + 4].view("<u4")[0])
             if got != want:
                 raise CodecError(f"{self.name} CRC {got:#010x} != {want:#010x}")

@@ -187,7 +187,7 @@ class _Slots:
     def __init__(self, tm: TopicMap, joint_names: tuple[str, ...]) -> None:
         self.map = tm
         self.joint_idx = np.array([joint_names.index(j) for j in tm.joints], dtype=np.intp)
-        self.slot_idx = np.arange(len(tm.joints), dtype=np.intp)
+        self.slot_idx = slice(0, len(tm.joints))  # slots 0..n-1 (a slice: no copy)
 
 
 def _slots(topics: tuple[TopicMap, ...], joint_names: tuple[str, ...]) -> list[_Slots]:
