@@ -137,14 +137,20 @@ class DdsEndpoint:
         domain_id: DDS domain.
     """
 
-    _domains: dict[int, object] = {}  # one Domain per id per process (cyclonedds rule)
+    _domains: dict[int, tuple[object, str | None]] = {}  # one Domain per id per process
 
     def __init__(self, iface: str | None = "lo", domain_id: int = 0) -> None:
         if iface is not None and not iface.replace("-", "").replace(".", "").isalnum():
             raise RobotLinkError(f"bad interface name {iface!r}")
+        known = DdsEndpoint._domains.get(domain_id)
+        if known is not None and known[1] != iface:
+            raise RobotLinkError(
+                f"DDS domain {domain_id} is already on interface {known[1]!r} in this process; "
+                f"cannot also use {iface!r}"
+            )
         try:
-            if domain_id not in DdsEndpoint._domains:
-                DdsEndpoint._domains[domain_id] = Domain(domain_id, _config(iface))
+            if known is None:
+                DdsEndpoint._domains[domain_id] = (Domain(domain_id, _config(iface)), iface)
             self.participant = DomainParticipant(domain_id)
         except DDSException as e:
             raise RobotLinkError(f"cannot join DDS domain {domain_id} on {iface!r}: {e}") from None

@@ -107,8 +107,8 @@ class ServeStatus:
         estop: True once an e-stop was asked.
         robot_link_lost: times the robot link was lost.
         robot_link_ok: whether the robot link is up now.
-        tick_p50_us, tick_p99_us: controller tick (state -> command, link included) over the
-            last status period [µs].
+        tick_p50_us, tick_p99_us: one tick, robot link included (reading the LowState,
+            the controller step, writing the LowCmd) over the last status period [µs].
         rate_hz: ticks per second over the last status period.
         fallbacks: the controller's holds, watchdog timeouts, QP failures and errors.
     """
@@ -158,6 +158,7 @@ class Server:
         self._stop = False
         self._lost = False
         self._t_status, self._ticks_status = time.monotonic(), 0
+        self._read_s = 0.0  # [s] the last robot.read
 
     # -- the loop ------------------------------------------------------------------------
 
@@ -201,7 +202,9 @@ class Server:
         """Poll the links until a LowState comes, or stop (or ``t_stop``, monotonic s)."""
         while not self._stop and time.monotonic() < t_stop:
             self._service_link()
+            t0 = time.perf_counter()
             ls = self.robot.read()
+            self._read_s = time.perf_counter() - t0
             if ls is not None:
                 if self._lost:
                     self._lost = False
@@ -252,7 +255,7 @@ class Server:
                     break
                 t0 = time.perf_counter()
                 self.tick(ls)
-                self._ring[self._nring % self._ring.size] = time.perf_counter() - t0
+                self._ring[self._nring % self._ring.size] = time.perf_counter() - t0 + self._read_s
                 self._nring += 1
                 if self.chunks.peers:
                     self.chunks.publish(self._robot_state(ls))
