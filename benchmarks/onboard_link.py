@@ -5,7 +5,7 @@ Prints (and with ``--json FILE`` writes):
 1. the robot link's codec: LowCmd_ encode + CRC and LowState_ decode, this module's
    fixed-size codec against the SDK's IDL serialiser and CRC [µs];
 2. the robot link's cost per tick in the controller process: ``DdsRobotLink.read`` (a sample
-   waiting) + ``write`` [µs] (the goal: <= 150 µs);
+   waiting) + ``write`` [µs], wall clock and the thread's CPU time (the goal: <= 150 µs);
 3. for each ``--rates``: ``python -m wbc.serve`` driven by a robot played here on loopback
    DDS (a standing Go2 + Saber, LowState at that rate, no physics): loop rate achieved,
    controller tick p50/p99 (serve's own status line), DDS state -> command latency p50/p99
@@ -101,7 +101,7 @@ def link_cost(n: int) -> dict:
     q = robot_spec("go2_saber").nominal_q
     z = np.zeros(20)
     cmd = LowCmd(joint_names=names, q_des=q, dq_des=z, kp=z, kd=np.ones(20), tau_ff=z)
-    reads, writes = [], []
+    reads, writes, cpu = [], [], []
     for k in range(n + 50):
         rob.publish(k, q, z, z, np.array([1.0, 0, 0, 0]), np.zeros(3), np.array([0, 0, 9.81]))
         ls = None
@@ -109,17 +109,23 @@ def link_cost(n: int) -> dict:
         while ls is None and time.monotonic() < t_end:
             ctl.wait(0.01)
             time.sleep(0.0002)  # both samples of the tick are in: time the read alone
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             ls = ctl.read()
             t1 = time.perf_counter()
         ctl.write(cmd)
-        t2 = time.perf_counter()
+        c2, t2 = time.thread_time(), time.perf_counter()
         rob.take()
         if k >= 50 and ls is not None:
             reads.append(t1 - t0)
             writes.append(t2 - t1)
+            cpu.append(c2 - c0)
     total = np.asarray(reads) + np.asarray(writes)
-    return {"read_us": _pct(reads), "write_us": _pct(writes), "read_plus_write_us": _pct(total)}
+    return {
+        "read_us": _pct(reads),
+        "write_us": _pct(writes),
+        "read_plus_write_us": _pct(total),
+        "read_plus_write_cpu_us": _pct(cpu),
+    }
 
 
 def _free_port() -> int:

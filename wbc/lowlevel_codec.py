@@ -244,6 +244,7 @@ class FixedCodec:
         self._crc_dst = 4 * (d // 4) + 3 - d % 4
         self._crc_buf = np.zeros(self.c_size - 4, dtype=np.uint8)
         self._crc = self._views["crc"]
+        self._f4 = self._buf.view("<f4")
         self._crc_off = 4 + groups["crc"][0].cdr
 
     def __getitem__(self, path: str) -> np.ndarray:
@@ -254,6 +255,22 @@ class FixedCodec:
             raise KeyError(
                 f"{self.name} has no strided field {path!r}; fields: {', '.join(self._views)}"
             ) from None
+
+    @property
+    def f4(self) -> np.ndarray:
+        """The whole sample buffer as little-endian float32 words (for :meth:`float_index`)."""
+        return self._f4
+
+    def float_index(self, path: str) -> np.ndarray:
+        """Indices into :attr:`f4` of the float32 field ``path``, one per element.
+
+        Raises:
+            CodecError: if the field is not float32 or not 4-byte aligned in the buffer.
+        """
+        lfs = self._groups[path]
+        if lfs[0].dtype != "f4" or any((4 + lf.cdr) % 4 for lf in lfs):
+            raise CodecError(f"{self.name}.{path} is not an aligned float32 field")
+        return np.array([(4 + lf.cdr) // 4 + i for lf in lfs for i in range(lf.count)], np.intp)
 
     def set_all(self, path: str, value) -> None:
         """Set every element of field ``path`` (works for the off-stride u8 ``mode`` too)."""

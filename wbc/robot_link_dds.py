@@ -47,6 +47,7 @@ __all__ = [
 ]
 
 MOTOR_MODE_SERVO = 0x01  # [-] Go2 motor mode: FOC servo (0 would leave the motor idle)
+_CMD_FIELDS = ("q", "dq", "kp", "kd", "tau")  # LowCmd_ MotorCmd_ fields, LowCmd row order
 
 
 class RobotLinkError(RuntimeError):
@@ -251,11 +252,21 @@ class DdsRobotLink:
             mode[s.slot_idx] = MOTOR_MODE_SERVO
             c.set_all("motor_cmd.mode", mode[:, None])
         self._imu = next(i for i, s in enumerate(self._slots) if s.map.imu)
+        # One gather per topic each way: (3, n) / (5, n) float32 word indices of the fields.
+        self._sidx = [
+            np.stack(
+                [c.float_index(f"motor_state.{f}")[s.slot_idx] for f in ("q", "dq", "tau_est")]
+            )
+            for c, s in zip(self._state, self._slots, strict=True)
+        ]
+        self._cidx = [
+            np.stack([c.float_index(f"motor_cmd.{f}")[s.slot_idx] for f in _CMD_FIELDS])
+            for c, s in zip(self._cmd, self._slots, strict=True)
+        ]
+        self._qdt = np.zeros((3, len(self.joint_names)))  # q, dq, tau
         self._have = [False] * len(self._slots)
         self._fresh = [False] * len(self._slots)
         self._check_crc = check_crc
-        n = len(self.joint_names)
-        self._q, self._dq, self._tau = np.zeros(n), np.zeros(n), np.zeros(n)
         self.last_tick: int | None = None
         self.last_state_time = -np.inf  # [monotonic s] arrival of the last complete state
         self.states = 0
@@ -287,10 +298,7 @@ class DdsRobotLink:
                 continue
             self._have[i] = True
             self._fresh[i] = True
-            j, k = sl.joint_idx, sl.slot_idx
-            self._q[j] = codec["motor_state.q"][k]
-            self._dq[j] = codec["motor_state.dq"][k]
-            self._tau[j] = codec["motor_state.tau_est"][k]
+            self._qdt[:, sl.joint_idx] = codec.f4[self._sidx[i]]
         if not self._fresh[self._imu] or not all(self._have):
             return None
         body = self._state[self._imu]
@@ -304,9 +312,9 @@ class DdsRobotLink:
         return LowState(
             t=tick * 1e-3,
             joint_names=self.joint_names,
-            q=self._q.copy(),
-            dq=self._dq.copy(),
-            tau=self._tau.copy(),
+            q=self._qdt[0].copy(),
+            dq=self._qdt[1].copy(),
+            tau=self._qdt[2].copy(),
             imu_quat=body["imu_state.quaternion"].astype(np.float64),
             gyro=body["imu_state.gyroscope"].astype(np.float64),
             accel=body["imu_state.accelerometer"].astype(np.float64),
@@ -317,13 +325,11 @@ class DdsRobotLink:
         if cmd.joint_names != self.joint_names:
             raise ProtocolError("LowCmd joints are not the link's joints (in its order)")
         answer = 0 if self.last_tick is None else self.last_tick
-        for codec, sl, wr in zip(self._cmd, self._slots, self._writers, strict=True):
-            j, k = sl.joint_idx, sl.slot_idx
-            codec["motor_cmd.q"][k] = cmd.q_des[j]
-            codec["motor_cmd.dq"][k] = cmd.dq_des[j]
-            codec["motor_cmd.kp"][k] = cmd.kp[j]
-            codec["motor_cmd.kd"][k] = cmd.kd[j]
-            codec["motor_cmd.tau"][k] = cmd.tau_ff[j]
+        block = np.stack((cmd.q_des, cmd.dq_des, cmd.kp, cmd.kd, cmd.tau_ff))
+        for i, (codec, sl, wr) in enumerate(
+            zip(self._cmd, self._slots, self._writers, strict=True)
+        ):
+            codec.f4[self._cidx[i]] = block[:, sl.joint_idx]
             codec["reserve"][...] = answer
             self.dds.write(wr, codec.encode())
 
