@@ -157,3 +157,34 @@ def test_serve_refuses_a_public_bind_without_keys(tmp_path) -> None:
         timeout=60,
     )
     assert r.returncode == 2 and "needs CurveZMQ keys" in r.stderr
+
+
+def test_serve_pins_and_asks_for_fifo_where_permitted(tmp_path) -> None:
+    log = tmp_path / "rt.log"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "wbc.serve",
+            "--chunk-link",
+            f"tcp://127.0.0.1:{_free_port()}",
+            "--dds-domain",
+            str(DOMAIN + 1),
+            "--cpu",
+            "0",
+            "--fifo",
+            "10",
+            "--duration",
+            "1.2",
+            "--log",
+            str(log),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    text = log.read_text()
+    assert "pinned to CPU 0" in text
+    assert "SCHED_FIFO priority 10" in text or "SCHED_FIFO not permitted" in r.stdout
+    assert "waiting for LowState" in r.stdout  # the status line comes without a robot too
