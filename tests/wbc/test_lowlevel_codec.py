@@ -182,7 +182,8 @@ def test_dds_link_round_trip_on_loopback() -> None:
     from wbc.robots import robot_spec
 
     names = robot_spec("go2_saber").joint_names
-    ctl, rob = DdsRobotLink(names, iface="lo"), DdsRobotSide(names, iface="lo")
+    ctl = DdsRobotLink(names, iface="lo", domain_id=59)
+    rob = DdsRobotSide(names, iface="lo", domain_id=59)
     q = np.linspace(-1, 1, len(names))
     state = None
     t_end = time.monotonic() + 5.0

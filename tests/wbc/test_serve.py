@@ -186,5 +186,5 @@ def test_serve_pins_and_asks_for_fifo_where_permitted(tmp_path) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
     text = log.read_text()
     assert "pinned to CPU 0" in text
-    assert "SCHED_FIFO priority 10" in text or "SCHED_FIFO not permitted" in r.stdout
+    assert "SCHED_FIFO priority 1" in text or "SCHED_FIFO not permitted" in r.stdout
     assert "waiting for LowState" in r.stdout  # the status line comes without a robot too
