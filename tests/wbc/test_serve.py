@@ -173,7 +173,7 @@ def test_serve_pins_and_asks_for_fifo_where_permitted(tmp_path) -> None:
             "--cpu",
             "0",
             "--fifo",
-            "10",
+            "1",
             "--duration",
             "1.2",
             "--log",
