@@ -36,6 +36,7 @@ class SimCommandConfig:
         out: output directory (default ``out/SCENE``).
         video: write the MP4s (expert only).
         duration: simulated time of the standing demo [s].
+        controller: chunk-link endpoint of an out-of-process controller, or None (in process).
     """
 
     scene: str = field(default="stand", metadata=_h("stand or a scene name", positional=True))
@@ -52,6 +53,13 @@ class SimCommandConfig:
     out: Path | None = field(default=None, metadata=_h("output directory (out/SCENE)"))
     video: bool = field(default=True, metadata=_h("write the MP4s"))
     duration: float = field(default=4.0, metadata=_h("[s] simulated time (stand)"))
+    controller: str | None = field(
+        default=None,
+        metadata=_h(
+            "tcp://HOST:PORT: the controller out of process (python -m wbc.serve); this "
+            "process bridges the robot on DDS lo (expert only)"
+        ),
+    )
 
     def __post_init__(self) -> None:
         from legs_f2f.policy_registry import check_policy_spec
@@ -135,6 +143,11 @@ def main(argv: list[str] | None = None) -> int:
     scene = cls(robot=robot)
     policy = make_expert(args.scene)
     ep_cfg = EpisodeConfig(record_video=args.video)
+    remote = None
+    if args.controller:  # lockstep bridge + chunk link in place of the in-process driver
+        from legs_f2f.remote_driver import RemoteDriver, run_remote_episode
+
+        remote = RemoteDriver(scene, args.controller)
     fps = round(1.0 / scene.config.sim.camera_dt)
     details, videos = [], []
     bar = tqdm(
@@ -142,7 +155,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     for seed in bar:
         try:
-            r = run_episode(scene, policy, seed, ep_cfg)
+            if remote is not None:
+                r = run_remote_episode(scene, policy, seed, remote, ep_cfg)
+            else:
+                r = run_episode(scene, policy, seed, ep_cfg)
         except EpisodeError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
