@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from wbc.bench import CHUNK_DT, ReferenceGenerator
+from legs_f2f.wbc_bench import CHUNK_DT, ReferenceGenerator
 from wbc.controller import ControllerConfig, WholeBodyController
 from wbc.robots import robot_spec
 from wbc.se3 import inv_T, rot_z

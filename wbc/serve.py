@@ -47,8 +47,9 @@ import numpy as np
 from wbc.chunk_link import ChunkLinkConfig, ChunkLinkError, ChunkLinkServer
 from wbc.controller import ControllerConfig, WholeBodyController
 from wbc.frames import RobotFrames
-from wbc.messages import Control, EEChunk, RobotState
+from wbc.messages import ChunkError, Control, EEChunk, RobotState
 from wbc.protocol import LowCmd, LowState
+from wbc.qp_tasks import QPConfig
 from wbc.robots import robot_spec
 
 __all__ = ["ServeConfig", "ServeStatus", "Server", "main"]
@@ -88,12 +89,12 @@ class ServeConfig:
                 raise ValueError(f"ServeConfig.{name} must be finite and > 0, got {v!r}")
 
     def controller_config(self) -> ControllerConfig:
-        kw = {"control_dt": 1.0 / self.rate_hz}
+        qp = {}
         if self.ee_kp is not None:
-            kw["ee_kp"] = self.ee_kp
+            qp["ee_kp"] = self.ee_kp
         if self.ee_rot_kp is not None:
-            kw["ee_rot_kp"] = self.ee_rot_kp
-        return ControllerConfig(**kw)
+            qp["ee_rot_kp"] = self.ee_rot_kp
+        return ControllerConfig(control_dt=1.0 / self.rate_hz, qp=QPConfig(**qp))
 
 
 @dataclass
@@ -171,11 +172,13 @@ class Server:
             if isinstance(m, EEChunk):
                 # Merged at the robot time of the last state (before any: the chunk's start).
                 now = m.t_start if self._t is None else self._t
-                if self.controller.add_chunk(m, now):
-                    self.status.chunks += 1
-                else:
+                try:
+                    self.controller.add_chunk(m, now)
+                except ChunkError as e:
                     self.status.chunks_refused += 1
-                    log.warning("chunk %d refused: %s", m.seq, self.controller.stats.last_error)
+                    log.warning("chunk %d refused: %s", m.seq, e)
+                else:
+                    self.status.chunks += 1
             elif isinstance(m, Control) and m.command == "reset":
                 self.controller.reset()
                 self._t = None
