@@ -6,8 +6,11 @@ The floating UMI gripper, driven by the scene's privileged expert, is recorded a
 episode before it is committed. Episode i uses seed S + i; every episode is kept, and
 ``meta/episode_seed``, ``meta/episode_success`` and ``meta/episode_execution_time_s`` (NaN
 unless successful) say how it went. ``--resume`` continues after the last complete episode
-of an existing buffer (its collection settings must match); a crash loses at most the
-episode that was being recorded. A summary is written to ``PATH/collect_summary.json``.
+of an existing buffer (its collection settings and scene version must match); a crash
+loses at most the episode that was being recorded. The store's root attributes hold
+``scene=<name>`` and ``scene_version=<N>`` (N from
+:data:`policy.data.store_version.SCENE_VERSIONS`, which training checks) and the settings
+under ``collect``. A summary is written to ``PATH/collect_summary.json``.
 """
 
 from __future__ import annotations
@@ -78,7 +81,7 @@ class CollectConfig:
         return {k: d[k] for k in _SETTINGS}
 
 
-def _open_buffer(cfg: CollectConfig):  # noqa: ANN202
+def _open_buffer(cfg: CollectConfig, version: int):  # noqa: ANN202
     from legs_f2f.data import ReplayBuffer
 
     if cfg.resume:
@@ -93,6 +96,12 @@ def _open_buffer(cfg: CollectConfig):  # noqa: ANN202
                 f"--resume: {cfg.out} was collected with other settings "
                 + ", ".join(f"{k}: stored {a!r} vs asked {b!r}" for k, (a, b) in diff.items())
             )
+        stored_version = buf.attrs.get("scene_version")
+        if stored_version != version:
+            raise CollectError(
+                f"--resume: {cfg.out} holds {cfg.scene} version {stored_version}, the current "
+                f"version is {version}; collect a new store (or --overwrite this one)"
+            )
         if buf.n_episodes:
             last = int(buf.get_meta("episode_seed")[-1])
             if last != cfg.seed + buf.n_episodes - 1:
@@ -104,7 +113,7 @@ def _open_buffer(cfg: CollectConfig):  # noqa: ANN202
     if cfg.out.exists() and not cfg.overwrite:
         raise CollectError(f"{cfg.out} exists; pass --resume to continue it or --overwrite")
     buf = ReplayBuffer.create(cfg.out, overwrite=cfg.overwrite)
-    buf.set_attrs(collect=cfg.settings())
+    buf.set_attrs(collect=cfg.settings(), scene=cfg.scene, scene_version=version)
     return buf
 
 
@@ -123,7 +132,8 @@ def collect(cfg: CollectConfig, *, progress: bool = True) -> dict:
         raise CollectError(f"unknown scene {cfg.scene!r}; valid scenes: {', '.join(SCENES)}")
     if "gripper" not in SCENES[cfg.scene].robots:
         raise CollectError(f"scene {cfg.scene!r} has no floating-gripper version")
-    buf = _open_buffer(cfg)
+    version = SCENES[cfg.scene].version
+    buf = _open_buffer(cfg, version)
     if buf.repaired["steps"] or buf.repaired["episode_ends"]:
         print(f"removed {buf.repaired['steps']} uncommitted steps left by an interrupted run")
     start = buf.n_episodes
@@ -162,6 +172,7 @@ def collect(cfg: CollectConfig, *, progress: bool = True) -> dict:
     valid = buf.get("flow_valid") if buf.n_episodes else np.zeros((0, 4), bool)
     summary = {
         **cfg.settings(),
+        "scene_version": version,
         "out": str(cfg.out),
         "episodes": buf.n_episodes,
         "recorded_now": len(results),
@@ -214,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     rate = "n/a" if s["success_rate"] is None else f"{s['success_rate']:.0%}"
     print(
         f"{s['scene']}: {s['recorded_now']} episodes recorded now, {s['episodes']} in "
-        f"{s['out']} ({s['steps']} frames at {s['fps']:g} Hz, {s['size']}²); expert success "
+        f"{s['out']} (version {s['scene_version']}; {s['steps']} frames at {s['fps']:g} Hz, {s['size']}²); expert success "
         f"{rate}; flow labels valid {s['flow_valid_fraction'] or 0:.0%}; "
         f"{s['episodes_per_minute'] or 0} episodes/min"
     )

@@ -76,6 +76,7 @@ def test_recorder_builds_a_umi_episode_with_flow(tmp_path) -> None:  # noqa: ANN
             t=0.1 * i,
             T_tcp=T_tcp,
             gripper_width=0.08 - 0.01 * i,
+            action_gripper_width=0.0 if i >= 3 else 0.08,
             frame=_frame(_square(10 + 3 * i, 12 + i)),
             T_object=T_obj,
         )
@@ -87,6 +88,9 @@ def test_recorder_builds_a_umi_episode_with_flow(tmp_path) -> None:  # noqa: ANN
     np.testing.assert_allclose(
         ep["robot0_gripper_width"][:, 0], 0.08 - 0.01 * np.arange(n), atol=1e-6
     )
+    assert ep["action_gripper_width"].shape == (n, 1)
+    assert ep["action_gripper_width"].dtype == np.float32
+    np.testing.assert_allclose(ep["action_gripper_width"][:, 0], [0.08] * 3 + [0.0] * (n - 3))
     np.testing.assert_allclose(
         ep["robot0_demo_start_pose"], np.tile([0, 0, 1, 0, 0, 0], (n, 1)), atol=1e-6
     )
@@ -111,13 +115,14 @@ def test_recorder_builds_a_umi_episode_with_flow(tmp_path) -> None:  # noqa: ANN
 def test_recorder_refuses_bad_steps() -> None:
     rec = EpisodeRecorder()
     f = _frame(_square(5, 5))
-    rec.add(t=0.0, T_tcp=np.eye(4), gripper_width=0.05, frame=f, T_object=np.eye(4))
+    step = dict(T_tcp=np.eye(4), gripper_width=0.05, action_gripper_width=0.05, frame=f)
+    rec.add(t=0.0, T_object=np.eye(4), **step)
     with pytest.raises(RecorderError, match="timestamps must increase"):
-        rec.add(t=0.0, T_tcp=np.eye(4), gripper_width=0.05, frame=f, T_object=np.eye(4))
+        rec.add(t=0.0, T_object=np.eye(4), **step)
     with pytest.raises(RecorderError, match="non-finite"):
-        rec.add(
-            t=1.0, T_tcp=np.full((4, 4), np.nan), gripper_width=0.05, frame=f, T_object=np.eye(4)
-        )
+        rec.add(t=1.0, T_object=np.full((4, 4), np.nan), **step)
+    with pytest.raises(RecorderError, match="action_gripper_width must be >= 0"):
+        rec.add(t=1.0, T_object=np.eye(4), **(step | {"action_gripper_width": -0.01}))
     with pytest.raises(RecorderError, match="no steps"):
         EpisodeRecorder().finish()
     with pytest.raises(RecorderError, match="flow_horizon"):
@@ -150,6 +155,12 @@ def test_collect_resumes_with_the_right_seeds(tmp_path, monkeypatch, capsys) -> 
     buf = ReplayBuffer.open(out)
     assert buf.n_episodes == 2 and buf.get_meta("episode_seed").tolist() == [5, 6]
     assert buf.attrs["collect"]["size"] == 48
+    # the scene and its version, from the one table training checks against
+    from policy.data.store_version import SCENE_VERSIONS, check_store_version
+
+    assert buf.attrs["scene"] == "carrot_handover"
+    assert buf.attrs["scene_version"] == SCENE_VERSIONS["carrot_handover"]
+    assert check_store_version(buf.attrs, path=str(out)) == "carrot_handover"
     # episode 1 of the resumed run is exactly what a fresh run with seed 6 records
     fresh = tmp_path / "f.zarr"
     assert (
@@ -179,6 +190,10 @@ def test_collect_resumes_with_the_right_seeds(tmp_path, monkeypatch, capsys) -> 
     # bad input: clear errors, exit status 2
     assert collect.main([*args, "--episodes", "3", "--resume", "--fps", "5"]) == 2
     assert "fps: stored 10.0 vs asked 5.0" in capsys.readouterr().err
+    # a store of another scene version is not continued
+    ReplayBuffer.open(out, mode="a").set_attrs(scene_version=0)
+    assert collect.main([*args, "--episodes", "3", "--resume"]) == 2
+    assert "holds carrot_handover version 0, the current version is" in capsys.readouterr().err
     assert collect.main(["nope", "--out", str(tmp_path / "n.zarr"), "--episodes", "1"]) == 2
     assert "valid scenes: carrot_handover" in capsys.readouterr().err
 
@@ -205,9 +220,28 @@ def test_runner_records_the_episode_run_episode_runs() -> None:
             b.t,
             b.execution_time_s,
         )
+        # the commanded width is the expert's target at each frame's instant: its own chunk
+        # (open, then closed on the carrot), not the measured opening of the fingers
+        act, meas = ep["action_gripper_width"][:, 0], ep["robot0_gripper_width"][:, 0]
+        assert act.shape == ts.shape and act.dtype == np.float32
+        from legs_f2f.models.gripper import STROKE
+
+        assert act[0] == np.float32(STROKE) and ev.success
+        assert act.max() > 0.05 and act.min() < 0.01 and np.abs(act - meas).max() > 0.005
+        closed = int(np.argmax(act < 0.01))
+        assert (act[closed:] < 0.01).all() and (act[:closed] > 0.05).all()
         driver = make_driver(runner.scene)
         assert driver.fingers.force_limit == 15.0  # wbc.gripper's default, < the 40 N drive
         q_des, _, kp, _, _ = driver.fingers.command(0.0, np.full(2, 0.03), np.zeros(2))
         np.testing.assert_allclose(kp * (q_des - 0.03), -15.0)  # squeezes, does not crush
     finally:
         runner.close()
+
+
+def test_every_scene_reads_its_version_from_the_one_table() -> None:
+    from legs_f2f.scenes import SCENES
+    from policy.data.store_version import SCENE_VERSIONS
+
+    assert set(SCENES) == set(SCENE_VERSIONS)
+    for name, cls in SCENES.items():
+        assert cls.version == SCENE_VERSIONS[name]

@@ -15,6 +15,12 @@ the whole-body controller's trajectory buffer, fingers through the force-limited
 expert success figures are measured with. Frames are captured after the reset (t = 0) and
 every recording period; recording stops at the first frame after the scene has decided the
 episode.
+
+The commanded gripper width of a step (``action_gripper_width``) is the target at the step's
+instant ``t`` of the chunk executed from ``t``: the chunk of ``act(t)``, which the loop asks
+for right after the frame at ``t`` is captured, so a captured step waits for that chunk
+before it is recorded. The last frame (after the verdict no chunk follows) takes the target
+of the chunk still being executed, read at its instant.
 """
 
 from __future__ import annotations
@@ -28,10 +34,37 @@ from legs_f2f.data.recorder import EpisodeRecorder, RecorderConfig
 from legs_f2f.episode import EpisodeConfig, run_episode
 from legs_f2f.scenes import SCENES, Evaluation, Scene, make_scene
 from legs_f2f.sim.config import SimConfig
+from wbc.messages import EEChunk
 
 
 class EpisodeRunnerError(ValueError):
     """A scene without an expert, or a rate that is not a whole number of control ticks."""
+
+
+def _chunk_width(chunk: EEChunk, t: float) -> float:
+    """The chunk's target gripper width at ``t`` (linear between its points, held at its
+    ends) [m]."""
+    return float(np.interp(t, chunk.timestamps, chunk.gripper_width))
+
+
+class _CommandedWidth:
+    """Wraps the expert: each chunk it returns is seen first, so the step captured at the
+    chunk's instant can be completed with the width the chunk commands there."""
+
+    def __init__(self, expert, on_chunk) -> None:  # noqa: ANN001
+        self.expert, self._on_chunk = expert, on_chunk
+
+    @property
+    def period_s(self) -> float:
+        return self.expert.period_s
+
+    def reset(self, scene: Scene, **kwargs: object) -> None:
+        self.expert.reset(scene, **kwargs)
+
+    def act(self, t: float) -> EEChunk:
+        chunk = self.expert.act(t)
+        self._on_chunk(t, chunk)
+        return chunk
 
 
 class EpisodeRunner:
@@ -83,12 +116,31 @@ class EpisodeRunner:
         """One episode from ``seed``: its arrays (see :mod:`legs_f2f.data.recorder`) and the
         scene's verdict."""
         ended = False
+        pending: dict | None = None  # the captured step that waits for its chunk
+        last: EEChunk | None = None
+
+        def flush(chunk: EEChunk) -> None:
+            nonlocal pending
+            if pending is not None:
+                self.recorder.add(**pending, action_gripper_width=_chunk_width(chunk, pending["t"]))
+                pending = None
+
+        def on_chunk(t: float, chunk: EEChunk) -> None:
+            nonlocal last
+            if pending is not None and abs(pending["t"] - t) > 1e-9:
+                raise EpisodeRunnerError(
+                    f"the chunk of t = {t} s follows a frame captured at {pending['t']} s"
+                )
+            last = chunk
+            flush(chunk)
 
         def record(sc: Scene) -> None:
-            nonlocal ended
+            nonlocal ended, pending
             if ended:  # the tail after the first frame past the verdict
                 return
-            self.recorder.add(
+            if pending is not None:  # no chunk came at that frame's instant
+                flush(last)
+            pending = dict(
                 t=sc.time,
                 T_tcp=sc.tcp_pose(),
                 gripper_width=float(sc.sim.robot.read().q.sum()),
@@ -99,8 +151,15 @@ class EpisodeRunner:
 
         self.recorder = EpisodeRecorder(self.recorder.config)  # no steps of an aborted run
         r = run_episode(
-            self.scene, self.expert, seed, self._episode, on_frame=record, on_reset=record
+            self.scene,
+            _CommandedWidth(self.expert, on_chunk),
+            seed,
+            self._episode,
+            on_frame=record,
+            on_reset=record,
         )
+        if pending is not None:
+            flush(last)
         return self.recorder.finish(), r.evaluation
 
     def close(self) -> None:

@@ -8,7 +8,10 @@ Per step (N steps, H×W images, K keypoints), in UMI's names and ours:
     gripper_mask               (N, H, W)    bool    robot pixels of camera0_rgb
     robot0_eef_pos             (N, 3)       float32 TCP position [m]
     robot0_eef_rot_axis_angle  (N, 3)       float32 TCP rotation as a rotation vector [rad]
-    robot0_gripper_width       (N, 1)       float32 [m]
+    robot0_gripper_width       (N, 1)       float32 measured finger opening [m]
+    action_gripper_width       (N, 1)       float32 width the expert commanded at the step's
+                                                    instant (its chunk's target at t, not the
+                                                    measured opening) [m]
     robot0_demo_start_pose     (N, 6)       float32 first pose of the episode (pos, rotvec)
     robot0_demo_end_pose       (N, 6)       float32 last pose of the episode (pos, rotvec)
     timestamp                  (N,)         float64 robot clock [s]
@@ -70,7 +73,7 @@ class EpisodeRecorder:
 
     def __init__(self, config: RecorderConfig | None = None) -> None:
         self.config = config or RecorderConfig()
-        self._steps: list[tuple[float, np.ndarray, float, Frame, np.ndarray]] = []
+        self._steps: list[tuple[float, np.ndarray, float, float, Frame, np.ndarray]] = []
 
     def __len__(self) -> int:
         return len(self._steps)
@@ -81,6 +84,7 @@ class EpisodeRecorder:
         t: float,
         T_tcp: np.ndarray,
         gripper_width: float,
+        action_gripper_width: float,
         frame: Frame,
         T_object: np.ndarray,
     ) -> None:
@@ -89,7 +93,9 @@ class EpisodeRecorder:
         Args:
             t: timestamp [s], strictly after the previous step's.
             T_tcp: (4, 4) TCP pose.
-            gripper_width: finger opening [m].
+            gripper_width: measured finger opening [m].
+            action_gripper_width: the width commanded at ``t`` (the target of the chunk being
+                executed from ``t``) [m], >= 0.
             frame: the camera frame taken at ``t``.
             T_object: (4, 4) target object pose.
         """
@@ -100,22 +106,29 @@ class EpisodeRecorder:
             np.isfinite(T_tcp).all()
             and np.isfinite(T_object).all()
             and np.isfinite(gripper_width)
+            and np.isfinite(action_gripper_width)
             and np.isfinite(t)
         ):
             raise RecorderError(f"non-finite observation at t = {t}")
+        if action_gripper_width < 0.0:
+            raise RecorderError(
+                f"action_gripper_width must be >= 0 m, got {action_gripper_width} at t = {t}"
+            )
         if self._steps:
             if t <= self._steps[-1][0]:
                 raise RecorderError(f"timestamps must increase: {t} after {self._steps[-1][0]}")
-            first = self._steps[0][3]
+            first = self._steps[0][4]
             if frame.rgb.shape != first.rgb.shape:
                 raise RecorderError(f"frame size {frame.rgb.shape} != {first.rgb.shape}")
-        self._steps.append((float(t), T_tcp, float(gripper_width), frame, T_object))
+        self._steps.append(
+            (float(t), T_tcp, float(gripper_width), float(action_gripper_width), frame, T_object)
+        )
 
     def finish(self) -> dict[str, np.ndarray]:
         """The episode's arrays (see the module docstring); the recorder is then emptied."""
         if not self._steps:
             raise RecorderError("cannot finish an episode with no steps")
-        ts, tcps, widths, frames, objs = zip(*self._steps, strict=True)
+        ts, tcps, widths, actions, frames, objs = zip(*self._steps, strict=True)
         self._steps = []
         n = len(ts)
         pose = np.stack([_pose6(T) for T in tcps]).astype(np.float32)  # (N, 6)
@@ -134,6 +147,7 @@ class EpisodeRecorder:
             "robot0_eef_pos": pose[:, :3].copy(),
             "robot0_eef_rot_axis_angle": pose[:, 3:].copy(),
             "robot0_gripper_width": np.array(widths, dtype=np.float32)[:, None],
+            "action_gripper_width": np.array(actions, dtype=np.float32)[:, None],
             "robot0_demo_start_pose": np.repeat(pose[:1], n, axis=0),
             "robot0_demo_end_pose": np.repeat(pose[-1:], n, axis=0),
             "timestamp": np.array(ts, dtype=np.float64),

@@ -32,6 +32,7 @@ from legs_f2f.sim.backend import Simulation
 from legs_f2f.sim.composer import ComposedScene, ObjectSpec, compose
 from legs_f2f.sim.config import SimConfig
 from legs_f2f.sim.demo import arm_gravity, pd_hold
+from policy.data.store_version import SCENE_VERSIONS
 from wbc.robots import robot_spec
 from wbc.se3 import inv_T, mat_to_quat
 
@@ -113,7 +114,9 @@ class Scene(ABC):
 
     Subclasses set :attr:`name`, :attr:`robots` (the first is the scene's own robot; every
     scene also lists ``gripper``), :attr:`config_cls`, :attr:`target` (the object the task is
-    about: its mask, its pose), and implement the hooks below.
+    about: its mask, its pose), and implement the hooks below. :attr:`version` is read from
+    :data:`policy.data.store_version.SCENE_VERSIONS` (the one table of scene versions) when
+    the subclass is defined.
 
     Args:
         robot: embodiment (one of :attr:`robots`); default: the scene's own robot.
@@ -128,6 +131,18 @@ class Scene(ABC):
     config_cls: ClassVar[type[SceneConfig]] = SceneConfig
     target: ClassVar[str]
     look_at: ClassVar[tuple[float, float, float]] = (0.05, 0.0, 0.85)  # [m] VIEW_CAMERA aim
+    version: ClassVar[int]  # what a recorded episode of a seed looks like (SCENE_VERSIONS)
+
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        super().__init_subclass__(**kwargs)
+        name = cls.__dict__.get("name")
+        if name is None:  # an intermediate base (e.g. the handovers'), not a scene
+            return
+        if name not in SCENE_VERSIONS:
+            raise SceneConfigError(
+                f"scene {name!r} has no entry in policy.data.store_version.SCENE_VERSIONS"
+            )
+        cls.version = SCENE_VERSIONS[name]
 
     def __init__(self, robot: str | None = None, config: SceneConfig | None = None) -> None:
         robot = self.robots[0] if robot is None else robot
