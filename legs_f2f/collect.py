@@ -225,7 +225,8 @@ def main(argv: list[str] | None = None) -> int:
     rate = "n/a" if s["success_rate"] is None else f"{s['success_rate']:.0%}"
     print(
         f"{s['scene']}: {s['recorded_now']} episodes recorded now, {s['episodes']} in "
-        f"{s['out']} (version {s['scene_version']}; {s['steps']} frames at {s['fps']:g} Hz, {s['size']}²); expert success "
+        f"{s['out']} (version {s['scene_version']}; {s['steps']} frames at {s['fps']:g} Hz, "
+        f"{s['size']}²); expert success "
         f"{rate}; flow labels valid {s['flow_valid_fraction'] or 0:.0%}; "
         f"{s['episodes_per_minute'] or 0} episodes/min"
     )
