@@ -31,6 +31,14 @@ CARROT_MASS = 0.08  # [kg]
 _R_WORLD_HAND = np.column_stack([(0.0, 0.0, -1.0), (0.0, -1.0, 0.0), (-1.0, 0.0, 0.0)])
 T_HAND_CARROT = make_T(_R_WORLD_HAND.T, np.array([CARROT_HALF + CARROT_RADIUS + 0.015, 0.0, 0.02]))
 GRASP_BELOW_CENTRE = 0.03  # [m] where the expert grasps, below the carrot's centre
+# The hand's grip on the carrot's top holds its orientation with MuJoCo weld torquescale 30.
+# At 1 (the weld's default, sized for metre-scale bodies) the grip could not hold the thin
+# carrot (axial inertia 7.7e-6 kg·m²) against the friction of a gripper palm sliding across
+# it (the scenes' friction is 10x stiffer than other constraints, IMPRATIO): the carrot rolled
+# in the hand at the palm's speed over its radius, up to the 50 rad/s divergence check, in a
+# fifth of the episodes under latency. Peak spin rate in the hand over seeds 5000-5019
+# (naive_async, paper latency): torquescale 1: 54 rad/s, 3: 24, 10: 6.7, 30: 1.6 rad/s.
+GRIP_TORQUESCALE = 30.0  # [m]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -48,6 +56,7 @@ class CarrotHandover(HandoverScene):
     T_hand_obj = T_HAND_CARROT
     R_world_obj = np.eye(3)
     look_at = (0.45, -0.05, 0.4)
+    grip_torquescale = GRIP_TORQUESCALE
 
     def _objects(self) -> tuple[ObjectSpec, ...]:
         return (

@@ -60,9 +60,10 @@ class HandoverScene(Scene):
     config_cls = HandoverConfig
     T_hand_obj: ClassVar[np.ndarray]  # (4, 4) the object in the hand frame
     R_world_obj: ClassVar[np.ndarray]  # (3, 3) the object's orientation while carried
+    grip_torquescale: ClassVar[float] = 1.0  # [m] how firmly the hand holds the orientation
 
     def _extend_hand(self, spec) -> None:
-        HumanHand.add_to_spec(spec, self.target, self.T_hand_obj)
+        HumanHand.add_to_spec(spec, self.target, self.T_hand_obj, self.grip_torquescale)
 
     def _bind(self) -> None:
         self.hand = HumanHand(self.config.hand)

@@ -90,12 +90,27 @@ class HumanHand:
     # --- model -------------------------------------------------------------------------------
 
     @staticmethod
-    def add_to_spec(spec: mujoco.MjSpec, object_name: str, T_hand_obj: np.ndarray) -> None:
+    def add_to_spec(
+        spec: mujoco.MjSpec,
+        object_name: str,
+        T_hand_obj: np.ndarray,
+        torquescale: float = 1.0,
+    ) -> None:
         """Add the hand (a mocap body with a palm and four fingers, non-colliding) and the
         weld that holds ``object_name`` at ``T_hand_obj`` (4, 4) in the hand frame.
 
         Hand frame: x = the palm's normal (towards the object), z = along the fingers.
+
+        Args:
+            spec: the scene's spec.
+            object_name: the held body.
+            T_hand_obj: (4, 4) the object in the hand frame.
+            torquescale: the weld's weight of its rotation error against its position error
+                (MuJoCo's ``torquescale``, notionally a length [m]); how firmly the grip
+                holds the object's orientation.
         """
+        if not 0.0 < torquescale <= 1000.0:
+            raise SceneConfigError(f"torquescale must be in (0, 1000], got {torquescale}")
         hand = spec.worldbody.add_body(name=HAND_BODY, mocap=True)
         box = mujoco.mjtGeom.mjGEOM_BOX
         parts = [((0.012, 0.04, 0.045), (0.0, 0.0, 0.0))]  # palm
@@ -121,7 +136,7 @@ class HumanHand:
             name2=object_name,
             objtype=mujoco.mjtObj.mjOBJ_BODY,
             solref=[0.02, 1.0],
-            data=[0, 0, 0, *T_hand_obj[:3, 3], *q, 1.0, 0.0],
+            data=[0, 0, 0, *T_hand_obj[:3, 3], *q, torquescale, 0.0],
         )
 
     def bind(self, model: mujoco.MjModel) -> None:
