@@ -7,6 +7,10 @@ Phases (the object's state is read from the simulator, the hand's plan is not us
     reach    move onto the grasp point (constant-velocity prediction of the object)
     close    fingers shut (width 0) at the grasp point; go on once the human let go
     after    the subclass's task with the object (retreat, place, …)
+
+Until the object has been in the wrist camera's view the expert goes to the scene's look
+pose and waits there (:mod:`legs_f2f.experts.gaze`): it does not move on what the camera has
+not shown.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import enum
 import numpy as np
 
 from legs_f2f.experts.base import ExpertPolicy
+from legs_f2f.experts.gaze import Gaze
 from legs_f2f.models.gripper import STROKE
 from legs_f2f.scenes.human_hand import HandPhase
 
@@ -47,6 +52,8 @@ class HandoverExpert(ExpertPolicy):
     def _reset(self) -> None:
         self.phase = Phase.TRACK
         self._t_closed: float | None = None
+        self.gaze = Gaze()
+        self.gaze.reset(self.scene.tcp_start())
 
     def grasp_point(self, T_world_obj: np.ndarray) -> np.ndarray:
         """(3,) TCP position that grasps the object at pose ``T_world_obj`` [m]."""
@@ -59,6 +66,9 @@ class HandoverExpert(ExpertPolicy):
     def _plan(self, t: float, times: np.ndarray):
         s = self.scene
         T = s.target_pose()
+        if not self.gaze.look(s.tcp_pose(), T[:3, 3]):
+            T_tcp = s.tcp_pose()
+            return self.gaze.wait(self.commanded_position(t), T_tcp[:3, :3], times, STROKE)
         v = s.target_velocity()[:3]
         g0 = self.grasp_point(T)
         approach = self.rotation[:, 2]

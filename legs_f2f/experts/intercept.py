@@ -7,6 +7,10 @@ Phases (``predict(t, tk)`` says where the object will be at ``tk``, from its tru
     descend  pursue the predicted grasp point itself, still open
     close    fingers shut (width 0) while following it, for CLOSE_S
     after    the subclass's task (lift; carry to the bin and let go; …)
+
+Until the object has been in the wrist camera's view the expert goes to the scene's look
+pose and waits there (:mod:`legs_f2f.experts.gaze`): it does not move on what the camera has
+not shown.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import enum
 import numpy as np
 
 from legs_f2f.experts.base import ExpertPolicy
+from legs_f2f.experts.gaze import Gaze
 from legs_f2f.models.gripper import STROKE
 from legs_f2f.scenes.base import R_TOP_DOWN
 from legs_f2f.sim.composer import TABLE_HEIGHT
@@ -67,6 +72,8 @@ class InterceptExpert(ExpertPolicy):
     def _reset(self) -> None:
         self.phase = Phase.HOVER
         self._t_phase = 0.0
+        self.gaze = Gaze()
+        self.gaze.reset(self.scene.tcp_start())
         self.rotation = self.grasp_rotation()
 
     def grasp_rotation(self) -> np.ndarray:
@@ -87,6 +94,9 @@ class InterceptExpert(ExpertPolicy):
 
     def _plan(self, t: float, times: np.ndarray):
         s = self.scene
+        if not self.gaze.look(s.tcp_pose(), s.target_pose()[:3, 3]):
+            T_tcp = s.tcp_pose()
+            return self.gaze.wait(self.commanded_position(t), T_tcp[:3, :3], times, STROKE)
         tcp = s.tcp_pose()[:3, 3]
         g = self.grasp_now()
         up = np.array([0.0, 0.0, self.hover])

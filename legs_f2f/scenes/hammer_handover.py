@@ -19,7 +19,7 @@ import numpy as np
 from legs_f2f.scenes.base import R_TOP_DOWN
 from legs_f2f.scenes.handover import HandoverConfig, HandoverScene
 from legs_f2f.sim.composer import TABLE_HEIGHT, ObjectSpec
-from wbc.se3 import inv_T, make_T
+from wbc.se3 import inv_T, make_T, rot_y
 
 HANDLE_RADIUS = 0.014  # [m]
 HANDLE_HALF = 0.11  # [m] half length of the handle (along the body z axis)
@@ -34,6 +34,10 @@ _R_WORLD_HAND = np.column_stack([(0.0, 0.0, -1.0), (0.0, -1.0, 0.0), (-1.0, 0.0,
 # Palm on top of the head.
 _T_WORLD_HAND = make_T(_R_WORLD_HAND, np.array([HEAD_Z + 0.02, 0.0, HEAD_HALF[0] + 0.013]))
 T_HAND_HAMMER = inv_T(_T_WORLD_HAND) @ make_T(R_WORLD_HAMMER, np.zeros(3))
+# The start view is tilted from straight down towards +x (the camera 30° below horizontal),
+# so the wrist camera shows the human bringing the hammer from the far side of the table.
+# Looking straight down, it showed the hammer only near the handover point, 1.3–3.3 s in.
+LOOK_PITCH = 1.05  # [rad]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -86,4 +90,5 @@ class HammerHandover(HandoverScene):
         self._extend_hand(spec)
 
     def tcp_start(self) -> np.ndarray:
-        return make_T(R_TOP_DOWN, np.array([-0.1, 0.0, TABLE_HEIGHT + 0.3]))
+        # looking ahead over the table, towards where the human comes from
+        return make_T(rot_y(-LOOK_PITCH) @ R_TOP_DOWN, np.array([-0.1, 0.0, TABLE_HEIGHT + 0.3]))
