@@ -8,6 +8,32 @@ behaviour, recorded keys). ``python -m legs_f2f.collect`` writes ``{"scene": nam
 :func:`check_store_version` on every store they open. The table lives on the learning side
 (it is plain data) so that training runs with ``policy`` installed alone; the scenes read
 their version from it.
+
+Versions (each recorded floating-gripper episode of a seed is the same within a version)::
+
+    scene              version  what its episodes are
+    carrot_handover    1        first versioned stores: UMI keys + ``action_gripper_width``
+                       2        the hand's grip holds the carrot's orientation (weld
+                                torquescale 30): no more carrot rolling in the hand up to
+                                ``unstable`` when a palm slides across it; the expert waits
+                                at its look pose until the carrot is in the wrist view (it
+                                is from the first frame, so only the physics changed)
+    tape_measure_hold  1        first versioned stores (the wait for the case changes
+                                nothing: it is in view from the first frame in every seed)
+    hammer_handover    1        first versioned stores
+                       2        the start (look) pose faces the human (camera 30° below
+                                horizontal, not straight down); the expert waits there until
+                                the hammer is in the wrist view
+    pullback_car       1        first versioned stores
+                       2        the expert waits at its start pose until the car is in the
+                                wrist view (it used to move towards it from the first step)
+    moving_banana      1        first versioned stores
+                       2        the expert waits at its start pose until the banana is in
+                                the wrist view (it used to move towards the invisible
+                                platform's side from the first step)
+    rolling_bottle     1        first versioned stores
+                       2        the expert waits at its start pose until the bottle is in
+                                the wrist view
 """
 
 from __future__ import annotations
@@ -15,12 +41,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 SCENE_VERSIONS: dict[str, int] = {
-    "carrot_handover": 1,
+    "carrot_handover": 2,
     "tape_measure_hold": 1,
-    "hammer_handover": 1,
-    "pullback_car": 1,
-    "moving_banana": 1,
-    "rolling_bottle": 1,
+    "hammer_handover": 2,
+    "pullback_car": 2,
+    "moving_banana": 2,
+    "rolling_bottle": 2,
 }
 """Current version of every registered scene."""
 
