@@ -108,6 +108,11 @@ class _SceneView:
         """Both finger pads on the target, as observed."""
         return self._holding
 
+    def tcp_start(self) -> np.ndarray:
+        """(4, 4) the scene's start / look pose: static scene knowledge, like the config
+        (every scene's ``tcp_start`` is a constant of its class)."""
+        return SCENES[self.name].tcp_start(self)  # type: ignore[arg-type]
+
     def platform_velocity(self, t: float) -> float:  # noqa: ARG002 - seen now, not planned
         """The y velocity of what the target rides on, as seen: the target's [m/s]."""
         return float(self._v[1])
@@ -116,7 +121,7 @@ class _SceneView:
         raise AttributeError(
             f"the privileged planner's view has no {name!r}: an expert may read only the "
             "target's pose and velocity, the tcp pose, holding, the hand phase, the platform "
-            "velocity (as observed), the scene config and the time"
+            "velocity (as observed), the scene's start pose, the scene config and the time"
         )
 
 

@@ -229,7 +229,11 @@ class Scene(ABC):
 
     @abstractmethod
     def tcp_start(self) -> np.ndarray:
-        """(4, 4) T_world_tcp where the floating gripper starts."""
+        """(4, 4) T_world_tcp where the floating gripper starts and the expert looks from.
+
+        A constant of the scene class (it reads nothing of the episode): the runtime's
+        privileged view gives it to the experts.
+        """
 
     # --- public API --------------------------------------------------------------------------
 

@@ -281,9 +281,10 @@ def test_naive_async_plans_to_the_observed_pose_of_a_moving_target() -> None:
         for mode in ("naive_async", "mf_umi"):
             pl = make_planner(s, mode)
             pl.reset(0)
-            pl.expert.gaze.seen = True  # about where the plan goes, not when it may start
             inp = _input(mode, w, None)
             view = pl._view(inp)
+            pl(inp)  # starts the expert on this first view
+            pl.expert.gaze.seen = True  # about where the plan goes, not when it may start
             out[mode] = (view.target_velocity()[1], pl(inp).T_odom_tcp[:, :3, 3])
         v_naive, plan_naive = out["naive_async"]
         v_mf, plan_mf = out["mf_umi"]

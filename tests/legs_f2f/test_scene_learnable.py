@@ -127,24 +127,7 @@ def test_the_held_carrot_no_longer_spins_up_under_latency() -> None:
     assert u["success_rate"]["naive_async"] == 1.0
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        pytest.param(
-            n,
-            marks=pytest.mark.xfail(
-                raises=AttributeError,
-                strict=False,
-                reason="the pullback_car expert reads t_launch from the scene, which the "
-                "runtime's privileged view does not give (issue 8 fixes that read)",
-            ),
-        )
-        if n == "pullback_car"
-        else n
-        for n in SCENES
-        if n != "carrot_handover"
-    ],
-)
+@pytest.mark.parametrize("name", [n for n in SCENES if n != "carrot_handover"])
 def test_no_unstable_ending_under_latency(name: str) -> None:
     scene = make_scene(name, robot="gripper")
     try:
