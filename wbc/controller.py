@@ -239,12 +239,15 @@ class WholeBodyController:
         self.ik: KinematicIK | None = None
         if cfg.mode == "kinematic":
             self.ik = KinematicIK(PlacoModel(sp, motor_dynamics=cfg.motor_dynamics), cfg)
-        self.trajectory = TrajectoryBuffer(cfg.trajectory)
+        # Command shaping limits left at None take the robot's (wbc.trajectory.SHAPING).
+        self.trajectory = TrajectoryBuffer(cfg.trajectory.for_robot(sp.name))
         gi = sp.index(sp.gripper_joints)
         self._gi = as_index(gi)
-        self.gripper = GripperController(cfg.gripper, sp.position_limits[gi], sp.effort_limits[gi])
-        self._mi = self.model.spec_idx  # spec indices of the QP joints
         lim = sp.effort_limits * (1.0 - cfg.torque_margin)
+        self.gripper = GripperController(cfg.gripper, sp.position_limits[gi], lim[gi])
+        # Widest opening the fingers allow [m]: a measured width is clamped into [0, this].
+        self._width_max = float(np.sum(np.maximum(sp.position_limits[gi, 1], 0.0)))
+        self._mi = self.model.spec_idx  # spec indices of the QP joints
         self._lim = lim
         self._lim_m = lim[self._mi].copy()
         self._neg_lim_m = -self._lim_m
@@ -261,7 +264,7 @@ class WholeBodyController:
         self._hold_q: np.ndarray | None = None  # joint hold after a QP failure
         self._last_tau = np.zeros(self.model.nj)
         self._watchdog_fired = False
-        self._width = float(np.sum(sp.nominal_q[gi]))
+        self._width = self._measured_width(sp.nominal_q)
         self._reach_center_local: np.ndarray | None = None
         self._reach_radius = self._arm_reach() - cfg.reach_margin
         self.last_target: np.ndarray | None = None
@@ -364,8 +367,14 @@ class WholeBodyController:
         else:
             self._reach = (T_s[:3, 3].copy(), self._reach_radius)
             self._floor_z = -math.inf
-        self._width = float(np.sum(q[self._gi]))
+        self._width = self._measured_width(q)
         self._started = True
+
+    def _measured_width(self, q: np.ndarray) -> float:
+        """Gripper width [m] of joint positions ``q``, clamped at the source into the physical
+        range (a finger reading slightly below zero is noise, and a hold chunk refuses it)."""
+        w = float(np.sum(q[self._gi]))
+        return min(max(w, 0.0), self._width_max) if math.isfinite(w) else 0.0
 
     def _clamp(self, T: np.ndarray) -> np.ndarray:
         c, r = self._reach

@@ -25,6 +25,14 @@ How the parts are fused (floating base):
   is exactly what re-propagating from ``t_c`` would give; for yaw it neglects the rotation
   of the velocity integrated since ``t_c`` (second order: latency × speed × yaw step).
 
+Clock. A ``LowState.t`` earlier than the last accepted one, or more than ``max_time_jump_s``
+after it, is refused (``EstimatorError``) without touching the estimate, so one reading
+stamped far in the future or in the past costs one tick. The one recovery path: after
+``resync_ticks`` consecutive refusals the clock itself is taken to have jumped (a restarted
+robot clock), and the estimator re-anchors on the new time, keeping its pose, yaw and
+velocity and forgetting the pose history (whose times are on the old clock); counted in
+:attr:`StateEstimator.n_resyncs`.
+
 Fixed base (UR5e): :meth:`~StateEstimator.update` returns the ``T_odom_base`` given at reset
 with zero velocity; pose measurements are ignored.
 
@@ -125,6 +133,8 @@ class EstimatorConfig:
         pose_yaw_gain: fraction of a yaw innovation applied per measurement [-].
         history_s: how far back measurements can be matched [s]; must exceed the latency.
         max_dt_s: a gap between updates longer than this is integrated as this [s].
+        max_time_jump_s: a LowState more than this after the last one is refused [s].
+        resync_ticks: consecutive refused times after which the clock is re-anchored.
     """
 
     gravity: float = 9.81
@@ -134,9 +144,22 @@ class EstimatorConfig:
     pose_yaw_gain: float = 0.05
     history_s: float = 0.5
     max_dt_s: float = 0.05
+    max_time_jump_s: float = 1.0
+    resync_ticks: int = 25
 
     def __post_init__(self) -> None:
-        for name in ("gravity", "vel_time_constant_s", "contact_height_m", "history_s", "max_dt_s"):
+        names = (
+            "gravity",
+            "vel_time_constant_s",
+            "contact_height_m",
+            "history_s",
+            "max_dt_s",
+            "max_time_jump_s",
+        )
+        n = self.resync_ticks
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise EstimatorError(f"EstimatorConfig.resync_ticks must be an int >= 1, got {n!r}")
+        for name in names:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise EstimatorError(f"EstimatorConfig.{name} must be finite and > 0, got {v}")
@@ -254,6 +277,9 @@ class StateEstimator:
         self._T0: np.ndarray | None = None
         self.n_measurements_used = 0
         self.n_measurements_dropped = 0
+        #: times the clock was re-anchored after resync_ticks refused readings
+        self.n_resyncs = 0
+        self._bad_time = 0
         self._contacts = np.zeros(len(spec.feet), dtype=bool)
 
     @property
@@ -278,6 +304,7 @@ class StateEstimator:
         self._yaw = 0.0
         self._cy, self._sy = 1.0, 0.0
         self._t: float | None = None
+        self._bad_time = 0
         self._hist.clear()
         self._contacts[:] = False
 
@@ -305,9 +332,26 @@ class StateEstimator:
                 f"LowState joints {low_state.joint_names} do not match {self.spec.name}'s "
                 f"{self._names}"
             )
-        t = float(low_state.t)
-        if not math.isfinite(t) or (self._t is not None and t < self._t):
-            raise EstimatorError(f"LowState.t must be finite and non-decreasing, got {t}")
+        t = low_state.t
+        if isinstance(t, bool) or not isinstance(t, int | float | np.integer | np.floating):
+            raise EstimatorError(f"LowState.t must be a number [s], got {type(t).__name__}")
+        t = float(t)
+        if not math.isfinite(t):
+            raise EstimatorError(f"LowState.t must be finite, got {t}")
+        t_last = self._t
+        if t_last is not None and (t < t_last or t - t_last > self.config.max_time_jump_s):
+            self._bad_time += 1
+            if self._bad_time < self.config.resync_ticks:
+                raise EstimatorError(
+                    f"LowState.t must be non-decreasing and at most max_time_jump_s = "
+                    f"{self.config.max_time_jump_s} s ahead of the estimator's clock "
+                    f"({t_last} s), got {t} s (refused {self._bad_time} times in a row)"
+                )
+            # The one recovery path: the clock jumped for good; re-anchor on it.
+            self._t = t
+            self._hist.clear()
+            self.n_resyncs += 1
+        self._bad_time = 0
         if not self.spec.floating:
             self._t = t
             return BaseEstimate(

@@ -5,14 +5,20 @@ commanded here by the motor's own PD (Unitree SDK2 semantics, see :mod:`wbc.prot
 
     f_i = kp (q_des_i - q_i) + kd (0 - dq_i)          [N], per finger
 
-The position target handed to the motor is moved toward the measured finger position so that
-the stiffness term never asks for more than ``force_limit``::
+The damping term is bounded first (``dq_des`` is moved toward ``dq`` so that
+``|kd (dq_des - dq)| <= effort limit``), then the position target handed to the motor is moved
+toward the measured finger position so that the stiffness term never asks for more than
+``force_limit`` nor, added to the damping term, more than the effort limit::
 
-    q_des_i = q_i + clip(q_target_i - q_i, -force_limit / kp, force_limit / kp)
+    damp_i  = clip(-kd dq_i, -lim_i, lim_i),           dq_des_i = dq_i + damp_i / kd
+    f_s,i   = clip(kp (q_target_i - q_i), max(-force_limit, -lim_i - damp_i),
+                   min(force_limit, lim_i - damp_i))
+    q_des_i = q_i + f_s,i / kp
 
 so a finger blocked by an object presses on it with at most ``force_limit`` (the damping term
-vanishes once it is still), whatever the commanded width. Free fingers track the width with
-the PD's natural dynamics.
+vanishes once it is still), whatever the commanded width, and ``|f_i| <= lim_i`` at the state
+read whatever the finger velocity. Free fingers track the width with the PD's natural
+dynamics. Non-finite readings command no force (zero gains).
 """
 
 from __future__ import annotations
@@ -57,7 +63,8 @@ class GripperController:
     Args:
         config: gains and force limit.
         limits: (2, 2) finger joint position limits [[lo, hi], [lo, hi]] [m].
-        effort_limits: (2,) finger actuator limits [N]; the force limit is capped by them.
+        effort_limits: (2,) finger actuator limits [N]; the force limit is capped by them, and
+            the whole finger force (stiffness + damping) stays within them.
     """
 
     def __init__(
@@ -66,9 +73,8 @@ class GripperController:
         self.config = config
         self._lo = np.asarray(limits, dtype=float)[:, 0].copy()
         self._hi = np.asarray(limits, dtype=float)[:, 1].copy()
-        self._fmax = float(min(config.force_limit, float(np.min(effort_limits))))
-        self._kp = np.full(2, config.kp)
-        self._kd = np.full(2, config.kd)
+        self._lim = [float(v) for v in np.asarray(effort_limits, dtype=float)]
+        self._fmax = float(min(config.force_limit, min(self._lim)))
         self._zero = np.zeros(2)
 
     @property
@@ -95,11 +101,21 @@ class GripperController:
             ``(q_des, dq_des, kp, kd, tau_ff)``, each (2,).
         """
         half = 0.5 * float(width) if math.isfinite(width) else 0.0
-        step = self._fmax / self.config.kp
-        lo, hi = self._lo, self._hi
-        out = []
+        kp, kd = self.config.kp, self.config.kd
+        fmax = self._fmax
+        lo, hi, lim = self._lo, self._hi, self._lim
+        q_des, dq_des = [0.0, 0.0], [0.0, 0.0]
+        kps, kds = [kp, kp], [kd, kd]
         for i in range(2):  # two fingers, scalar math (a few us cheaper than numpy here)
+            qi, dqi = float(q[i]), float(dq[i])
+            if not (math.isfinite(qi) and math.isfinite(dqi)):
+                kps[i] = kds[i] = 0.0
+                continue
+            li = lim[i]
+            damp = min(max(-kd * dqi, -li), li)
+            dq_des[i] = dqi + damp / kd if kd > 0.0 else 0.0
             target = min(max(half, lo[i]), hi[i])
-            qi = float(q[i])
-            out.append(qi + min(max(target - qi, -step), step))
-        return np.array(out), self._zero.copy(), self._kp.copy(), self._kd.copy(), self._zero.copy()
+            f = kp * (target - qi)
+            f = min(max(f, max(-fmax, -li - damp)), min(fmax, li - damp))
+            q_des[i] = qi + f / kp
+        return np.array(q_des), np.array(dq_des), np.array(kps), np.array(kds), self._zero.copy()

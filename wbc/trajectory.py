@@ -47,12 +47,32 @@ with velocity of the limit magnitude toward the target, zero acceleration and
 chunks say, and it catches up with the raw trajectory as soon as that is reachable.
 ``hold`` and ``clear`` reset the limiter (the held pose is taken to be where the robot is).
 
+Command shaping. With ``max_lin_acc`` / ``max_lin_jerk`` set (the controller fills them per
+robot from :data:`SHAPING`), the position is no longer snapped to the raw trajectory but
+followed by a limited tracker: the acceleration asked for is the raw one plus a correction
+toward the raw position and velocity (a braking-curve velocity ``e·min(ω, sqrt(a_max/|e|))``,
+so a far target is approached without overshoot), then bounded in jerk
+(``|a - a_prev| <= max_lin_jerk · Δt``), acceleration and speed, and integrated. A
+trajectory within the limits is followed exactly (the correction is then zero); a chunk that
+asks for the impossible (a seam that jumps, a reversal faster than the stance can carry) is
+followed as closely as the limits allow, with ``rate_limited = True``. Rotation keeps the
+speed limit alone.
+
+Sample times. ``sample`` refuses a non-finite or non-number time with
+:class:`TrajectoryTimeError`; a time earlier than the last sample moves nothing, and the
+limiter keeps measuring Δt from the latest time it has seen (so a step back cannot buy a
+larger step forward later).
+
 Refusal. :meth:`TrajectoryBuffer.add` raises :class:`~wbc.messages.ChunkError` and leaves
 the buffer untouched for: anything but an EEChunk, more than ``max_chunk_len`` points, a span
 ``t_{N-1} - t_0 > max_horizon_s``, neighbouring points closer than ``min_dt_s``, a chunk
 whose first point is more than ``max_horizon_s`` after ``now`` or whose last point is more
 than ``max_horizon_s`` before ``now`` (a clock mix-up), and, with ``require_increasing_seq``,
-a seq older than the last accepted one (an equal seq is a resend and is refused too).
+a seq older than the last accepted one (an equal seq is a resend and is refused too), a
+``now`` that is not a finite number, a position farther than ``max_abs_pos`` from the odom
+origin or a gripper width above ``max_gripper_width`` (physical bounds: they also keep the
+spline's slopes and second derivatives finite, so the buffer never emits a non-finite pose),
+and a timestamp or ``now`` beyond ``max_abs_time``.
 
 The hot path (:meth:`sample`) works on Python floats and only builds numpy arrays for its
 result, so it costs some tens of microseconds.
@@ -62,7 +82,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -80,6 +100,21 @@ class TrajectoryEmptyError(LookupError):
     """``sample`` / ``evaluate`` was called on a buffer that holds no trajectory."""
 
 
+class TrajectoryTimeError(ValueError):
+    """``sample`` / ``evaluate`` was called with a time that is not a finite number."""
+
+
+SHAPING: dict[str, dict[str, float]] = {
+    # Quadruped: what the stance carries. The arm's reaction on a 15 kg trunk standing on
+    # friction cones; the 0.5 Hz suite figure-8 needs 12 m/s², 19 m/s³, the 1 Hz figure-8 of
+    # the hostile suite (±8 cm) 6.3 m/s², 79 m/s³.
+    "go2_saber": {"max_lin_acc": 14.0, "max_lin_jerk": 250.0},
+    # Fixed base: what the arm's torques carry.
+    "ur5e": {"max_lin_acc": 20.0, "max_lin_jerk": 400.0},
+}
+"""Per-robot command shaping limits [m/s²], [m/s³] (see :meth:`TrajectoryConfig.for_robot`)."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class TrajectoryConfig:
     """Limits and merging parameters of a :class:`TrajectoryBuffer`.
@@ -94,6 +129,15 @@ class TrajectoryConfig:
             ``now`` (first point after, last point before) [s], > 0.
         min_dt_s: least spacing of neighbouring points [s], > 0.
         require_increasing_seq: refuse a chunk whose seq is not newer than the last accepted.
+        max_abs_pos: most distance of a chunk's positions from the odom origin [m], > 0.
+        max_gripper_width: widest gripper opening accepted [m], > 0.
+        max_abs_time: largest timestamp / ``now`` magnitude accepted [s], > 0.
+        max_lin_acc: acceleration limit of the tcp position seen by the controller [m/s²],
+            > 0; None: off here, the robot's value from :data:`SHAPING` in the controller;
+            ``math.inf``: off.
+        max_lin_jerk: jerk limit of the tcp position [m/s³], as ``max_lin_acc``.
+        shaping_omega: bandwidth of the shaping tracker's correction toward the raw
+            trajectory [rad/s], > 0 (only used with acceleration / jerk limits).
     """
 
     blend_s: float = 0.1  # [s]
@@ -103,6 +147,12 @@ class TrajectoryConfig:
     max_horizon_s: float = 10.0  # [s]
     min_dt_s: float = 1e-4  # [s]
     require_increasing_seq: bool = True
+    max_abs_pos: float = 1.0e4  # [m]
+    max_gripper_width: float = 1.0  # [m]
+    max_abs_time: float = 1.0e9  # [s], ~30 years of a monotonic clock
+    max_lin_acc: float | None = None  # [m/s²]
+    max_lin_jerk: float | None = None  # [m/s³]
+    shaping_omega: float = 25.0  # [rad/s]
 
     def __post_init__(self) -> None:
         def finite(name: str, lo: float, strict: bool) -> None:
@@ -118,6 +168,16 @@ class TrajectoryConfig:
         finite("max_ang_speed", 0.0, strict=True)
         finite("max_horizon_s", 0.0, strict=True)
         finite("min_dt_s", 0.0, strict=True)
+        finite("max_abs_pos", 0.0, strict=True)
+        finite("max_gripper_width", 0.0, strict=True)
+        finite("max_abs_time", 0.0, strict=True)
+        finite("shaping_omega", 0.0, strict=True)
+        for name in ("max_lin_acc", "max_lin_jerk"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, int | float) or math.isnan(v) or v <= 0:
+                raise ValueError(f"TrajectoryConfig.{name} must be None or > 0 (inf: off): {v!r}")
         n = self.max_chunk_len
         if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_CHUNK_LEN:
             raise ValueError(
@@ -125,6 +185,24 @@ class TrajectoryConfig:
             )
         if not isinstance(self.require_increasing_seq, bool):
             raise ValueError("TrajectoryConfig.require_increasing_seq must be a bool")
+
+    def for_robot(self, robot: str) -> TrajectoryConfig:
+        """This config with the shaping limits left at None filled from ``SHAPING[robot]``.
+
+        Args:
+            robot: robot registry name; one without an entry gets no shaping.
+        """
+        lim = SHAPING.get(robot, {})
+        kw = {k: lim[k] for k in ("max_lin_acc", "max_lin_jerk") if getattr(self, k) is None}
+        kw = {k: v for k, v in kw.items() if v is not None}
+        return replace(self, **kw) if kw else self
+
+    @property
+    def shaping(self) -> bool:
+        """True when an acceleration or jerk limit is in force."""
+        return any(
+            v is not None and math.isfinite(v) for v in (self.max_lin_acc, self.max_lin_jerk)
+        )
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -452,6 +530,20 @@ def _clamp(v: Vec3, vmax: float) -> Vec3:
     return (v[0] * k, v[1] * k, v[2] * k)
 
 
+def _limit(v: float | None) -> float:
+    return math.inf if v is None else float(v)
+
+
+def _check_time(t) -> float:
+    """A sample time as a float, or TrajectoryTimeError."""
+    if isinstance(t, bool) or not isinstance(t, int | float | np.integer | np.floating):
+        raise TrajectoryTimeError(f"sample time must be a number [s], got {type(t).__name__}")
+    t = float(t)
+    if not math.isfinite(t):
+        raise TrajectoryTimeError(f"sample time must be finite, got {t!r}")
+    return t
+
+
 class TrajectoryBuffer:
     """Merges EE chunks into one trajectory and samples it (see the module docstring).
 
@@ -472,7 +564,11 @@ class TrajectoryBuffer:
         self._layers: list[tuple[_Piece, float]] = []  # (piece, t_cut), t_cut increasing
         self._last_seq: int | None = None
         self._last_chunk_time: float | None = None
-        self._lim: tuple[float, Vec3, Quat] | None = None  # (t, p, q) of the last sample
+        # (t, p, q, v, a) of the last sample
+        self._lim: tuple[float, Vec3, Quat, Vec3, Vec3] | None = None
+        self._amax = _limit(config.max_lin_acc)
+        self._jmax = _limit(config.max_lin_jerk)
+        self._shaping = config.shaping
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -548,9 +644,13 @@ class TrajectoryBuffer:
         cfg = self.config
         if not isinstance(chunk, EEChunk):
             raise ChunkError(f"expected an EEChunk, got {type(chunk).__name__}")
+        if isinstance(now, bool) or not isinstance(now, int | float | np.integer | np.floating):
+            raise ChunkError(f"now must be a number [s], got {type(now).__name__}")
         now = float(now)
         if not math.isfinite(now):
             raise ChunkError(f"now is not finite: {now!r}")
+        if abs(now) > cfg.max_abs_time:
+            raise ChunkError(f"now = {now!r} s is beyond ±max_abs_time = {cfg.max_abs_time:g} s")
         n = len(chunk)
         if n > cfg.max_chunk_len:
             raise ChunkError(f"chunk has {n} points, more than max_chunk_len = {cfg.max_chunk_len}")
@@ -584,6 +684,20 @@ class TrajectoryBuffer:
                 f"seq {chunk.seq} is not newer than the last accepted {self._last_seq}"
             )
 
+        if max(abs(chunk.t_start), abs(chunk.t_end)) > cfg.max_abs_time:
+            raise ChunkError(f"timestamps beyond ±max_abs_time = {cfg.max_abs_time:g} s")
+        pos = chunk.T_odom_tcp[:, :3, 3]
+        far = float(np.max(np.abs(pos)))
+        if far > cfg.max_abs_pos:
+            raise ChunkError(
+                f"a position coordinate is {far:.6g} m from the odom origin, beyond "
+                f"max_abs_pos = {cfg.max_abs_pos:g} m"
+            )
+        wide = float(np.max(chunk.gripper_width))
+        if wide > cfg.max_gripper_width:
+            raise ChunkError(
+                f"gripper width {wide:.6g} m is above max_gripper_width = {cfg.max_gripper_width:g}"
+            )
         tf = chunk.T_odom_tcp
         piece = _Piece(
             chunk.timestamps, tf[:, :3, 3], mat_to_quat_batch(tf[:, :3, :3]), chunk.gripper_width
@@ -628,6 +742,66 @@ class TrajectoryBuffer:
             state = _blend(state, piece.eval(t), (t - t_cut) / blend_s, blend_s)
         return state
 
+    def _shape(
+        self, dt: float, p: Vec3, v: Vec3, a: Vec3, p0: Vec3, v0: Vec3, a0: Vec3
+    ) -> tuple[Vec3, Vec3, Vec3, bool]:
+        """One step of the acceleration / jerk limited tracker (module docstring).
+
+        Args:
+            dt: time since the last sample [s], >= 0.
+            p, v, a: raw position [m], velocity [m/s], acceleration [m/s²].
+            p0, v0, a0: the tracker's output at the last sample.
+
+        Returns:
+            ``(p, v, a, limited)``: the output and whether a limit was binding.
+        """
+        if dt <= 0.0:
+            return p0, v0, a0, False
+        om = self.config.shaping_omega
+        amax, jmax, vmax = self._amax, self._jmax, self.config.max_lin_speed
+        # Error against where the output would be now, moving from its last velocity to the
+        # raw one (trapezoid: zero to third order on a trajectory followed exactly).
+        h = 0.5 * dt
+        ex = p[0] - p0[0] - (v0[0] + v[0]) * h
+        ey = p[1] - p0[1] - (v0[1] + v[1]) * h
+        ez = p[2] - p0[2] - (v0[2] + v[2]) * h
+        en = math.sqrt(ex * ex + ey * ey + ez * ez)
+        # Braking-curve correction: linear (gain om) near, sqrt(amax |e|) far; no overshoot.
+        kc = om if en * om * om <= 0.5 * amax else math.sqrt(0.5 * amax / en) if en > 0 else om
+        # Velocity error against the last velocity advanced by the raw acceleration.
+        kv = 2.0 * om
+        ad = (
+            a[0] + kv * (v[0] + kc * ex - v0[0] - a[0] * dt),
+            a[1] + kv * (v[1] + kc * ey - v0[1] - a[1] * dt),
+            a[2] + kv * (v[2] + kc * ez - v0[2] - a[2] * dt),
+        )
+        limited = False
+        da = (ad[0] - a0[0], ad[1] - a0[1], ad[2] - a0[2])
+        dn = _norm(da)
+        jstep = jmax * dt
+        if dn > jstep:
+            k = jstep / dn
+            ad = (a0[0] + k * da[0], a0[1] + k * da[1], a0[2] + k * da[2])
+            limited = True
+        an = _norm(ad)
+        if an > amax:
+            ad = _clamp(ad, amax)
+            limited = True
+        vn = (v0[0] + ad[0] * dt, v0[1] + ad[1] * dt, v0[2] + ad[2] * dt)
+        if _norm(vn) > vmax:
+            vn = _clamp(vn, vmax)
+            limited = True
+        pn = (
+            p0[0] + 0.5 * (v0[0] + vn[0]) * dt,
+            p0[1] + 0.5 * (v0[1] + vn[1]) * dt,
+            p0[2] + 0.5 * (v0[2] + vn[2]) * dt,
+        )
+        # Counted as limited only when the output is held back from the raw trajectory by
+        # more than discretisation (a feasible trajectory is followed to ~jerk · dt³).
+        if limited and en < 1e-4 and _norm((v[0] - vn[0], v[1] - vn[1], v[2] - vn[2])) < 1e-2:
+            limited = False
+        return pn, vn, ad, limited
+
     def evaluate(self, t: float) -> EESample:
         """The raw merged trajectory at ``t`` (no speed limit; a pure function of ``t``).
 
@@ -637,9 +811,10 @@ class TrajectoryBuffer:
         Raises:
             TrajectoryEmptyError: if the buffer is empty.
         """
-        p, v, a, q, w, g = self._eval(float(t))
+        t = _check_time(t)
+        p, v, a, q, w, g = self._eval(t)
         return EESample(
-            t=float(t),
+            t=t,
             T=_quat_to_T(q, p),
             v=np.array(v),
             w=np.array(w),
@@ -659,20 +834,26 @@ class TrajectoryBuffer:
         Raises:
             TrajectoryEmptyError: if the buffer is empty.
         """
-        t = float(t)
+        t = _check_time(t)
         p, v, a, q, w, g = self._eval(t)
         cfg = self.config
         vmax, wmax = cfg.max_lin_speed, cfg.max_ang_speed
         limited = False
         if self._lim is None:
             v, w = _clamp(v, vmax), _clamp(w, wmax)
+            if self._amax < math.inf:
+                a = _clamp(a, self._amax)
+            t_lim = t
         else:
-            t0, p0, q0 = self._lim
+            t0, p0, q0, v0, a0 = self._lim
             dt = max(t - t0, 0.0)
+            t_lim = max(t, t0)
             d = (p[0] - p0[0], p[1] - p0[1], p[2] - p0[2])
             dist = _norm(d)
             reach = vmax * dt
-            if dist > reach * (1.0 + 1e-9) + 1e-12:
+            if self._shaping:
+                p, v, a, limited = self._shape(dt, p, v, a, p0, v0, a0)
+            elif dist > reach * (1.0 + 1e-9) + 1e-12:
                 k = reach / dist
                 p = (p0[0] + k * d[0], p0[1] + k * d[1], p0[2] + k * d[2])
                 v = (vmax * d[0] / dist, vmax * d[1] / dist, vmax * d[2] / dist)
@@ -693,7 +874,15 @@ class TrajectoryBuffer:
                 limited = True
             else:
                 w = _clamp(w, wmax)
-        self._lim = (t, p, q)
+        if not math.isfinite(sum(p) + sum(v) + sum(a) + sum(q) + sum(w) + g):
+            # Unreachable with validated chunks (bounded positions); the promise is kept anyway.
+            if self._lim is None:
+                raise TrajectoryTimeError(f"the trajectory is not finite at t = {t}")
+            t_lim, p, q, _, _ = self._lim
+            v = w = a = _ZERO
+            g = min(max(g, 0.0), self.config.max_gripper_width) if math.isfinite(g) else 0.0
+            limited = True
+        self._lim = (t_lim, p, q, v, a)
         return EESample(
             t=t,
             T=_quat_to_T(q, p),
