@@ -35,6 +35,7 @@ from wbc.placo_model import PlacoModel, as_index
 from wbc.protocol import LowCmd, LowState
 from wbc.qp_tasks import DynamicsQP, QPResult
 from wbc.robots import RobotSpec, robot_spec
+from wbc.stance import StanceConfig, StanceMonitor
 from wbc.trajectory import TrajectoryBuffer, TrajectoryConfig
 
 __all__ = ["ControllerConfig", "ControllerStats", "WholeBodyController"]
@@ -47,7 +48,8 @@ class ControllerConfig:
     Attributes:
         mode: ``"dynamic"`` (torque QP) or ``"kinematic"`` (IK + joint PD).
         control_dt: tick period [s].
-        mu: friction coefficient of the foot contacts [-].
+        mu: friction coefficient of the floor under the feet [-] (the QP plans with
+            ``mu (1 - stance.friction_margin)``).
         ee_kp, ee_kd: EE position gains [1/s²], [1/s] (kd None: critically damped).
         ee_rot_kp, ee_rot_kd: EE orientation gains.
         ee_pos_weight, ee_rot_weight: soft weights of the EE frame task.
@@ -95,11 +97,13 @@ class ControllerConfig:
         gripper: finger PD and force limit.
         trajectory: trajectory buffer settings.
         estimator: estimator settings.
+        stance: slip / contact detection, re-latching, EE yield and friction margin
+            (quadruped; see :mod:`wbc.stance`).
     """
 
     mode: Literal["dynamic", "kinematic"] = "dynamic"
     control_dt: float = 0.002
-    mu: float = 0.6
+    mu: float = 0.9
     ee_kp: float = 900.0
     ee_kd: float | None = None
     ee_rot_kp: float = 600.0
@@ -152,6 +156,7 @@ class ControllerConfig:
     gripper: GripperConfig = field(default_factory=GripperConfig)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    stance: StanceConfig = field(default_factory=StanceConfig)
 
     def __post_init__(self) -> None:
         if self.mode not in ("dynamic", "kinematic"):
@@ -190,6 +195,17 @@ class ControllerStats:
         refused_chunks: chunks the trajectory buffer refused.
         errors: other exceptions caught inside step (a hold was sent).
         clamped: ticks whose EE target was clamped to the workspace.
+        shaped: ticks whose EE target the trajectory buffer's speed / acceleration / jerk
+            limits held back from the chunks.
+        torque_clipped: ticks whose QP torques had to be clipped to the limits afterwards.
+        ee_yield_ticks: ticks in which the EE task yielded to the stance or the balance.
+        slip_warnings: slip warning episodes (a foot displaced or sliding; wbc.stance).
+        slip_reactions: safe reactions to a lost stance (hold, chunks deferred).
+        contact_loss_ticks: ticks with a stance foot out of contact.
+        relatches: times the stance was re-latched where the feet settled.
+        deferred_chunks: chunks refused while a safe reaction held.
+        estimator_resyncs: times the estimator re-anchored its clock.
+        max_slip_mm: largest foot displacement from its latched stance seen [mm].
         last_error: text of the last caught exception.
     """
 
@@ -200,6 +216,16 @@ class ControllerStats:
     refused_chunks: int = 0
     errors: int = 0
     clamped: int = 0
+    shaped: int = 0
+    torque_clipped: int = 0
+    ee_yield_ticks: int = 0
+    slip_warnings: int = 0
+    slip_reactions: int = 0
+    contact_loss_ticks: int = 0
+    relatches: int = 0
+    deferred_chunks: int = 0
+    estimator_resyncs: int = 0
+    max_slip_mm: float = 0.0
     last_error: str = ""
 
 
@@ -269,6 +295,9 @@ class WholeBodyController:
         self._reach_radius = self._arm_reach() - cfg.reach_margin
         self.last_target: np.ndarray | None = None
         self.last_estimate = None
+        self.stance = StanceMonitor(cfg.stance, sp.feet) if sp.floating else None
+        self.last_stance = None  # the last StanceReport (quadruped, dynamic mode)
+        self._react_until = -math.inf
 
     # -- public API ----------------------------------------------------------------------
 
@@ -283,6 +312,9 @@ class WholeBodyController:
         ``stats.last_error``. Never raises.
         """
         try:
+            if now < self._react_until:  # a safe reaction holds: no new targets yet
+                self.stats.deferred_chunks += 1
+                raise ChunkError(f"deferred: the stance is recovering until {self._react_until}")
             self.trajectory.add(chunk, now)
         except (ChunkError, TypeError, ValueError) as e:
             self.stats.refused_chunks += 1
@@ -297,6 +329,7 @@ class WholeBodyController:
         self._started = False
         self._hold_q = None
         self._watchdog_fired = False
+        self._react_until = -math.inf
 
     def step(self, low_state: LowState, pose_measurements=()) -> LowCmd:
         """One tick. Never raises; see the module docstring for the fallbacks."""
@@ -353,6 +386,8 @@ class WholeBodyController:
             else:
                 self.qp.latch()
             ref = self.qp
+            if self.stance is not None:
+                self.stance.latch(self.qp.feet_odom())
         else:
             self.ik.reset(est.T_odom_base, q)
             ref = self.ik
@@ -395,6 +430,29 @@ class WholeBodyController:
             T[:3, 3] = p
         return T
 
+    def _stance_tick(self, t: float, low_state: LowState, est) -> None:
+        """Slip / contact detection, re-latching, the EE yield request and the safe reaction
+        (wbc.stance); the model holds this tick's state."""
+        qp, st = self.qp, self.stats
+        rep = self.stance.update(
+            t, qp.feet_odom(), low_state.foot_force, getattr(self.estimator, "contacts", None)
+        )
+        self.last_stance = rep
+        if not rep.contact.all():
+            st.contact_loss_ticks += 1
+        st.max_slip_mm = max(st.max_slip_mm, 1e3 * float(rep.slip.max()))
+        if rep.warn:
+            st.slip_warnings += 1
+        if rep.relatch.any():
+            qp.relatch_feet(rep.relatch)
+            self.stance.latch(qp.feet_odom(), rep.relatch)
+            st.relatches += 1
+        qp.stance_excess = rep.yield_excess
+        if rep.react:
+            st.slip_reactions += 1
+            self._react_until = t + self.config.stance.react_hold_s
+            self._begin_hold(self.model.frame("tcp"), "stance lost: holding the current pose")
+
     def _begin_hold(self, T: np.ndarray, why: str) -> None:
         self.trajectory.hold(T, self._width)
         self.stats.holds += 1
@@ -414,6 +472,7 @@ class WholeBodyController:
                 imu_quat=low_state.imu_quat,
                 gyro=low_state.gyro,
                 accel=low_state.accel,
+                foot_force=low_state.foot_force,
             )
         t = float(low_state.t)
         q, dq = low_state.q, low_state.dq
@@ -422,7 +481,10 @@ class WholeBodyController:
             raise ValueError("LowState q / dq are not finite")
         if not self._started:
             self.estimator.reset(self._T0)
-        est = self.estimator.update(low_state, tuple(poses))
+        try:
+            est = self.estimator.update(low_state, tuple(poses))
+        finally:
+            self.stats.estimator_resyncs = getattr(self.estimator, "n_resyncs", 0)
         self.last_estimate = est
         t1 = time.perf_counter()
         if not self._started:
@@ -443,7 +505,11 @@ class WholeBodyController:
             self.stats.watchdog_timeouts += 1
             T_hold = self.last_target if self.last_target is not None else self.model.frame("tcp")
             self._begin_hold(T_hold, "watchdog: no chunk, holding the last pose")
+        if self.qp is not None and self.stance is not None:
+            self._stance_tick(t, low_state, est)
         s = traj.sample(t)
+        if s.rate_limited:
+            self.stats.shaped += 1
         T = self._clamp(s.T)
         self.last_target = T
         self._width = float(s.gripper_width)
@@ -470,6 +536,7 @@ class WholeBodyController:
             qp.set_ee_target(T_qp, s.v, s.w, a)
             try:
                 res = qp.solve()
+                self.stats.ee_yield_ticks = qp.yield_ticks
             except Exception as e:  # noqa: BLE001 - counted, held
                 res = QPResult(success=False, tau=self._last_tau, qdd=np.zeros(self.model.nv))
                 self.stats.last_error = f"QP raised {type(e).__name__}: {e}"
@@ -486,6 +553,8 @@ class WholeBodyController:
             kd[mi] = self._kd_damp
             damp = self._kd_damp * step_v  # the damping term at this state: kd (dq_des - dq)
             tau_ff[mi] = np.minimum(np.maximum(res.tau, self._neg_lim_m - damp), self._lim_m - damp)
+            if np.abs(tau_ff[mi] - res.tau).max() > 1e-6 * self._lim_m.max():
+                self.stats.torque_clipped += 1
             q_des[mi] = q[mi]
             self._last_tau = tau_ff[mi].copy()
         else:

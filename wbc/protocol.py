@@ -34,6 +34,9 @@ class LowState:
         imu_quat: (4,) IMU orientation wxyz, world-aligned (identity on a fixed base).
         gyro: (3,) angular velocity in the IMU frame [rad/s].
         accel: (3,) specific force in the IMU frame [m/s²] (reads +g up when at rest).
+        foot_force: (n_feet,) contact normal force of each foot [N], in the robot spec's feet
+            order (Go2: FL, FR, RL, RR; the SDK's ``foot_force`` reordered by the adapter);
+            empty (0,) when the robot reports none (fixed base, or no sensor).
     """
 
     t: float
@@ -44,8 +47,13 @@ class LowState:
     imu_quat: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
     gyro: np.ndarray = field(default_factory=lambda: np.zeros(3))
     accel: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    foot_force: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
+        if np.ndim(self.foot_force) != 1:
+            raise ProtocolError(
+                f"LowState.foot_force has shape {np.shape(self.foot_force)}, expected (n_feet,)"
+            )
         n = len(self.joint_names)
         for name in ("q", "dq", "tau"):
             a = getattr(self, name)

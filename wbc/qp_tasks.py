@@ -11,7 +11,9 @@ Tasks and constraints, with their priority and weight where they are built (see
 term                        priority  what
 ==========================  ========  ===========================================
 foot position ×4            hard      zero stance-foot acceleration (kp = kd = 0)
-unilateral point contact    hard      fz >= 0, friction pyramid |fx|,|fy| <= μ fz
+unilateral point contact    hard      fz >= 0, friction pyramid |fx|,|fy| <= μ' fz,
+                                      μ' = mu (1 - stance.friction_margin): below the
+                                      floor's friction, so a planned force is realised
 EE frame task ('tcp')       soft      ee_pos_weight / ee_rot_weight, feed-forward
 trunk orientation ('base')  soft      trunk_rot_weight (roll = pitch = 0, yaw held)
 trunk position ('base')     soft      trunk_pos_weight (lean and height); both trunk
@@ -22,8 +24,16 @@ CoM xy in support polygon   soft      0 while the capture point c + dc/omega is 
                                       EE weights then fall to ee_yield_min: balance first)
 posture (joints task)       soft      posture_weight, toward the nominal posture
 torque regularisation       soft      torque_cost (PlaCo's own)
-torque / joint / velocity   hard      PlaCo's limit inequalities
+torque / joint / velocity   hard      PlaCo's limit inequalities; the torque limits
+                                      are the effort limits less torque_margin (the
+                                      forces planned are the forces the motors give)
 ==========================  ========  ===========================================
+
+The stance follows the feet: :meth:`DynamicsQP.relatch_feet` moves the stance targets, the
+support polygon and the trunk reference to where the feet now are (wbc.stance decides when).
+The EE task yields (its weights fall to ee_yield_min of theirs) when the capture point leaves
+the polygon, the trunk leaves its bounds, or the stance asks it to (``stance_excess``: a foot
+sliding or without contact); :attr:`DynamicsQP.yield_ticks` counts the solves where it did.
 
 The trunk weights are small against the EE's, so when the arm alone cannot reach, the QP
 moves the trunk (lean, lower, raise, yaw) while the feet stay put.
@@ -132,6 +142,10 @@ class DynamicsQP:
         self.feet = model.spec.feet
         #: solves that needed the joint / velocity limits relaxed to be feasible
         self.relaxed = 0
+        #: solves in which the EE task yielded to the stance / balance
+        self.yield_ticks = 0
+        #: the stance's request to yield (wbc.stance yield_excess), set before each solve
+        self.stance_excess = 0.0
         self._build()
 
     def _build(self) -> None:
@@ -142,6 +156,10 @@ class DynamicsQP:
         s.torque_cost = cfg.torque_cost  # soft: Σ tau² (PlaCo's regularisation)
         s.mask_fbase(not self.floating)
         s.enable_torque_limits(True)  # hard
+        # Torque limits: the effort limits less the controller's margin, inside the QP.
+        keep = 1.0 - cfg.torque_margin
+        for j, e in zip(self.model.joints, self.model.effort, strict=True):
+            self.model.robot.set_torque_limit(j, float(e) * keep)
         s.enable_joint_limits(True)  # hard (velocity bound toward each limit)
         s.enable_velocity_limits(True)  # hard
         for j in self.model.joints:
@@ -177,7 +195,7 @@ class DynamicsQP:
                 t.configure(f, "hard", 1.0)
                 t.kp, t.kd = 0.0, 0.0
                 c = s.add_unilateral_point_contact(t)  # hard: fz >= 0, friction pyramid
-                c.mu = cfg.mu
+                c.mu = cfg.mu * (1.0 - cfg.stance.friction_margin)  # below the floor's
                 c.weight_forces = cfg.contact_force_weight  # soft: small force regulariser
                 # soft: tangential forces. MuJoCo's soft contacts creep under a steady
                 # tangential load (~30 mm/s at 0.26 fz); without this term the feet splay.
@@ -230,6 +248,39 @@ class DynamicsQP:
         self.trunk_ref = np.array([T_base[0, 3] + off[0], T_base[1, 3] + off[1], ground + h])
         self.trunk_pos.target_world = self.trunk_ref
         self.ground_z = ground
+
+    def feet_odom(self) -> np.ndarray:
+        """(n_feet, 3) foot contact points in odom at the model's current state [m]."""
+        cf = self.model.contact_frames
+        return np.array([self.model.frame(cf[f])[:3, 3] for f in self.feet])
+
+    def relatch_feet(self, which: np.ndarray) -> None:
+        """Re-latch the feet of the ``which`` mask (n_feet,) where they are now.
+
+        Their stance targets move there, the support polygon is rebuilt from the feet, and the
+        trunk reference follows the mean horizontal displacement of the re-latched feet (it
+        stays over the same stance). Orientation and height references are kept.
+        """
+        if not self.floating:
+            return
+        cfg = self.config
+        p = self.feet_odom()
+        shift = np.zeros(2)
+        k = 0
+        pts = list(self.feet_xy)
+        for i, t in enumerate(self.foot_tasks):
+            if not which[i]:
+                continue
+            t.target_world = p[i]
+            shift += p[i, :2] - np.array(pts[i])
+            pts[i] = (float(p[i, 0]), float(p[i, 1]))
+            k += 1
+        if k == 0:
+            return
+        self.feet_xy = pts
+        self.support = shrink_polygon(convex_hull(pts), cfg.com_margin)
+        self.trunk_ref = self.trunk_ref + np.array([*(shift / len(self.feet)), 0.0])
+        self.trunk_pos.target_world = self.trunk_ref
 
     def set_ee_target(self, T: np.ndarray, v: np.ndarray, w: np.ndarray, a: np.ndarray) -> None:
         """EE target pose (4, 4), velocity, angular velocity and acceleration in odom."""
@@ -322,8 +373,11 @@ class DynamicsQP:
                     out / cfg.ee_yield_dist,
                     (dev - cfg.trunk_free_pos - cfg.trunk_bound_ramp) / cfg.trunk_bound_ramp,
                     (tilt - cfg.trunk_free_rot) / cfg.trunk_bound_ramp_rot,
+                    self.stance_excess,
                 )
             f = max(cfg.ee_yield_min, 1.0 - excess) if excess > 0.0 else 1.0
+            if f < 1.0:
+                self.yield_ticks += 1
             if f != self._ee_f:
                 self.ee.configure("ee", "soft", cfg.ee_pos_weight * f, cfg.ee_rot_weight * f)
                 self._ee_f = f

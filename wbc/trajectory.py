@@ -759,21 +759,29 @@ class TrajectoryBuffer:
             return p0, v0, a0, False
         om = self.config.shaping_omega
         amax, jmax, vmax = self._amax, self._jmax, self.config.max_lin_speed
+        # Jerk lag: the time the jerk limit needs to swing the acceleration across its range.
+        # The correction acts on the error predicted that far ahead, with a velocity gain no
+        # higher than 1 / (2 lag): without both, a jerk-limited loop rings (a limit cycle).
+        lag = amax / jmax if jmax < math.inf and amax < math.inf else 0.0
+        kv = 2.0 * om if lag == 0.0 else min(2.0 * om, 0.5 / lag)
         # Error against where the output would be now, moving from its last velocity to the
-        # raw one (trapezoid: zero to third order on a trajectory followed exactly).
+        # raw one (trapezoid: zero to third order on a trajectory followed exactly), and the
+        # velocity error against the last velocity advanced by the raw acceleration.
         h = 0.5 * dt
-        ex = p[0] - p0[0] - (v0[0] + v[0]) * h
-        ey = p[1] - p0[1] - (v0[1] + v[1]) * h
-        ez = p[2] - p0[2] - (v0[2] + v[2]) * h
+        evx = v[0] - v0[0] - a[0] * dt
+        evy = v[1] - v0[1] - a[1] * dt
+        evz = v[2] - v0[2] - a[2] * dt
+        ex = p[0] - p0[0] - (v0[0] + v[0]) * h + evx * lag
+        ey = p[1] - p0[1] - (v0[1] + v[1]) * h + evy * lag
+        ez = p[2] - p0[2] - (v0[2] + v[2]) * h + evz * lag
         en = math.sqrt(ex * ex + ey * ey + ez * ez)
-        # Braking-curve correction: linear (gain om) near, sqrt(amax |e|) far; no overshoot.
-        kc = om if en * om * om <= 0.5 * amax else math.sqrt(0.5 * amax / en) if en > 0 else om
-        # Velocity error against the last velocity advanced by the raw acceleration.
-        kv = 2.0 * om
+        # Braking-curve correction: linear (gain om) near, sqrt(amax |e| / 2) far (half the
+        # acceleration kept for braking); no overshoot.
+        kc = om if en * om * om <= 0.5 * amax else math.sqrt(0.5 * amax / en)
         ad = (
-            a[0] + kv * (v[0] + kc * ex - v0[0] - a[0] * dt),
-            a[1] + kv * (v[1] + kc * ey - v0[1] - a[1] * dt),
-            a[2] + kv * (v[2] + kc * ez - v0[2] - a[2] * dt),
+            a[0] + kv * (evx + kc * ex),
+            a[1] + kv * (evy + kc * ey),
+            a[2] + kv * (evz + kc * ez),
         )
         limited = False
         da = (ad[0] - a0[0], ad[1] - a0[1], ad[2] - a0[2])

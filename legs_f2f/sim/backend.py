@@ -3,8 +3,11 @@
 :class:`MujocoRobot` is what a controller sees: ``read() -> LowState``, ``write(LowCmd)``.
 The command is applied at every physics step with Unitree SDK2 semantics
 ``tau = tau_ff + kp (q* − q) + kd (dq* − dq)`` and clipped to the joint's torque limit, as
-a motor driver would. :class:`Simulation` owns the model, steps physics at 1 kHz, renders the
-cameras, and keeps the ground truth (:class:`GroundTruth`) apart from what the robot senses.
+a motor driver would. The feet's contact normal forces are read from the contact solver
+(``mj_contactForce`` summed over each foot geom's contacts), the simulated equivalent of the
+Go2's ``foot_force`` sensor, into ``LowState.foot_force``. :class:`Simulation` owns the
+model, steps physics at 1 kHz, renders the cameras, and keeps the ground truth
+(:class:`GroundTruth`) apart from what the robot senses.
 """
 
 from __future__ import annotations
@@ -17,15 +20,26 @@ import numpy as np
 from legs_f2f.sim.composer import ComposedScene
 from legs_f2f.sim.config import SimConfig
 from wbc.protocol import LowCmd, LowState, ProtocolError
+from wbc.robots import FEET
 
 
 class MujocoRobot:
     """The protocol's robot side on a MuJoCo model (in-process)."""
 
     def __init__(
-        self, model: mujoco.MjModel, data: mujoco.MjData, joint_names: tuple[str, ...]
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        joint_names: tuple[str, ...],
+        foot_geoms: tuple[str, ...] = (),
     ) -> None:
+        """Args: the model and data, the actuated joints, and the foot geoms whose contact
+        normal forces make ``LowState.foot_force`` (in this order; none: empty)."""
         self._m, self._d = model, data
+        self._feet = np.array([model.geom(g).id for g in foot_geoms], dtype=int)
+        self._force6 = np.zeros(6)
+        self._foot_of = np.full(model.ngeom, -1, dtype=int)  # geom id -> foot index or -1
+        self._foot_of[self._feet] = np.arange(self._feet.size)
         self._names = tuple(joint_names)
         self._qadr = np.array([model.joint(j).qposadr[0] for j in joint_names])
         self._vadr = np.array([model.joint(j).dofadr[0] for j in joint_names])
@@ -63,8 +77,25 @@ class MujocoRobot:
             q=d.qpos[self._qadr].copy(),
             dq=d.qvel[self._vadr].copy(),
             tau=self._tau.copy(),
+            foot_force=self.foot_forces(),
             **kw,
         )
+
+    def foot_forces(self) -> np.ndarray:
+        """(n_feet,) contact normal force on each foot geom [N] at the current state."""
+        m, d = self._m, self._d
+        out = np.zeros(self._feet.size)
+        n = d.ncon
+        if not self._feet.size or n == 0:
+            return out
+        of = self._foot_of
+        k1, k2 = of[d.contact.geom1[:n]], of[d.contact.geom2[:n]]
+        sel = np.flatnonzero((k1 >= 0) | (k2 >= 0)).tolist()
+        f6 = self._force6
+        for i in sel:
+            mujoco.mj_contactForce(m, d, i, f6)
+            out[max(k1[i], k2[i])] += f6[0]  # normal component, contact frame
+        return out
 
     def write(self, cmd: LowCmd) -> None:
         unknown = [j for j in cmd.joint_names if j not in self._names]
@@ -152,7 +183,8 @@ class Simulation:
                 f"physics_dt {self.config.physics_dt} s"
             )
         self.data = mujoco.MjData(self.model)
-        self.robot = MujocoRobot(self.model, self.data, scene.joint_names)
+        feet = tuple(FEET) if scene.embodiment == "go2_saber" else ()  # foot geoms = foot names
+        self.robot = MujocoRobot(self.model, self.data, scene.joint_names, feet)
         self._tcp = self.model.site("tcp").id
         self._root = self.model.body(scene.root_body).id
         self._obj = {o: self.model.body(o).id for o in scene.objects}
