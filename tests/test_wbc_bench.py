@@ -23,7 +23,7 @@ def test_bench_smoke(tmp_path):
 
     assert main(["--robot", "ur5e", "--scale", "0.1", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
-    assert set(res) == {"robot", "control_hz", "tick_us", "tracking", "qp_failures"}
+    assert set(res) == {"robot", "control_hz", "tick_us", "tracking", "qp_failures", "segments"}
     assert res["robot"] == "ur5e" and res["control_hz"] == 500
     for seg in res["tracking"].values():
         assert set(seg) == {"pos_err_mm_mean", "rot_err_deg_mean"}
@@ -38,7 +38,15 @@ def test_bench_go2_push_smoke():
     res = run_bench("go2_saber", scale=0.1)
     res.pop("log")
     res.pop("details")
-    assert set(res) == {"robot", "control_hz", "tick_us", "tracking", "push", "qp_failures"}
+    assert set(res) == {
+        "robot",
+        "control_hz",
+        "tick_us",
+        "tracking",
+        "push",
+        "qp_failures",
+        "segments",
+    }
     assert set(res["push"]) == {"impulse_Ns", "fell", "recovered_s"}
     assert res["push"]["impulse_Ns"] == 10.0
     assert res["push"]["fell"] is False

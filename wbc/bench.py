@@ -20,6 +20,22 @@ The suite, chunks arriving at 10 Hz (1 s of points at 20 ms, sampled from the re
   ``data.xfrc_applied``) while holding; ``fell`` if the trunk drops below 0.15 m or tilts past
   60°; ``recovered_s``: from the push until the tcp error stays under 10 mm.
 
+Hostile segments (``--suite all`` or ``hostile``; after the classic ones, each starting with
+1 s back to the start pose that is not scored), chunks of 16 points at 20 ms sent at 10 Hz,
+the way a policy sends them:
+
+- ``lateral_reversal``: the target jumps ±4 cm laterally 5 times a second;
+- ``vertical_reversal``: the same vertically, ±3 cm;
+- ``seams``: a 0.5 Hz ±10 cm lateral sine whose chunks alternate between the present and a
+  0.2 s stale copy (a naive-async seam that jumps ~6 cm at each chunk);
+- ``figure8_1hz``: a figure-8 at 1 Hz, ±8 cm lateral, ±4 cm vertical (scored after its
+  0.5 s amplitude ramp).
+
+Each segment also reports (``segments`` in the JSON) its max foot slip [mm] (ground truth:
+horizontal motion of each foot from where it stood at the segment's start), contact-loss
+ticks (a foot's contact force under 1 N), torque saturation ticks (a leg or arm joint at its
+limit), whether the robot fell, and the controller's counters over the segment.
+
 Errors are measured in world against the target mapped through the pose sensor's true
 odom -> world transform (the Go2's odom drifts; the UR5e's odom is the world).
 """
@@ -44,6 +60,25 @@ CHUNK_HORIZON = 1.0  # [s] each chunk's span
 CHUNK_STEP = 0.02  # [s] point spacing
 
 SEGMENTS = ("hold", "step", "figure8", "approach")
+HOSTILE = ("lateral_reversal", "vertical_reversal", "seams", "figure8_1hz")
+HOSTILE_LEAD = 1.0  # [s] back to the start pose and still, not scored
+HOSTILE_POINTS = 16  # points per chunk in the hostile segments (a policy's chunk)
+COUNTERS = (
+    "qp_failures",
+    "holds",
+    "refused_chunks",
+    "errors",
+    "clamped",
+    "shaped",
+    "torque_clipped",
+    "ee_yield_ticks",
+    "slip_warnings",
+    "slip_reactions",
+    "contact_loss_ticks",
+    "relatches",
+    "deferred_chunks",
+)
+"""Controller counters reported per segment."""
 
 
 def _smooth(x: float) -> float:
@@ -68,7 +103,9 @@ class ReferenceGenerator:
         T_home: (4, 4) start pose of the tcp in odom.
         step_axis: unit direction of the step and of the approach.
         scale: duration scale (< 1 for smoke runs).
-        push: append a push segment (hold) at the end.
+        push: append a push segment (hold) after the classic segments.
+        classic: the classic segments (hold, step, figure8, approach).
+        hostile: append the hostile segments.
     """
 
     T_home: np.ndarray
@@ -82,17 +119,36 @@ class ReferenceGenerator:
     approach_len: float = 0.4
     approach_speed: float = 0.5
     approach_back: float = 0.25
+    classic: bool = True
+    hostile: bool = False
+    rev_amp: float = 0.04
+    rev_amp_z: float = 0.03
+    rev_hz: float = 2.5
+    seam_amp: float = 0.10
+    seam_hz: float = 0.5
+    seam_lag: float = 0.2
+    fig1_amp: float = 0.08
+    hostile_s: float = 4.0
 
     def __post_init__(self) -> None:
         s = self.scale
-        self.segments = [
-            Segment("hold", 5.0 * s),
-            Segment("step", 2.0 * s),
-            Segment("figure8", 4.0 * s, min(0.5, 1.0 * s)),
-            Segment("approach", 1.0 + self.approach_len / self.approach_speed + 0.1 + 0.5, 1.0),
-        ]
+        self.segments = []
+        if self.classic:
+            self.segments += [
+                Segment("hold", 5.0 * s),
+                Segment("step", 2.0 * s),
+                Segment("figure8", 4.0 * s, min(0.5, 1.0 * s)),
+                Segment("approach", 1.0 + self.approach_len / self.approach_speed + 0.1 + 0.5, 1.0),
+            ]
         if self.push:
             self.segments.append(Segment("push", max(3.0 * s, 1.5)))
+        if self.hostile:
+            d = max(self.hostile_s * s, 1.0)
+            for name in HOSTILE:
+                lead = HOSTILE_LEAD + (0.5 if name == "figure8_1hz" else 0.0)
+                self.segments.append(Segment(name, HOSTILE_LEAD + d + 0.3, lead))
+        if not self.segments:
+            raise ValueError("ReferenceGenerator: no segments (classic, push, hostile all off)")
         t = 0.0
         self.starts = {}
         for seg in self.segments:
@@ -108,6 +164,46 @@ class ReferenceGenerator:
 
     def offset(self, t: float) -> np.ndarray:
         """(3,) position offset from home at time ``t`` [m]."""
+        seg = self.segment_at(t)
+        if seg.name in HOSTILE:
+            return self._hostile_offset(seg, t)
+        if seg.name == "push":
+            # Hold where the classic segments ended (home without them).
+            p = self.starts["push"]
+            return self._classic_offset(p - 1e-9) if self.classic else np.zeros(3)
+        return self._classic_offset(t)
+
+    def _axes(self) -> tuple[np.ndarray, np.ndarray]:
+        ax = np.asarray(self.step_axis, float)
+        lat = np.cross(ax, np.asarray(self.approach_axis, float))
+        return ax, lat / (np.linalg.norm(lat) + 1e-12)
+
+    def _hostile_offset(self, seg: Segment, t: float) -> np.ndarray:
+        t0 = self.starts[seg.name]
+        u = t - t0
+        if u < HOSTILE_LEAD:
+            prev = self.offset(t0 - 1e-9) if t0 > 0.0 else np.zeros(3)
+            return (1.0 - _smooth(u / (0.6 * HOSTILE_LEAD))) * prev
+        u -= HOSTILE_LEAD
+        ax, lat = self._axes()
+        end = seg.duration - HOSTILE_LEAD - 0.3
+        if u >= end:
+            return np.zeros(3)
+        if seg.name in ("lateral_reversal", "vertical_reversal"):
+            amp = self.rev_amp if seg.name == "lateral_reversal" else self.rev_amp_z
+            d = lat if seg.name == "lateral_reversal" else ax
+            sign = 1.0 if int(math.floor(2.0 * self.rev_hz * u)) % 2 == 0 else -1.0
+            return sign * amp * d
+        if seg.name == "seams":
+            w = 2.0 * math.pi * self.seam_hz
+            env = _smooth(u / 0.5) * _smooth((end - u) / 0.5)
+            return env * self.seam_amp * math.sin(w * u) * lat
+        # figure8_1hz: y = A sin(wt), z = A/2 sin(2wt), amplitude ramps of 0.5 s.
+        w = 2.0 * math.pi
+        env = _smooth(u / 0.5) * _smooth((end - u) / 0.5)
+        return env * self.fig1_amp * (math.sin(w * u) * lat + 0.5 * math.sin(2.0 * w * u) * ax)
+
+    def _classic_offset(self, t: float) -> np.ndarray:
         st = self.starts
         ax, ap = np.asarray(self.step_axis, float), np.asarray(self.approach_axis, float)
         if t < st["step"]:
@@ -154,8 +250,15 @@ class ReferenceGenerator:
         return T
 
     def chunk(self, seq: int, now: float, width: float = 0.06) -> EEChunk:
-        ts = now + np.arange(0.0, CHUNK_HORIZON + 1e-9, CHUNK_STEP)
-        T = np.stack([self.pose(float(t)) for t in ts])
+        seg = self.segment_at(now)
+        lag = 0.0
+        if seg.name in HOSTILE:
+            ts = now + np.arange(HOSTILE_POINTS) * CHUNK_STEP
+            if seg.name == "seams" and seq % 2 == 1:
+                lag = self.seam_lag  # a stale chunk: the world as it was seam_lag ago
+        else:
+            ts = now + np.arange(0.0, CHUNK_HORIZON + 1e-9, CHUNK_STEP)
+        T = np.stack([self.pose(float(t) - lag) for t in ts])
         q = mat_to_quat_batch(T[:, :3, :3])
         return EEChunk.from_pos_quat(seq, ts, T[:, :3, 3], q, np.full(len(ts), width))
 
@@ -181,6 +284,8 @@ class TickLog:
     base_tilt: list = field(default_factory=list)
     trunk_dev: list = field(default_factory=list)
     feet_drift: list = field(default_factory=list)
+    stance_slip: list = field(default_factory=list)  # the controller's estimate [m]
+    stance_speed: list = field(default_factory=list)  # fastest foot, its estimate [m/s]
 
 
 def run_bench(
@@ -192,8 +297,16 @@ def run_bench(
     pose_sensor: bool = True,
     seed: int = 0,
     impulse_Ns: float = 10.0,
+    suite: str = "classic",
 ) -> dict:
-    """Run the suite; returns the JSON-ready result (plus a ``log`` entry: per-tick arrays)."""
+    """Run the suite; returns the JSON-ready result (plus a ``log`` entry: per-tick arrays).
+
+    Args:
+        suite: ``"classic"`` (hold, step, figure8, approach, push), ``"hostile"`` (the hostile
+            segments alone), or ``"all"`` (both, the hostile ones after the push).
+    """
+    if suite not in ("classic", "hostile", "all"):
+        raise ValueError(f"suite must be 'classic', 'hostile' or 'all', got {suite!r}")
     from legs_f2f.sim.backend import Simulation
     from legs_f2f.sim.composer import compose
     from legs_f2f.sim.pose_sensor import PoseSensor, PoseSensorConfig
@@ -204,7 +317,8 @@ def run_bench(
     spec = robot_spec(robot)
     sim.reset(spec.nominal_q)
     floating = spec.floating
-    push = floating if push is None else push
+    push = floating and suite != "hostile" if push is None else push
+    gen = dict(classic=suite != "hostile", hostile=suite != "classic")
     truth0 = sim.truth()
     if floating:
         sensor = PoseSensor(PoseSensorConfig(enabled=pose_sensor), np.random.default_rng(seed))
@@ -217,7 +331,7 @@ def run_bench(
     ctrl = WholeBodyController(spec, cfg, T_odom_base0=T0)
     T_home = inv_T(T_world_odom(0.0)) @ truth0.T_world_tcp
     if floating:
-        ref = ReferenceGenerator(T_home, scale=scale, push=push)
+        ref = ReferenceGenerator(T_home, scale=scale, push=push, **gen)
     else:
         ref = ReferenceGenerator(
             T_home,
@@ -225,6 +339,7 @@ def run_bench(
             approach_axis=np.array([1.0, 0.0, 0.0]),
             scale=scale,
             push=push,
+            **gen,
         )
     base_id = sim.model.body(scene.root_body).id
     t_push = ref.starts["push"] + 0.5 if push else math.inf
@@ -241,6 +356,10 @@ def run_bench(
     foot_sites = [sim.model.site(f).id for f in spec.feet]
     feet0 = np.array([sim.data.site_xpos[i].copy() for i in foot_sites]) if floating else None
     lim = spec.effort_limits
+    body = np.ones(len(lim), dtype=bool)  # legs and arm: the joints the QP commands
+    body[spec.index(spec.gripper_joints)] = False
+    segs: dict[str, dict] = {}
+    cur = None
     log = TickLog()
     n_ticks = int(round(ref.duration / sim.config.control_dt))
     seq = 0
@@ -272,6 +391,24 @@ def run_bench(
         log.terms.append(dict(ctrl.timing, state_copy=c1 - c0))
         tau = cmd.torque(ls.q, ls.dq)
         log.tau_frac.append(float(np.max(np.abs(tau) / lim)))
+        name = log.seg[-1]
+        if cur is None or cur["name"] != name:
+            if cur is not None:
+                cur["counters_end"] = dict(vars(ctrl.stats))
+            cur = segs[name] = {
+                "name": name,
+                "counters_start": dict(vars(ctrl.stats)),
+                "feet0": np.array([sim.data.site_xpos[i].copy() for i in foot_sites]),
+                "slip": 0.0,
+                "contact_loss": 0,
+                "saturated": 0,
+                "fell": False,
+            }
+        rep = ctrl.last_stance
+        log.stance_slip.append(float(rep.slip.max()) if rep is not None else 0.0)
+        log.stance_speed.append(float(rep.speed.max()) if rep is not None else 0.0)
+        if float(np.max(np.abs(tau[body]) / lim[body])) >= 0.999:
+            cur["saturated"] += 1
         Tb = truth.T_world_base
         log.base_z.append(float(Tb[2, 3]))
         log.base_tilt.append(float(np.degrees(math.acos(min(1.0, max(-1.0, Tb[2, 2]))))))
@@ -279,13 +416,31 @@ def run_bench(
         if floating:
             feet = np.array([sim.data.site_xpos[i] for i in foot_sites])
             log.feet_drift.append(float(np.max(np.linalg.norm((feet - feet0)[:, :2], axis=1))))
+            slip = float(np.max(np.linalg.norm((feet - cur["feet0"])[:, :2], axis=1)))
+            cur["slip"] = max(cur["slip"], slip)
+            if ls.foot_force.size and float(np.min(ls.foot_force)) < 1.0:
+                cur["contact_loss"] += 1
             if Tb[2, 3] < 0.15 or log.base_tilt[-1] > 60.0:
                 fell = True
+                cur["fell"] = True
         sim.step()
         if fell:
             break
     sim.close()
-    return _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, sim.config)
+    if cur is not None:
+        cur["counters_end"] = dict(vars(ctrl.stats))
+    out = _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, sim.config)
+    out["segments"] = {
+        k: {
+            "max_foot_slip_mm": round(1e3 * v["slip"], 3),
+            "contact_loss_ticks": v["contact_loss"],
+            "torque_saturation_ticks": v["saturated"],
+            "fell": v["fell"],
+            "counters": {c: v["counters_end"][c] - v["counters_start"][c] for c in COUNTERS},
+        }
+        for k, v in segs.items()
+    }
+    return out
 
 
 def _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, simcfg) -> dict:
@@ -296,7 +451,7 @@ def _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, simcfg) ->
     tick = np.array(log.tick) * 1e6
     warm = tick[50:] if tick.size > 100 else tick
     tracking, tracking_max = {}, {}
-    for s in SEGMENTS:
+    for s in SEGMENTS + HOSTILE:
         m = seg == s
         if s in ref.starts:
             m &= t >= ref.starts[s] + ref.segment_at(ref.starts[s]).score_from
@@ -331,10 +486,10 @@ def _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, simcfg) ->
     if push:
         recovered = None
         if not fell:
-            after = t >= t_push
+            after = (t >= t_push) & (seg == "push")
             bad = np.nonzero(after & (pe > 0.010))[0]
             recovered = round(float(t[bad[-1]] - t_push), 3) if bad.size else 0.0
-            if bad.size and bad[-1] == len(t) - 1:
+            if bad.size and bad[-1] == np.flatnonzero(after)[-1]:
                 recovered = None
         out["push"] = {"impulse_Ns": impulse_Ns, "fell": bool(fell), "recovered_s": recovered}
     out["qp_failures"] = ctrl.stats.qp_failures
@@ -362,6 +517,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-pose-sensor", action="store_true")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--details", default=None, help="write the per-term timings etc. here")
+    p.add_argument(
+        "--suite",
+        default="all",
+        choices=("classic", "hostile", "all"),
+        help="classic segments, hostile segments (Go2), or both",
+    )
     a = p.parse_args(argv)
     # The simulator is imported here only (run_bench), never at module import.
     res = run_bench(
@@ -370,6 +531,7 @@ def main(argv: list[str] | None = None) -> int:
         scale=a.scale,
         pose_sensor=not a.no_pose_sensor,
         seed=a.seed,
+        suite=a.suite,
     )
     res.pop("log")
     details = res.pop("details")

@@ -4,7 +4,10 @@ One class for both robots (Go2 + Saber on four feet, UR5e on a fixed base), conf
 frozen :class:`ControllerConfig`. Each tick (500 Hz)::
 
     low_state ─▶ StateEstimator.update ─▶ T_odom_base, v, w (base frame)
-              ─▶ TrajectoryBuffer.sample(t) ─▶ EE target in odom (clamped to the workspace)
+              ─▶ quadruped, dynamic: StanceMonitor (wbc.stance): slip, contact loss,
+                 re-latch, EE yield request, safe reaction
+              ─▶ TrajectoryBuffer.sample(t) ─▶ EE target in odom (speed / acceleration / jerk
+                 shaped per robot, clamped to the workspace)
               ─▶ mode "dynamic":   DynamicsQP (wbc.qp_tasks)  ─▶ tau_ff + low-gain damping
                  mode "kinematic": KinematicIK (wbc.ik_tasks) ─▶ q_des, dq_des for the PD
               ─▶ fingers: GripperController (force limit)
@@ -14,8 +17,11 @@ Safety: nothing raises out of :meth:`WholeBodyController.step`. An empty traject
 yet) and a watchdog timeout (no chunk for ``watchdog_s``) replace the trajectory by a hold of
 the current pose (the QP keeps the robot standing there); a failed or raising QP gives, for
 that tick, a joint-space hold (PD on the pose when the hold began plus the last feed-forward).
-Each is counted in :attr:`WholeBodyController.stats`. Every command respects the torque
-limits: ``|tau_ff + kp (q_des - q) + kd (dq_des - dq)| <= effort limit`` at the state read.
+A lost stance (a foot sliding past ``stance.slip_react``, or without contact too long) holds
+the current tcp pose and defers new chunks for ``stance.react_hold_s``. Each is counted in
+:attr:`WholeBodyController.stats`, and so is every limit that acted (shaping, clamping, torque
+clipping, the EE yielding). Every command respects the torque limits:
+``|tau_ff + kp (q_des - q) + kd (dq_des - dq)| <= effort limit`` at the state read.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ it, the feet's contact normal forces (the Go2's ``LowState.foot_force``; in MuJo
 quantity from the contact solver), and returns a :class:`StanceReport`::
 
     p_i (odom)  ─▶ displacement from the latched stance  d_i = (p_i - latch_i)_xy - mean_j(...)
-                ─▶ horizontal speed s_i (finite difference, low-pass speed_tau)
+                ─▶ horizontal speed s_i (displacement over the last speed_tau, common mode out)
     foot_force  ─▶ contact_i = f_i >= contact_force_min   (no foot_force: kinematic contact)
 
 The mean over the feet is taken out of the displacement: a pose-sensor correction moves the
@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,7 +58,7 @@ class StanceConfig:
         slip_react: displacement that triggers the safe reaction [m], > slip_warn.
         contact_loss_react_s: contact lost this long triggers the safe reaction [s], > 0.
         react_hold_s: how long the safe reaction holds and defers chunks [s], >= 0.
-        speed_tau: low-pass time constant of the foot speed [s], > 0.
+        speed_tau: window over which the foot speed is measured [s], > 0.
         relatch_dist: a settled foot this far from its latch is re-latched [m], > 0.
         settle_speed: a foot slower than this is still [m/s], > 0.
         settle_s: still this long is settled [s], >= 0.
@@ -72,7 +73,7 @@ class StanceConfig:
     slip_react: float = 0.012  # [m]
     contact_loss_react_s: float = 0.1  # [s]
     react_hold_s: float = 0.3  # [s]
-    speed_tau: float = 0.02  # [s]
+    speed_tau: float = 0.05  # [s]
     relatch_dist: float = 0.0015  # [m]
     settle_speed: float = 0.005  # [m/s]
     settle_s: float = 0.1  # [s]
@@ -137,6 +138,9 @@ class StanceReport:
 class StanceMonitor:
     """Slip, contact-loss and settle detection of the stance feet (module docstring).
 
+    The per-tick work is on Python floats (four feet; numpy calls on (4,) arrays cost ~1 µs
+    each, and there would be some forty of them).
+
     Args:
         config: thresholds.
         feet: names of the feet (for the log).
@@ -146,31 +150,33 @@ class StanceMonitor:
         self.config = config
         self.feet = tuple(feet)
         n = len(self.feet)
-        self._latch = np.zeros((n, 2))
-        self._prev: np.ndarray | None = None
-        self._t: float | None = None
-        self._speed = np.zeros(n)
-        self._still_since = np.full(n, math.nan)
-        self._lost_since = np.full(n, math.nan)
+        self._n = n
+        self._latch = [(0.0, 0.0)] * n
+        self._hist: deque[tuple[float, list[tuple[float, float]]]] = deque()
+        self._speed = [0.0] * n
+        self._still_since: list[float | None] = [None] * n
+        self._lost_since: list[float | None] = [None] * n
         self._warned = False
         self._reacted = False
+        self._established = False
         #: largest displacement seen since construction [m]
         self.max_slip = 0.0
 
     def latch(self, feet_odom: np.ndarray, which: np.ndarray | None = None) -> None:
         """Take the feet (n, 3) in odom as the latched stance (all, or the ``which`` mask)."""
-        p = np.asarray(feet_odom, dtype=float)[:, :2]
+        p = np.asarray(feet_odom, dtype=float)[:, :2].tolist()
+        for i in range(self._n):
+            if which is None or which[i]:
+                self._latch[i] = (p[i][0], p[i][1])
         if which is None:
-            self._latch = p.copy()
-            self._warned = self._reacted = False
-        else:
-            self._latch[which] = p[which]
-        self._still_since[:] = math.nan
+            self._warned = self._reacted = self._established = False
+            self._hist.clear()
+        self._still_since = [None] * self._n
 
     @property
     def latched(self) -> np.ndarray:
         """(n, 2) latched foot positions in odom [m]."""
-        return self._latch.copy()
+        return np.array(self._latch, dtype=float).reshape(self._n, 2)
 
     def update(
         self,
@@ -192,75 +198,95 @@ class StanceMonitor:
             The report.
         """
         cfg = self.config
-        p = np.asarray(feet_odom, dtype=float)[:, :2]
-        n = p.shape[0]
-        if foot_force is not None and np.size(foot_force) == n:
-            f = np.asarray(foot_force, dtype=float)
-            contact = np.where(np.isfinite(f), f, 0.0) >= cfg.contact_force_min
+        n = self._n
+        p = [(r[0], r[1]) for r in np.asarray(feet_odom, dtype=float).tolist()]
+        if foot_force is not None and len(foot_force) == n:
+            fmin = cfg.contact_force_min
+            contact = [f >= fmin for f in np.asarray(foot_force, dtype=float).tolist()]  # NaN: no
         elif kin_contact is not None:
-            contact = np.asarray(kin_contact, dtype=bool).copy()
+            contact = [bool(c) for c in kin_contact]
         else:
-            contact = np.ones(n, dtype=bool)
-        d = p - self._latch
-        d = d - d.mean(axis=0)
-        slip = np.sqrt((d * d).sum(axis=1))
-        if self._prev is not None and self._t is not None and t > self._t:
-            dt = t - self._t
-            v = np.sqrt(((p - self._prev) ** 2).sum(axis=1)) / dt
-            k = dt / (cfg.speed_tau + dt)
-            self._speed += k * (v - self._speed)
-        self._prev = p.copy()
-        self._t = t
-        speed = self._speed.copy()
-        m = float(np.max(slip)) if n else 0.0
+            contact = [True] * n
+        # The stance is established once every foot has borne load since the latch (the first
+        # reading after a reset has none yet); until then no foot counts as lost.
+        if not self._established:
+            self._established = all(contact)
+            contact = [True] * n
+        # Displacement from the latch, common mode out.
+        raw = [(p[i][0] - self._latch[i][0], p[i][1] - self._latch[i][1]) for i in range(n)]
+        mx = sum(r[0] for r in raw) / n if n else 0.0
+        my = sum(r[1] for r in raw) / n if n else 0.0
+        slip = [math.hypot(r[0] - mx, r[1] - my) for r in raw]
+        # Speed: displacement over the last speed_tau (a window, not a tick: the base
+        # estimate jitters by some 0.05 mm a tick, which is 25 mm/s tick to tick).
+        h = self._hist
+        h.append((t, p))
+        while len(h) > 2 and h[1][0] <= t - cfg.speed_tau:
+            h.popleft()
+        t_old, p_old = h[0]
+        if t - t_old >= 0.5 * cfg.speed_tau and n:
+            dt = t - t_old
+            dx = [p[i][0] - p_old[i][0] for i in range(n)]
+            dy = [p[i][1] - p_old[i][1] for i in range(n)]
+            cx, cy = sum(dx) / n, sum(dy) / n  # common mode out, as for the displacement
+            self._speed = [math.hypot(dx[i] - cx, dy[i] - cy) / dt for i in range(n)]
+        speed = self._speed
+        m = max(slip) if n else 0.0
         self.max_slip = max(self.max_slip, m)
 
-        # Contact loss timers.
-        lost = ~contact
-        self._lost_since[contact] = math.nan
-        start = lost & np.isnan(self._lost_since)
-        self._lost_since[start] = t
-        lost_for = np.where(lost, t - np.nan_to_num(self._lost_since, nan=t), 0.0)
-
-        moving = contact & (speed > cfg.speed_warn)
-        warn_now = bool(m > cfg.slip_warn or moving.any())
+        lost_long = False
+        any_lost = False
+        moving = False
+        for i in range(n):
+            if contact[i]:
+                self._lost_since[i] = None
+                moving = moving or speed[i] > cfg.speed_warn
+            else:
+                any_lost = True
+                if self._lost_since[i] is None:
+                    self._lost_since[i] = t
+                lost_long = lost_long or t - self._lost_since[i] > cfg.contact_loss_react_s
+        warn_now = m > cfg.slip_warn or moving
         warn = warn_now and not self._warned
         if warn:
-            i = int(np.argmax(slip))
+            i = max(range(n), key=slip.__getitem__)
             _log.warning(
                 "foot slip: %s displaced %.1f mm from its stance, %.0f mm/s",
                 self.feet[i] if self.feet else i,
                 1e3 * slip[i],
                 1e3 * speed[i],
             )
-        react_now = bool(m > cfg.slip_react or (lost_for > cfg.contact_loss_react_s).any())
+        react_now = m > cfg.slip_react or lost_long
         react = react_now and not self._reacted
         if react:
             _log.warning("stance lost (slip %.1f mm or contact): safe hold", 1e3 * m)
 
-        # Settled feet that moved: re-latch.
-        still = contact & (speed < cfg.settle_speed)
-        self._still_since[~still] = math.nan
-        begin = still & np.isnan(self._still_since)
-        self._still_since[begin] = t
-        settled = still & (t - np.nan_to_num(self._still_since, nan=t) >= cfg.settle_s)
-        # A foot moved against the others (slip, common mode out) and settled: re-latch every
-        # settled foot, so the common mode (odom corrections) is taken up at the same time.
-        relatch = settled if bool((settled & (slip > cfg.relatch_dist)).any()) else ~settled & False
-        # Episodes end when everything is back under the thresholds.
+        # Settled feet; one that moved against the others: re-latch every settled foot, so
+        # the common mode (odom corrections) is taken up at the same time.
+        settled = [False] * n
+        moved = False
+        for i in range(n):
+            if contact[i] and speed[i] < cfg.settle_speed:
+                if self._still_since[i] is None:
+                    self._still_since[i] = t
+                settled[i] = t - self._still_since[i] >= cfg.settle_s
+                moved = moved or (settled[i] and slip[i] > cfg.relatch_dist)
+            else:
+                self._still_since[i] = None
+        relatch = np.array(settled if moved else [False] * n, dtype=bool)
         self._warned = warn_now
         self._reacted = react_now
 
         ex = 0.0
         if math.isfinite(cfg.yield_speed):
-            s_c = float(np.max(np.where(contact, speed, 0.0))) if n else 0.0
+            s_c = max((speed[i] for i in range(n) if contact[i]), default=0.0)
             ex = max(0.0, (s_c - cfg.yield_speed) / cfg.yield_ramp)
-        if lost.any():
+        if any_lost:
             ex = max(ex, 1.0)
         return StanceReport(
-            slip=slip,
-            speed=speed,
-            contact=contact,
+            slip=np.array(slip),
+            speed=np.array(speed),
+            contact=np.array(contact, dtype=bool),
             warn=warn,
             react=react,
             relatch=relatch,

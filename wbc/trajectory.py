@@ -108,7 +108,7 @@ SHAPING: dict[str, dict[str, float]] = {
     # Quadruped: what the stance carries. The arm's reaction on a 15 kg trunk standing on
     # friction cones; the 0.5 Hz suite figure-8 needs 12 m/s², 19 m/s³, the 1 Hz figure-8 of
     # the hostile suite (±8 cm) 6.3 m/s², 79 m/s³.
-    "go2_saber": {"max_lin_acc": 14.0, "max_lin_jerk": 250.0},
+    "go2_saber": {"max_lin_acc": 14.0, "max_lin_jerk": 250.0, "vertical_acc_scale": 3.0},
     # Fixed base: what the arm's torques carry.
     "ur5e": {"max_lin_acc": 20.0, "max_lin_jerk": 400.0},
 }
@@ -138,6 +138,10 @@ class TrajectoryConfig:
         max_lin_jerk: jerk limit of the tcp position [m/s³], as ``max_lin_acc``.
         shaping_omega: bandwidth of the shaping tracker's correction toward the raw
             trajectory [rad/s], > 0 (only used with acceleration / jerk limits).
+        vertical_acc_scale: the vertical acceleration and jerk limits are this times the
+            horizontal ones [-], > 0 (a standing quadruped carries vertical accelerations on
+            its normal forces, horizontal ones on friction); None: the robot's value from
+            :data:`SHAPING` in the controller, else 1.
     """
 
     blend_s: float = 0.1  # [s]
@@ -153,6 +157,7 @@ class TrajectoryConfig:
     max_lin_acc: float | None = None  # [m/s²]
     max_lin_jerk: float | None = None  # [m/s³]
     shaping_omega: float = 25.0  # [rad/s]
+    vertical_acc_scale: float | None = None  # [-]
 
     def __post_init__(self) -> None:
         def finite(name: str, lo: float, strict: bool) -> None:
@@ -172,6 +177,8 @@ class TrajectoryConfig:
         finite("max_gripper_width", 0.0, strict=True)
         finite("max_abs_time", 0.0, strict=True)
         finite("shaping_omega", 0.0, strict=True)
+        if self.vertical_acc_scale is not None:
+            finite("vertical_acc_scale", 0.0, strict=True)
         for name in ("max_lin_acc", "max_lin_jerk"):
             v = getattr(self, name)
             if v is None:
@@ -193,7 +200,8 @@ class TrajectoryConfig:
             robot: robot registry name; one without an entry gets no shaping.
         """
         lim = SHAPING.get(robot, {})
-        kw = {k: lim[k] for k in ("max_lin_acc", "max_lin_jerk") if getattr(self, k) is None}
+        keys = ("max_lin_acc", "max_lin_jerk", "vertical_acc_scale")
+        kw = {k: lim[k] for k in keys if k in lim and getattr(self, k) is None}
         kw = {k: v for k, v in kw.items() if v is not None}
         return replace(self, **kw) if kw else self
 
@@ -569,6 +577,7 @@ class TrajectoryBuffer:
         self._amax = _limit(config.max_lin_acc)
         self._jmax = _limit(config.max_lin_jerk)
         self._shaping = config.shaping
+        self._wz = 1.0 / (config.vertical_acc_scale or 1.0)
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -774,6 +783,12 @@ class TrajectoryBuffer:
         ex = p[0] - p0[0] - (v0[0] + v[0]) * h + evx * lag
         ey = p[1] - p0[1] - (v0[1] + v[1]) * h + evy * lag
         ez = p[2] - p0[2] - (v0[2] + v[2]) * h + evz * lag
+        # Vertical limits vertical_acc_scale times the horizontal ones: work in coordinates
+        # whose z is divided by it, where the limits are the same in every direction.
+        wz = self._wz
+        ez, evz = ez * wz, evz * wz
+        a = (a[0], a[1], a[2] * wz)
+        a0 = (a0[0], a0[1], a0[2] * wz)
         en = math.sqrt(ex * ex + ey * ey + ez * ez)
         # Braking-curve correction: linear (gain om) near, sqrt(amax |e| / 2) far (half the
         # acceleration kept for braking); no overshoot.
@@ -795,6 +810,7 @@ class TrajectoryBuffer:
         if an > amax:
             ad = _clamp(ad, amax)
             limited = True
+        ad = (ad[0], ad[1], ad[2] / wz)
         vn = (v0[0] + ad[0] * dt, v0[1] + ad[1] * dt, v0[2] + ad[2] * dt)
         if _norm(vn) > vmax:
             vn = _clamp(vn, vmax)

@@ -108,7 +108,8 @@ def _check_sample(s, buf: TrajectoryBuffer) -> None:
     assert np.linalg.norm(s.v) <= cfg.max_lin_speed * (1 + 1e-9)
     assert np.linalg.norm(s.w) <= cfg.max_ang_speed * (1 + 1e-9)
     if cfg.max_lin_acc is not None:
-        assert np.linalg.norm(s.a) <= cfg.max_lin_acc * (1 + 1e-9)
+        k = cfg.vertical_acc_scale or 1.0  # vertical limit k times the horizontal one
+        assert np.linalg.norm(s.a / [1.0, 1.0, k]) <= cfg.max_lin_acc * (1 + 1e-9)
 
 
 @FUZZ
