@@ -129,6 +129,7 @@ class ReferenceGenerator:
     seam_lag: float = 0.2
     fig1_amp: float = 0.08
     hostile_s: float = 4.0
+    hostile_segments: tuple[str, ...] = HOSTILE
 
     def __post_init__(self) -> None:
         s = self.scale
@@ -144,7 +145,10 @@ class ReferenceGenerator:
             self.segments.append(Segment("push", max(3.0 * s, 1.5)))
         if self.hostile:
             d = max(self.hostile_s * s, 1.0)
-            for name in HOSTILE:
+            unknown = set(self.hostile_segments) - set(HOSTILE)
+            if unknown:
+                raise ValueError(f"unknown hostile segments {sorted(unknown)}; one of {HOSTILE}")
+            for name in self.hostile_segments:
                 lead = HOSTILE_LEAD + (0.5 if name == "figure8_1hz" else 0.0)
                 self.segments.append(Segment(name, HOSTILE_LEAD + d + 0.3, lead))
         if not self.segments:
@@ -298,12 +302,14 @@ def run_bench(
     seed: int = 0,
     impulse_Ns: float = 10.0,
     suite: str = "classic",
+    hostile_segments: tuple[str, ...] = HOSTILE,
 ) -> dict:
     """Run the suite; returns the JSON-ready result (plus a ``log`` entry: per-tick arrays).
 
     Args:
         suite: ``"classic"`` (hold, step, figure8, approach, push), ``"hostile"`` (the hostile
             segments alone), or ``"all"`` (both, the hostile ones after the push).
+        hostile_segments: which hostile segments, in this order.
     """
     if suite not in ("classic", "hostile", "all"):
         raise ValueError(f"suite must be 'classic', 'hostile' or 'all', got {suite!r}")
@@ -318,7 +324,11 @@ def run_bench(
     sim.reset(spec.nominal_q)
     floating = spec.floating
     push = floating and suite != "hostile" if push is None else push
-    gen = dict(classic=suite != "hostile", hostile=suite != "classic")
+    gen = dict(
+        classic=suite != "hostile",
+        hostile=suite != "classic",
+        hostile_segments=tuple(hostile_segments),
+    )
     truth0 = sim.truth()
     if floating:
         sensor = PoseSensor(PoseSensorConfig(enabled=pose_sensor), np.random.default_rng(seed))

@@ -19,9 +19,9 @@ over the feet: one foot sliding by s shows about 3 s / 4).
 - **safe reaction**: displaced by more than ``slip_react``, or a foot without contact for
   longer than ``contact_loss_react_s``; the controller then holds the current tcp pose and
   defers new chunks for ``react_hold_s`` (counted).
-- **re-latch**: when a foot in contact has moved more than ``relatch_dist`` against the
-  others and has been still (speed below ``settle_speed``) for ``settle_s``, every settled
-  foot is re-latched where it is: the support polygon and the stance targets follow the feet
+- **re-latch**: when a foot has moved more than ``relatch_dist`` against the others and every
+  foot is in contact and has been still (speed below ``settle_speed``) for ``settle_s``, the
+  feet are re-latched where they are: the support polygon and the stance targets follow the feet
   instead of balancing on a polygon that no longer exists.
 - **yield**: ``yield_excess`` (>= 0) grows with the fastest foot's speed above
   ``yield_speed`` (over ``yield_ramp``) and is 1 while a foot has lost contact; the QP lowers
@@ -68,9 +68,9 @@ class StanceConfig:
 
     friction_margin: float = 1.0 / 3.0
     contact_force_min: float = 5.0  # [N]
-    slip_warn: float = 0.004  # [m]
+    slip_warn: float = 0.006  # [m]
     speed_warn: float = 0.05  # [m/s]
-    slip_react: float = 0.012  # [m]
+    slip_react: float = 0.02  # [m]
     contact_loss_react_s: float = 0.1  # [s]
     react_hold_s: float = 0.3  # [s]
     speed_tau: float = 0.05  # [s]
@@ -246,7 +246,12 @@ class StanceMonitor:
                 if self._lost_since[i] is None:
                     self._lost_since[i] = t
                 lost_long = lost_long or t - self._lost_since[i] > cfg.contact_loss_react_s
-        warn_now = m > cfg.slip_warn or moving
+        # Hysteresis: an episode lasts until the displacement is back under 0.7 of the
+        # threshold and no foot slides.
+        if self._warned:
+            warn_now = m > 0.7 * cfg.slip_warn or moving
+        else:
+            warn_now = m > cfg.slip_warn or moving
         warn = warn_now and not self._warned
         if warn:
             i = max(range(n), key=slip.__getitem__)
@@ -256,24 +261,23 @@ class StanceMonitor:
                 1e3 * slip[i],
                 1e3 * speed[i],
             )
-        react_now = m > cfg.slip_react or lost_long
+        react_now = m > (0.7 if self._reacted else 1.0) * cfg.slip_react or lost_long
         react = react_now and not self._reacted
         if react:
             _log.warning("stance lost (slip %.1f mm or contact): safe hold", 1e3 * m)
 
-        # Settled feet; one that moved against the others: re-latch every settled foot, so
-        # the common mode (odom corrections) is taken up at the same time.
-        settled = [False] * n
-        moved = False
+        # Once every foot has settled, if one moved against the others, re-latch them all (the
+        # common mode, odom corrections, is taken up at the same time).
+        settled = True
         for i in range(n):
             if contact[i] and speed[i] < cfg.settle_speed:
                 if self._still_since[i] is None:
                     self._still_since[i] = t
-                settled[i] = t - self._still_since[i] >= cfg.settle_s
-                moved = moved or (settled[i] and slip[i] > cfg.relatch_dist)
+                settled = settled and t - self._still_since[i] >= cfg.settle_s
             else:
                 self._still_since[i] = None
-        relatch = np.array(settled if moved else [False] * n, dtype=bool)
+                settled = False
+        relatch = np.full(n, settled and m > cfg.relatch_dist, dtype=bool)
         self._warned = warn_now
         self._reacted = react_now
 

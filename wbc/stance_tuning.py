@@ -68,6 +68,7 @@ def stance_sweep(
     scale: float = 1.0,
     suite: str = "hostile",
     robot: str = "go2_saber",
+    segments: tuple[str, ...] = HOSTILE,
 ) -> list[dict]:
     """Run the bench once per value of setting ``name``; one row of figures per run.
 
@@ -78,6 +79,7 @@ def stance_sweep(
         scale: segment duration scale.
         suite: the bench suite (``hostile``, or ``all`` to see the classic figures too).
         robot: the robot.
+        segments: the hostile segments to run.
 
     Returns:
         Rows ``{value, slip_mm_max, slip_mm and pos_err_mm (per hostile segment),
@@ -87,7 +89,9 @@ def stance_sweep(
     base = base or ControllerConfig()
     rows = []
     for v in values:
-        res = run_bench(robot, apply(base, name, v), scale=scale, suite=suite)
+        res = run_bench(
+            robot, apply(base, name, v), scale=scale, suite=suite, hostile_segments=segments
+        )
         res.pop("log")
         res.pop("details")
         rows.append({"value": v, **summarize(res)})

@@ -105,10 +105,12 @@ class TrajectoryTimeError(ValueError):
 
 
 SHAPING: dict[str, dict[str, float]] = {
-    # Quadruped: what the stance carries. The arm's reaction on a 15 kg trunk standing on
-    # friction cones; the 0.5 Hz suite figure-8 needs 12 m/s², 19 m/s³, the 1 Hz figure-8 of
-    # the hostile suite (±8 cm) 6.3 m/s², 79 m/s³.
-    "go2_saber": {"max_lin_acc": 14.0, "max_lin_jerk": 250.0, "vertical_acc_scale": 3.0},
+    # Quadruped: what the stance carries (notebooks/wbc_stance.ipynb). Horizontal
+    # accelerations of the arm are carried by friction, vertical ones by the normal forces
+    # (5 times more). The suite's 0.5 Hz figure-8 needs 1.5 m/s² across, 3 m/s² up; the 1 Hz
+    # figure-8 of the hostile suite 3.2 and 6.3 m/s², 79 m/s³; the approach's speed ramps
+    # 9.4 m/s², 290 m/s³.
+    "go2_saber": {"max_lin_acc": 10.0, "max_lin_jerk": 350.0, "vertical_acc_scale": 5.0},
     # Fixed base: what the arm's torques carry.
     "ur5e": {"max_lin_acc": 20.0, "max_lin_jerk": 400.0},
 }
