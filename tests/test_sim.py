@@ -213,9 +213,24 @@ def test_ground_truth_is_apart_from_sensing():
     sim.reset(spec.nominal_q)
     st = sim.robot.read()
     fields = set(vars(st))
-    assert fields == {"t", "joint_names", "q", "dq", "tau", "imu_quat", "gyro", "accel"}
+    assert fields == {
+        "t",
+        "joint_names",
+        "q",
+        "dq",
+        "tau",
+        "imu_quat",
+        "gyro",
+        "accel",
+        "foot_force",  # what the Go2's foot sensors give: contact normal forces
+    }
     truth = sim.truth()
     assert set(truth.objects) == {"ball"} and truth.T_world_base.shape == (4, 4)
     sim.robot.write(pd_hold(spec))
     sim.step(500)  # settled on its feet: the accelerometer reads 1 g
     np.testing.assert_allclose(np.linalg.norm(sim.robot.read().accel), 9.81, atol=0.3)
+    # ... and the feet carry the robot's weight.
+    mass = float(np.sum(sim.model.body_mass) - sim.model.body("ball").mass[0])  # the robot
+    weight = mass * 9.81
+    assert sim.robot.read().foot_force.shape == (4,)
+    assert abs(float(np.sum(sim.robot.read().foot_force)) - weight) < 0.1 * weight
