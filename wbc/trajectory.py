@@ -111,8 +111,9 @@ SHAPING: dict[str, dict[str, float]] = {
     # figure-8 of the hostile suite 3.2 and 6.3 m/s², 79 m/s³; the approach's speed ramps
     # 9.4 m/s², 290 m/s³.
     "go2_saber": {"max_lin_acc": 10.0, "max_lin_jerk": 350.0, "vertical_acc_scale": 5.0},
-    # Fixed base: what the arm's torques carry.
-    "ur5e": {"max_lin_acc": 20.0, "max_lin_jerk": 400.0},
+    # Fixed base: what the arm's torques carry (the hostile segments saturate no joint; the
+    # suite's step 3.2 mm, 4.3 without shaping, which saturates the torques 231 ticks).
+    "ur5e": {"max_lin_acc": 60.0, "max_lin_jerk": 3000.0},
 }
 """Per-robot command shaping limits [m/s²], [m/s³] (see :meth:`TrajectoryConfig.for_robot`)."""
 
