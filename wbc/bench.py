@@ -1,7 +1,7 @@
 """Closed-loop benchmark of the whole-body controller on the MuJoCo backend.
 
-    python -m wbc.bench --robot go2_saber --json out.json
-    python -m wbc.bench --robot ur5e --json out.json
+    python -m wbc.bench --robot go2_saber --json out.json              # classic + hostile
+    python -m wbc.bench --robot ur5e --json out.json --suite classic
 
 Importing this module pulls neither mujoco nor legs_f2f: the simulator is imported inside
 :func:`run_bench` (the documented exception to the one-way import rule), so the reference
