@@ -166,7 +166,9 @@ def test_hostile_lateral_reversals_for_30_s_without_a_fall():
 
 
 def test_bench_counters_are_zero_on_smooth_segments_and_fire_on_hostile_ones():
-    res = run_bench("go2_saber", scale=0.1, suite="all")
+    res = run_bench(
+        "go2_saber", scale=0.1, suite="all", hostile_segments=("lateral_reversal", "seams")
+    )
     segs = res["segments"]
     for name in ("hold", "figure8", "approach"):
         fired = {c: v for c, v in segs[name]["counters"].items() if c in LIMIT_COUNTERS and v}
