@@ -33,8 +33,9 @@ the way a policy sends them:
 
 Each segment also reports (``segments`` in the JSON) its max foot slip [mm] (ground truth:
 horizontal motion of each foot from where it stood at the segment's start), contact-loss
-ticks (a foot's contact force under 1 N), torque saturation ticks (a leg or arm joint at its
-limit), whether the robot fell, and the controller's counters over the segment.
+ticks (a foot's contact force under 1 N, once the feet have borne load), torque saturation
+ticks (a leg or arm joint at its limit), whether the robot fell, and the controller's counters
+over the segment.
 
 Errors are measured in world against the target mapped through the pose sensor's true
 odom -> world transform (the Go2's odom drifts; the UR5e's odom is the world).
@@ -370,6 +371,7 @@ def run_bench(
     body[spec.index(spec.gripper_joints)] = False
     segs: dict[str, dict] = {}
     cur = None
+    loaded = False
     log = TickLog()
     n_ticks = int(round(ref.duration / sim.config.control_dt))
     seq = 0
@@ -428,8 +430,10 @@ def run_bench(
             log.feet_drift.append(float(np.max(np.linalg.norm((feet - feet0)[:, :2], axis=1))))
             slip = float(np.max(np.linalg.norm((feet - cur["feet0"])[:, :2], axis=1)))
             cur["slip"] = max(cur["slip"], slip)
-            if ls.foot_force.size and float(np.min(ls.foot_force)) < 1.0:
-                cur["contact_loss"] += 1
+            if ls.foot_force.size:
+                low = float(np.min(ls.foot_force)) < 1.0
+                loaded = loaded or not low  # the first readings, before the feet bear load
+                cur["contact_loss"] += int(low and loaded)
             if Tb[2, 3] < 0.15 or log.base_tilt[-1] > 60.0:
                 fell = True
                 cur["fell"] = True
