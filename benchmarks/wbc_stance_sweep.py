@@ -1,6 +1,6 @@
 """Stance-keeping settings swept on the hostile segments of the WBC benchmark; prints one line
 per run (the figures behind notebooks/wbc_stance.ipynb and the defaults in wbc.trajectory
-SHAPING / wbc.stance.StanceConfig).
+SHAPING / wbc.slip.SlipConfig).
 
     python benchmarks/wbc_stance_sweep.py [--robot go2_saber] [--scale 1.0] [--json out.json]
 """
@@ -12,7 +12,7 @@ import json
 import logging
 import math
 
-from wbc.stance_tuning import stance_sweep
+from legs_f2f.wbc_stance_tuning import stance_sweep
 
 GRIDS = {
     "shaping": [(7.0, 120.0), (10.0, 350.0), (14.0, 250.0), (30.0, 1000.0), (math.inf, math.inf)],
@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scale", type=float, default=1.0, help="segment duration scale")
     p.add_argument("--json", default=None, help="write all rows here")
     a = p.parse_args(argv)
-    logging.getLogger("wbc.stance").setLevel(logging.ERROR)
+    logging.getLogger("wbc.slip").setLevel(logging.ERROR)
     out = {}
     for name, values in GRIDS.items():
         print(f"{name}: {len(values)} runs", flush=True)

@@ -416,7 +416,7 @@ def run_bench(
                 "saturated": 0,
                 "fell": False,
             }
-        rep = ctrl.last_stance
+        rep = ctrl.last_slip
         log.stance_slip.append(float(rep.slip.max()) if rep is not None else 0.0)
         log.stance_speed.append(float(rep.speed.max()) if rep is not None else 0.0)
         if float(np.max(np.abs(tau[body]) / lim[body])) >= 0.999:

@@ -4,7 +4,7 @@ One class for both robots (Go2 + Saber on four feet, UR5e on a fixed base), conf
 frozen :class:`ControllerConfig`. Each tick (500 Hz)::
 
     low_state ─▶ StateEstimator.update ─▶ T_odom_base, v, w (base frame)
-              ─▶ quadruped, dynamic: StanceMonitor (wbc.stance): slip, contact loss,
+              ─▶ quadruped, dynamic: SlipMonitor (wbc.slip): slip, contact loss,
                  re-latch, EE yield request, safe reaction
               ─▶ TrajectoryBuffer.sample(t) ─▶ EE target in odom (speed / acceleration / jerk
                  shaped per robot, clamped to the workspace)
@@ -17,8 +17,8 @@ Safety: nothing raises out of :meth:`WholeBodyController.step`. An empty traject
 yet) and a watchdog timeout (no chunk for ``watchdog_s``) replace the trajectory by a hold of
 the current pose (the QP keeps the robot standing there); a failed or raising QP gives, for
 that tick, a joint-space hold (PD on the pose when the hold began plus the last feed-forward).
-A lost stance (a foot sliding past ``stance.slip_react``, or without contact too long) holds
-the current tcp pose and defers new chunks for ``stance.react_hold_s``. Each is counted in
+A lost stance (a foot sliding past ``slip.slip_react``, or without contact too long) holds
+the current tcp pose and defers new chunks for ``slip.react_hold_s``. Each is counted in
 :attr:`WholeBodyController.stats`, and so is every limit that acted (shaping, clamping, torque
 clipping, the EE yielding). Every command respects the torque limits:
 ``|tau_ff + kp (q_des - q) + kd (dq_des - dq)| <= effort limit`` at the state read.
@@ -41,7 +41,7 @@ from wbc.placo_model import PlacoModel, as_index
 from wbc.protocol import LowCmd, LowState
 from wbc.qp_tasks import DynamicsQP, QPResult
 from wbc.robots import RobotSpec, robot_spec
-from wbc.stance import StanceConfig, StanceMonitor
+from wbc.slip import SlipConfig, SlipMonitor
 from wbc.trajectory import TrajectoryBuffer, TrajectoryConfig
 
 __all__ = ["ControllerConfig", "ControllerStats", "WholeBodyController"]
@@ -55,7 +55,7 @@ class ControllerConfig:
         mode: ``"dynamic"`` (torque QP) or ``"kinematic"`` (IK + joint PD).
         control_dt: tick period [s].
         mu: friction coefficient of the floor under the feet [-] (the QP plans with
-            ``mu (1 - stance.friction_margin)``).
+            ``mu (1 - slip.friction_margin)``).
         ee_kp, ee_kd: EE position gains [1/s²], [1/s] (kd None: critically damped).
         ee_rot_kp, ee_rot_kd: EE orientation gains.
         ee_pos_weight, ee_rot_weight: soft weights of the EE frame task.
@@ -103,8 +103,8 @@ class ControllerConfig:
         gripper: finger PD and force limit.
         trajectory: trajectory buffer settings.
         estimator: estimator settings.
-        stance: slip / contact detection, re-latching, EE yield and friction margin
-            (quadruped; see :mod:`wbc.stance`).
+        slip: slip / contact detection, re-latching, EE yield and friction margin
+            (quadruped; see :mod:`wbc.slip`).
     """
 
     mode: Literal["dynamic", "kinematic"] = "dynamic"
@@ -162,7 +162,7 @@ class ControllerConfig:
     gripper: GripperConfig = field(default_factory=GripperConfig)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
-    stance: StanceConfig = field(default_factory=StanceConfig)
+    slip: SlipConfig = field(default_factory=SlipConfig)
 
     def __post_init__(self) -> None:
         if self.mode not in ("dynamic", "kinematic"):
@@ -205,7 +205,7 @@ class ControllerStats:
             limits held back from the chunks.
         torque_clipped: ticks whose QP torques had to be clipped to the limits afterwards.
         ee_yield_ticks: ticks in which the EE task yielded to the stance or the balance.
-        slip_warnings: slip warning episodes (a foot displaced or sliding; wbc.stance).
+        slip_warnings: slip warning episodes (a foot displaced or sliding; wbc.slip).
         slip_reactions: safe reactions to a lost stance (hold, chunks deferred).
         contact_loss_ticks: ticks with a stance foot out of contact.
         relatches: times the stance was re-latched where the feet settled.
@@ -301,8 +301,8 @@ class WholeBodyController:
         self._reach_radius = self._arm_reach() - cfg.reach_margin
         self.last_target: np.ndarray | None = None
         self.last_estimate = None
-        self.stance = StanceMonitor(cfg.stance, sp.feet) if sp.floating else None
-        self.last_stance = None  # the last StanceReport (quadruped, dynamic mode)
+        self.slip = SlipMonitor(cfg.slip, sp.feet) if sp.floating else None
+        self.last_slip = None  # the last SlipReport (quadruped, dynamic mode)
         self._react_until = -math.inf
 
     # -- public API ----------------------------------------------------------------------
@@ -392,8 +392,8 @@ class WholeBodyController:
             else:
                 self.qp.latch()
             ref = self.qp
-            if self.stance is not None:
-                self.stance.latch(self.qp.feet_odom())
+            if self.slip is not None:
+                self.slip.latch(self.qp.feet_odom())
         else:
             self.ik.reset(est.T_odom_base, q)
             ref = self.ik
@@ -436,14 +436,14 @@ class WholeBodyController:
             T[:3, 3] = p
         return T
 
-    def _stance_tick(self, t: float, low_state: LowState, est) -> None:
+    def _slip_tick(self, t: float, low_state: LowState, est) -> None:
         """Slip / contact detection, re-latching, the EE yield request and the safe reaction
-        (wbc.stance); the model holds this tick's state."""
+        (wbc.slip); the model holds this tick's state."""
         qp, st = self.qp, self.stats
-        rep = self.stance.update(
+        rep = self.slip.update(
             t, qp.feet_odom(), low_state.foot_force, getattr(self.estimator, "contacts", None)
         )
-        self.last_stance = rep
+        self.last_slip = rep
         if not rep.contact.all():
             st.contact_loss_ticks += 1
         st.max_slip_mm = max(st.max_slip_mm, 1e3 * float(rep.slip.max()))
@@ -451,12 +451,12 @@ class WholeBodyController:
             st.slip_warnings += 1
         if rep.relatch.any():
             qp.relatch_feet(rep.relatch)
-            self.stance.latch(qp.feet_odom(), rep.relatch)
+            self.slip.latch(qp.feet_odom(), rep.relatch)
             st.relatches += 1
         qp.stance_excess = rep.yield_excess
         if rep.react:
             st.slip_reactions += 1
-            self._react_until = t + self.config.stance.react_hold_s
+            self._react_until = t + self.config.slip.react_hold_s
             self._begin_hold(self.model.frame("tcp"), "stance lost: holding the current pose")
 
     def _begin_hold(self, T: np.ndarray, why: str) -> None:
@@ -511,8 +511,8 @@ class WholeBodyController:
             self.stats.watchdog_timeouts += 1
             T_hold = self.last_target if self.last_target is not None else self.model.frame("tcp")
             self._begin_hold(T_hold, "watchdog: no chunk, holding the last pose")
-        if self.qp is not None and self.stance is not None:
-            self._stance_tick(t, low_state, est)
+        if self.qp is not None and self.slip is not None:
+            self._slip_tick(t, low_state, est)
         s = traj.sample(t)
         if s.rate_limited:
             self.stats.shaped += 1

@@ -12,7 +12,7 @@ term                        priority  what
 ==========================  ========  ===========================================
 foot position ×4            hard      zero stance-foot acceleration (kp = kd = 0)
 unilateral point contact    hard      fz >= 0, friction pyramid |fx|,|fy| <= μ' fz,
-                                      μ' = mu (1 - stance.friction_margin): below the
+                                      μ' = mu (1 - slip.friction_margin): below the
                                       floor's friction, so a planned force is realised
 EE frame task ('tcp')       soft      ee_pos_weight / ee_rot_weight, feed-forward
 trunk orientation ('base')  soft      trunk_rot_weight (roll = pitch = 0, yaw held)
@@ -30,7 +30,7 @@ torque / joint / velocity   hard      PlaCo's limit inequalities; the torque lim
 ==========================  ========  ===========================================
 
 The stance follows the feet: :meth:`DynamicsQP.relatch_feet` moves the stance targets, the
-support polygon and the trunk reference to where the feet now are (wbc.stance decides when).
+support polygon and the trunk reference to where the feet now are (wbc.slip decides when).
 The EE task yields (its weights fall to ee_yield_min of theirs) when the capture point leaves
 the polygon, the trunk leaves its bounds, or the stance asks it to (``stance_excess``: a foot
 sliding or without contact); :attr:`DynamicsQP.yield_ticks` counts the solves where it did.
@@ -144,7 +144,7 @@ class DynamicsQP:
         self.relaxed = 0
         #: solves in which the EE task yielded to the stance / balance
         self.yield_ticks = 0
-        #: the stance's request to yield (wbc.stance yield_excess), set before each solve
+        #: the stance's request to yield (wbc.slip yield_excess), set before each solve
         self.stance_excess = 0.0
         self._build()
 
@@ -195,7 +195,7 @@ class DynamicsQP:
                 t.configure(f, "hard", 1.0)
                 t.kp, t.kd = 0.0, 0.0
                 c = s.add_unilateral_point_contact(t)  # hard: fz >= 0, friction pyramid
-                c.mu = cfg.mu * (1.0 - cfg.stance.friction_margin)  # below the floor's
+                c.mu = cfg.mu * (1.0 - cfg.slip.friction_margin)  # below the floor's
                 c.weight_forces = cfg.contact_force_weight  # soft: small force regulariser
                 # soft: tangential forces. MuJoCo's soft contacts creep under a steady
                 # tangential load (~30 mm/s at 0.26 fz); without this term the feet splay.

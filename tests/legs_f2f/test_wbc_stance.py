@@ -24,9 +24,9 @@ LIMIT_COUNTERS = tuple(c for c in COUNTERS if c not in ("holds", "relatches"))
 
 @pytest.fixture(autouse=True)
 def _quiet_stance_log():
-    logging.getLogger("wbc.stance").setLevel(logging.ERROR)
+    logging.getLogger("wbc.slip").setLevel(logging.ERROR)
     yield
-    logging.getLogger("wbc.stance").setLevel(logging.NOTSET)
+    logging.getLogger("wbc.slip").setLevel(logging.NOTSET)
 
 
 class Rig:
@@ -91,7 +91,7 @@ def test_standing_robot_reports_no_slip_and_no_limit():
     st = rig.ctrl.stats
     assert _limits_fired(st) == {}, st
     assert st.relatches == 0 and st.max_slip_mm < 2.0
-    assert rig.ctrl.last_stance.contact.all()
+    assert rig.ctrl.last_slip.contact.all()
 
 
 def test_dragged_foot_is_detected_and_the_stance_follows_it():

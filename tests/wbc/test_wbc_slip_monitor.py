@@ -1,4 +1,4 @@
-"""wbc.stance.StanceMonitor on synthetic feet (no simulator): thresholds, hysteresis,
+"""wbc.slip.SlipMonitor on synthetic feet (no simulator): thresholds, hysteresis,
 re-latching, contact loss and hostile readings."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from wbc.stance import StanceConfig, StanceMonitor
+from wbc.slip import SlipConfig, SlipMonitor
 
 FEET = ("FL", "FR", "RL", "RR")
 P0 = np.array([[0.19, 0.14, 0.0], [0.19, -0.14, 0.0], [-0.19, 0.14, 0.0], [-0.19, -0.14, 0.0]])
@@ -17,20 +17,20 @@ DT = 0.002
 LOAD = np.full(4, 40.0)  # [N]
 
 
-def _monitor(**kw) -> StanceMonitor:
-    m = StanceMonitor(StanceConfig(**kw), FEET)
+def _monitor(**kw) -> SlipMonitor:
+    m = SlipMonitor(SlipConfig(**kw), FEET)
     m.latch(P0)
     return m
 
 
 def test_config_is_validated():
     with pytest.raises(ValueError, match="slip_react"):
-        StanceConfig(slip_warn=0.02, slip_react=0.01)
+        SlipConfig(slip_warn=0.02, slip_react=0.01)
     with pytest.raises(ValueError, match="friction_margin"):
-        StanceConfig(friction_margin=1.0)
+        SlipConfig(friction_margin=1.0)
     with pytest.raises(ValueError, match="contact_force_min"):
-        StanceConfig(contact_force_min=math.nan)
-    StanceConfig(yield_speed=math.inf)  # inf: never yield
+        SlipConfig(contact_force_min=math.nan)
+    SlipConfig(yield_speed=math.inf)  # inf: never yield
 
 
 def test_still_feet_and_common_mode_motion_are_no_slip():
@@ -50,7 +50,7 @@ def test_a_sliding_foot_warns_once_reacts_once_then_is_relatched(caplog):
     p = P0.copy()
     warns = reacts = relatched = 0
     yielded = False
-    with caplog.at_level(logging.WARNING, logger="wbc.stance"):
+    with caplog.at_level(logging.WARNING, logger="wbc.slip"):
         for k in range(600):
             t = k * DT
             if 50 <= k < 150:

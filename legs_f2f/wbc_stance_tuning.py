@@ -22,8 +22,8 @@ PARAMETERS = {
     "max_lin_jerk": "trajectory",  # [m/s³]
     "shaping": "trajectory",  # (max_lin_acc, max_lin_jerk) together
     "vertical_acc_scale": "trajectory",  # [-]
-    "friction_margin": "stance",  # [-]
-    "yield_speed": "stance",  # [m/s]
+    "friction_margin": "slip",  # [-]
+    "yield_speed": "slip",  # [m/s]
 }
 """Swept setting -> the sub-config of ControllerConfig that holds it."""
 

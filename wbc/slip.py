@@ -1,9 +1,10 @@
-"""The stance: where the feet are, whether they hold, and when the support is re-latched.
+"""Foot slip and contact loss: where the stance feet are, whether they hold, and when the
+support is re-latched.
 
-Each tick :meth:`StanceMonitor.update` gets the feet in odom (leg kinematics on the base
+Each tick :meth:`SlipMonitor.update` gets the feet in odom (leg kinematics on the base
 estimate: the PlaCo model after the controller wrote the state) and, when the robot reports
 it, the feet's contact normal forces (the Go2's ``LowState.foot_force``; in MuJoCo the same
-quantity from the contact solver), and returns a :class:`StanceReport`::
+quantity from the contact solver), and returns a :class:`SlipReport`::
 
     p_i (odom)  ─▶ displacement from the latched stance  d_i = (p_i - latch_i)_xy - mean_j(...)
                 ─▶ horizontal speed s_i (displacement over the last speed_tau, common mode out)
@@ -15,7 +16,7 @@ others is (the base estimate assumes the stance feet static, so it already sprea
 over the feet: one foot sliding by s shows about 3 s / 4).
 
 - **warning**: some foot displaced by more than ``slip_warn`` or moving faster than
-  ``speed_warn`` while in contact; counted once per episode and logged (``wbc.stance``).
+  ``speed_warn`` while in contact; counted once per episode and logged (``wbc.slip``).
 - **safe reaction**: displaced by more than ``slip_react``, or a foot without contact for
   longer than ``contact_loss_react_s``; the controller then holds the current tcp pose and
   defers new chunks for ``react_hold_s`` (counted).
@@ -39,13 +40,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["StanceConfig", "StanceMonitor", "StanceReport"]
+__all__ = ["SlipConfig", "SlipMonitor", "SlipReport"]
 
-_log = logging.getLogger("wbc.stance")
+_log = logging.getLogger("wbc.slip")
 
 
 @dataclass(frozen=True, kw_only=True)
-class StanceConfig:
+class SlipConfig:
     """Slip, contact and re-latch thresholds, and the friction margin of the QP.
 
     Attributes:
@@ -87,12 +88,12 @@ class StanceConfig:
             ok = ok and (allow_inf or math.isfinite(v)) and (v > lo if strict else v >= lo)
             if not ok:
                 raise ValueError(
-                    f"StanceConfig.{name} must be finite and {'>' if strict else '>='} {lo}: {v!r}"
+                    f"SlipConfig.{name} must be finite and {'>' if strict else '>='} {lo}: {v!r}"
                 )
 
         num("friction_margin", 0.0, strict=False)
         if self.friction_margin >= 1.0:
-            raise ValueError("StanceConfig.friction_margin must be < 1")
+            raise ValueError("SlipConfig.friction_margin must be < 1")
         for name in (
             "contact_force_min",
             "slip_warn",
@@ -109,12 +110,12 @@ class StanceConfig:
         num("settle_s", 0.0, strict=False)
         num("yield_speed", 0.0, strict=True, allow_inf=True)
         if self.slip_react <= self.slip_warn:
-            raise ValueError("StanceConfig.slip_react must be > slip_warn")
+            raise ValueError("SlipConfig.slip_react must be > slip_warn")
 
 
 @dataclass(frozen=True, kw_only=True)
-class StanceReport:
-    """One tick of :class:`StanceMonitor`.
+class SlipReport:
+    """One tick of :class:`SlipMonitor`.
 
     Attributes:
         slip: (n,) horizontal displacement of each foot from its latch, common mode out [m].
@@ -135,7 +136,7 @@ class StanceReport:
     yield_excess: float
 
 
-class StanceMonitor:
+class SlipMonitor:
     """Slip, contact-loss and settle detection of the stance feet (module docstring).
 
     The per-tick work is on Python floats (four feet; numpy calls on (4,) arrays cost ~1 µs
@@ -146,7 +147,7 @@ class StanceMonitor:
         feet: names of the feet (for the log).
     """
 
-    def __init__(self, config: StanceConfig, feet: tuple[str, ...]) -> None:
+    def __init__(self, config: SlipConfig, feet: tuple[str, ...]) -> None:
         self.config = config
         self.feet = tuple(feet)
         n = len(self.feet)
@@ -184,7 +185,7 @@ class StanceMonitor:
         feet_odom: np.ndarray,
         foot_force: np.ndarray | None,
         kin_contact: np.ndarray | None = None,
-    ) -> StanceReport:
+    ) -> SlipReport:
         """One tick.
 
         Args:
@@ -287,7 +288,7 @@ class StanceMonitor:
             ex = max(0.0, (s_c - cfg.yield_speed) / cfg.yield_ramp)
         if any_lost:
             ex = max(ex, 1.0)
-        return StanceReport(
+        return SlipReport(
             slip=np.array(slip),
             speed=np.array(speed),
             contact=np.array(contact, dtype=bool),
