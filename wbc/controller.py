@@ -4,7 +4,10 @@ One class for both robots (Go2 + Saber on four feet, UR5e on a fixed base), conf
 frozen :class:`ControllerConfig`. Each tick (500 Hz)::
 
     low_state ─▶ StateEstimator.update ─▶ T_odom_base, v, w (base frame)
-              ─▶ TrajectoryBuffer.sample(t) ─▶ EE target in odom (clamped to the workspace)
+              ─▶ quadruped, dynamic: SlipMonitor (wbc.slip): slip, contact loss,
+                 re-latch, EE yield request, safe reaction
+              ─▶ TrajectoryBuffer.sample(t) ─▶ EE target in odom (speed / acceleration / jerk
+                 shaped per robot, clamped to the workspace)
               ─▶ mode "dynamic":   DynamicsQP (wbc.qp_tasks)  ─▶ tau_ff + low-gain damping
                  mode "kinematic": KinematicIK (wbc.ik_tasks) ─▶ q_des, dq_des for the PD
               ─▶ fingers: GripperController (force limit)
@@ -14,8 +17,11 @@ Safety: nothing raises out of :meth:`WholeBodyController.step`. An empty traject
 yet) and a watchdog timeout (no chunk for ``watchdog_s``) replace the trajectory by a hold of
 the current pose (the QP keeps the robot standing there); a failed or raising QP gives, for
 that tick, a joint-space hold (PD on the pose when the hold began plus the last feed-forward).
-Each is counted in :attr:`WholeBodyController.stats`. Every command respects the torque
-limits: ``|tau_ff + kp (q_des - q) + kd (dq_des - dq)| <= effort limit`` at the state read.
+A lost stance (a foot sliding past ``slip.slip_react``, or without contact too long) holds
+the current tcp pose and defers new chunks for ``slip.react_hold_s``. Each is counted in
+:attr:`WholeBodyController.stats`, and so is every limit that acted (shaping, clamping, torque
+clipping, the EE yielding). Every command respects the torque limits:
+``|tau_ff + kp (q_des - q) + kd (dq_des - dq)| <= effort limit`` at the state read.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from wbc.placo_model import PlacoModel, as_index
 from wbc.protocol import LowCmd, LowState
 from wbc.qp_tasks import DynamicsQP, QPConfig, QPResult
 from wbc.robots import RobotSpec, robot_spec
+from wbc.slip import SlipConfig, SlipMonitor
 from wbc.trajectory import TrajectoryBuffer, TrajectoryConfig
 
 __all__ = ["ControllerConfig", "ControllerStats", "WholeBodyController"]
@@ -67,6 +74,8 @@ class ControllerConfig:
         estimator: estimator settings.
         qp: the dynamic mode's QP (tasks, gains, weights): :class:`wbc.qp_tasks.QPConfig`.
         ik: the kinematic mode's IK: :class:`wbc.ik_tasks.IKConfig`.
+        slip: slip / contact detection, re-latching and the stance's EE yield request
+            (quadruped; :class:`wbc.slip.SlipConfig`; the friction margin is the QP's).
     """
 
     mode: Literal["dynamic", "kinematic"] = "dynamic"
@@ -89,6 +98,7 @@ class ControllerConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     qp: QPConfig = field(default_factory=QPConfig)
     ik: IKConfig = field(default_factory=IKConfig)
+    slip: SlipConfig = field(default_factory=SlipConfig)
 
     def __post_init__(self) -> None:
         if self.mode not in ("dynamic", "kinematic"):
@@ -103,6 +113,8 @@ class ControllerConfig:
             raise ValueError("ControllerConfig.torque_margin must be in [0, 1)")
         if not isinstance(self.qp, QPConfig) or not isinstance(self.ik, IKConfig):
             raise ValueError("ControllerConfig.qp / .ik must be a QPConfig / an IKConfig")
+        if not isinstance(self.slip, SlipConfig):
+            raise ValueError("ControllerConfig.slip must be a SlipConfig")
 
 
 @dataclass
@@ -117,6 +129,17 @@ class ControllerStats:
         refused_chunks: chunks the trajectory buffer refused.
         errors: other exceptions caught inside step (a hold was sent).
         clamped: ticks whose EE target was clamped to the workspace.
+        shaped: ticks whose EE target the trajectory buffer's speed / acceleration / jerk
+            limits held back from the chunks.
+        torque_clipped: ticks whose QP torques had to be clipped to the limits afterwards.
+        ee_yield_ticks: ticks in which the EE task yielded to the stance or the balance.
+        slip_warnings: slip warning episodes (a foot displaced or sliding; wbc.slip).
+        slip_reactions: safe reactions to a lost stance (hold, chunks deferred).
+        contact_loss_ticks: ticks with a stance foot out of contact.
+        relatches: times the stance was re-latched where the feet settled.
+        deferred_chunks: chunks refused while a safe reaction held.
+        estimator_resyncs: times the estimator re-anchored its clock.
+        max_slip_mm: largest foot displacement from its latched stance seen [mm].
         last_error: text of the last caught exception.
     """
 
@@ -127,6 +150,16 @@ class ControllerStats:
     refused_chunks: int = 0
     errors: int = 0
     clamped: int = 0
+    shaped: int = 0
+    torque_clipped: int = 0
+    ee_yield_ticks: int = 0
+    slip_warnings: int = 0
+    slip_reactions: int = 0
+    contact_loss_ticks: int = 0
+    relatches: int = 0
+    deferred_chunks: int = 0
+    estimator_resyncs: int = 0
+    max_slip_mm: float = 0.0
     last_error: str = ""
 
 
@@ -161,12 +194,15 @@ class WholeBodyController:
             self.ik = KinematicIK(
                 PlacoModel(sp, motor_dynamics=cfg.motor_dynamics), cfg.ik, cfg.control_dt
             )
-        self.trajectory = TrajectoryBuffer(cfg.trajectory)
+        # Command shaping limits left at None take the robot's (wbc.trajectory.SHAPING).
+        self.trajectory = TrajectoryBuffer(cfg.trajectory.for_robot(sp.name))
         gi = sp.index(sp.gripper_joints)
         self._gi = as_index(gi)
-        self.gripper = GripperController(cfg.gripper, sp.position_limits[gi], sp.effort_limits[gi])
-        self._mi = self.model.spec_idx  # spec indices of the QP joints
         lim = sp.effort_limits * (1.0 - cfg.torque_margin)
+        self.gripper = GripperController(cfg.gripper, sp.position_limits[gi], lim[gi])
+        # Widest opening the fingers allow [m]: a measured width is clamped into [0, this].
+        self._width_max = float(np.sum(np.maximum(sp.position_limits[gi, 1], 0.0)))
+        self._mi = self.model.spec_idx  # spec indices of the QP joints
         self._lim = lim
         self._lim_m = lim[self._mi].copy()
         self._neg_lim_m = -self._lim_m
@@ -183,11 +219,14 @@ class WholeBodyController:
         self._hold_q: np.ndarray | None = None  # joint hold after a QP failure
         self._last_tau = np.zeros(self.model.nj)
         self._watchdog_fired = False
-        self._width = float(np.sum(sp.nominal_q[gi]))
+        self._width = self._measured_width(sp.nominal_q)
         self._reach_center_local: np.ndarray | None = None
         self._reach_radius = self._arm_reach() - cfg.reach_margin
         self.last_target: np.ndarray | None = None
         self.last_estimate = None
+        self.slip = SlipMonitor(cfg.slip, sp.feet) if sp.floating else None
+        self.last_slip = None  # the last SlipReport (quadruped, dynamic mode)
+        self._react_until = -math.inf
 
     # -- public API ----------------------------------------------------------------------
 
@@ -203,6 +242,9 @@ class WholeBodyController:
                 in ``stats.last_error``); the trajectory stays unchanged.
         """
         try:
+            if now < self._react_until:  # a safe reaction holds: no new targets yet
+                self.stats.deferred_chunks += 1
+                raise ChunkError(f"deferred: the stance is recovering until {self._react_until}")
             self.trajectory.add(chunk, now)
         except (ChunkError, TypeError, ValueError) as e:
             self.stats.refused_chunks += 1
@@ -216,6 +258,7 @@ class WholeBodyController:
         self._started = False
         self._hold_q = None
         self._watchdog_fired = False
+        self._react_until = -math.inf
 
     def step(self, low_state: LowState, pose_measurements=()) -> LowCmd:
         """One tick. Never raises; see the module docstring for the fallbacks."""
@@ -268,10 +311,14 @@ class WholeBodyController:
         self.model.write(est.T_odom_base, est.v_base, est.w_base, q, dq)
         if self.config.mode == "dynamic":
             if self.qp is None:
-                self.qp = DynamicsQP(self.model, self.config.qp, self.config.control_dt)
+                self.qp = DynamicsQP(
+                    self.model, self.config.qp, self.config.control_dt, self._lim_m
+                )
             else:
                 self.qp.latch()
             ref = self.qp
+            if self.slip is not None:
+                self.slip.latch(self.qp.feet_odom())
         else:
             self.ik.reset(est.T_odom_base, q)
             ref = self.ik
@@ -286,8 +333,14 @@ class WholeBodyController:
         else:
             self._reach = (T_s[:3, 3].copy(), self._reach_radius)
             self._floor_z = -math.inf
-        self._width = float(np.sum(q[self._gi]))
+        self._width = self._measured_width(q)
         self._started = True
+
+    def _measured_width(self, q: np.ndarray) -> float:
+        """Gripper width [m] of joint positions ``q``, clamped at the source into the physical
+        range (a finger reading slightly below zero is noise, and a hold chunk refuses it)."""
+        w = float(np.sum(q[self._gi]))
+        return min(max(w, 0.0), self._width_max) if math.isfinite(w) else 0.0
 
     def _clamp(self, T: np.ndarray) -> np.ndarray:
         c, r = self._reach
@@ -308,6 +361,29 @@ class WholeBodyController:
             T[:3, 3] = p
         return T
 
+    def _slip_tick(self, t: float, low_state: LowState, est) -> None:
+        """Slip / contact detection, re-latching, the EE yield request and the safe reaction
+        (wbc.slip); the model holds this tick's state."""
+        qp, st = self.qp, self.stats
+        rep = self.slip.update(
+            t, qp.feet_odom(), low_state.foot_force, getattr(self.estimator, "contacts", None)
+        )
+        self.last_slip = rep
+        if not rep.contact.all():
+            st.contact_loss_ticks += 1
+        st.max_slip_mm = max(st.max_slip_mm, 1e3 * float(rep.slip.max()))
+        if rep.warn:
+            st.slip_warnings += 1
+        if rep.relatch.any():
+            qp.relatch_feet(rep.relatch)
+            self.slip.latch(qp.feet_odom(), rep.relatch)
+            st.relatches += 1
+        qp.stance_excess = rep.yield_excess
+        if rep.react:
+            st.slip_reactions += 1
+            self._react_until = t + self.config.slip.react_hold_s
+            self._begin_hold(self.model.frame("tcp"), "stance lost: holding the current pose")
+
     def _begin_hold(self, T: np.ndarray, why: str) -> None:
         self.trajectory.hold(T, self._width)
         self.stats.holds += 1
@@ -327,6 +403,7 @@ class WholeBodyController:
                 imu_quat=low_state.imu_quat,
                 gyro=low_state.gyro,
                 accel=low_state.accel,
+                foot_force=low_state.foot_force,
             )
         t = float(low_state.t)
         q, dq = low_state.q, low_state.dq
@@ -335,7 +412,10 @@ class WholeBodyController:
             raise ValueError("LowState q / dq are not finite")
         if not self._started:
             self.estimator.reset(self._T0)
-        est = self.estimator.update(low_state, tuple(poses))
+        try:
+            est = self.estimator.update(low_state, tuple(poses))
+        finally:
+            self.stats.estimator_resyncs = getattr(self.estimator, "n_resyncs", 0)
         self.last_estimate = est
         t1 = time.perf_counter()
         if not self._started:
@@ -356,7 +436,11 @@ class WholeBodyController:
             self.stats.watchdog_timeouts += 1
             T_hold = self.last_target if self.last_target is not None else self.model.frame("tcp")
             self._begin_hold(T_hold, "watchdog: no chunk, holding the last pose")
+        if self.qp is not None and self.slip is not None:
+            self._slip_tick(t, low_state, est)
         s = traj.sample(t)
+        if s.rate_limited:
+            self.stats.shaped += 1
         T = self._clamp(s.T)
         self.last_target = T
         self._width = float(s.gripper_width)
@@ -383,6 +467,7 @@ class WholeBodyController:
             qp.set_ee_target(T_qp, s.v, s.w, a)
             try:
                 res = qp.solve()
+                self.stats.ee_yield_ticks = qp.yield_ticks
             except Exception as e:  # noqa: BLE001 - counted, held
                 res = QPResult(success=False, tau=self._last_tau, qdd=np.zeros(self.model.nv))
                 self.stats.last_error = f"QP raised {type(e).__name__}: {e}"
@@ -399,6 +484,8 @@ class WholeBodyController:
             kd[mi] = self._kd_damp
             damp = self._kd_damp * step_v  # the damping term at this state: kd (dq_des - dq)
             tau_ff[mi] = np.minimum(np.maximum(res.tau, self._neg_lim_m - damp), self._lim_m - damp)
+            if np.abs(tau_ff[mi] - res.tau).max() > 1e-6 * self._lim_m.max():
+                self.stats.torque_clipped += 1
             q_des[mi] = q[mi]
             self._last_tau = tau_ff[mi].copy()
         else:
