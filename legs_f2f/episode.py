@@ -29,6 +29,7 @@ import numpy as np
 from legs_f2f.driver import DriverError, make_driver
 from legs_f2f.scenes.base import VIEW_CAMERA, Evaluation, Scene
 from legs_f2f.sim.video import side_by_side
+from wbc.controller import ChunkDeferred
 from wbc.messages import EEChunk
 
 __all__ = ["EpisodeConfig", "EpisodeError", "EpisodeResult", "make_driver", "run_episode"]
@@ -167,7 +168,10 @@ def run_episode(
     while tick < max_ticks:
         t = scene.time
         if tick % ticks_policy == 0 and t_end is None:
-            driver.add(policy.act(t), t)
+            try:
+                driver.add(policy.act(t), t)
+            except ChunkDeferred:
+                pass  # the stance is recovering (a safe reaction, counted): the next one goes in
             scene.mark_action(t)
             chunks += 1
         driver.tick(t)

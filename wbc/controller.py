@@ -44,7 +44,12 @@ from wbc.robots import RobotSpec, robot_spec
 from wbc.slip import SlipConfig, SlipMonitor
 from wbc.trajectory import TrajectoryBuffer, TrajectoryConfig
 
-__all__ = ["ControllerConfig", "ControllerStats", "WholeBodyController"]
+__all__ = ["ChunkDeferred", "ControllerConfig", "ControllerStats", "WholeBodyController"]
+
+
+class ChunkDeferred(ChunkError):
+    """A valid chunk not taken in because a safe reaction holds the pose (a lost stance); the
+    sender may go on sending: chunks are taken again once ``slip.react_hold_s`` has passed."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -137,7 +142,7 @@ class ControllerStats:
         slip_reactions: safe reactions to a lost stance (hold, chunks deferred).
         contact_loss_ticks: ticks with a stance foot out of contact.
         relatches: times the stance was re-latched where the feet settled.
-        deferred_chunks: chunks refused while a safe reaction held.
+        deferred_chunks: chunks not taken in while a safe reaction held (ChunkDeferred).
         estimator_resyncs: times the estimator re-anchored its clock.
         max_slip_mm: largest foot displacement from its latched stance seen [mm].
         last_error: text of the last caught exception.
@@ -238,13 +243,18 @@ class WholeBodyController:
         """Merge a chunk into the trajectory.
 
         Raises:
+            ChunkDeferred: a safe reaction holds (counted in ``stats.deferred_chunks``); the
+                trajectory stays unchanged.
             ChunkError: the chunk is refused (counted in ``stats.refused_chunks``, the reason
                 in ``stats.last_error``); the trajectory stays unchanged.
         """
+        if now < self._react_until:  # a safe reaction holds: no new targets yet
+            self.stats.deferred_chunks += 1
+            self.stats.last_error = (
+                f"chunk deferred: the stance is recovering until {self._react_until:.3f} s"
+            )
+            raise ChunkDeferred(self.stats.last_error)
         try:
-            if now < self._react_until:  # a safe reaction holds: no new targets yet
-                self.stats.deferred_chunks += 1
-                raise ChunkError(f"deferred: the stance is recovering until {self._react_until}")
             self.trajectory.add(chunk, now)
         except (ChunkError, TypeError, ValueError) as e:
             self.stats.refused_chunks += 1

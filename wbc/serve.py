@@ -104,7 +104,7 @@ class ServeStatus:
     Attributes:
         ticks: controller ticks.
         chunks: chunks the controller accepted.
-        chunks_refused: chunks the controller refused plus frames the link dropped.
+        chunks_refused: chunks the controller refused or deferred plus frames the link dropped.
         estop: True once an e-stop was asked.
         robot_link_lost: times the robot link was lost.
         robot_link_ok: whether the robot link is up now.
@@ -305,7 +305,7 @@ class Server:
             "errors": cs.errors,
         }
         ls = self.chunks.stats
-        st.chunks_refused = cs.refused_chunks + ls.refused
+        st.chunks_refused = cs.refused_chunks + cs.deferred_chunks + ls.refused
         robot = "ok" if st.robot_link_ok else ("LOST" if st.ticks else "waiting for LowState")
         line = (
             f"rate {st.rate_hz:6.1f} Hz | tick p50 {st.tick_p50_us:5.0f} us"

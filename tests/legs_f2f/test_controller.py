@@ -6,6 +6,7 @@ The failure paths are injected through a test double of the QP's solve call only
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 
 from legs_f2f.sim.backend import Simulation
 from legs_f2f.sim.composer import compose
-from wbc.controller import ControllerConfig, WholeBodyController
+from wbc.controller import ChunkDeferred, ControllerConfig, WholeBodyController
 from wbc.gripper import GripperConfig, GripperController
 from wbc.messages import ChunkError, EEChunk
 from wbc.polygon import project_into_polygon, shrink_polygon
@@ -55,7 +56,11 @@ class Rig:
         ts = t + np.arange(0.0, horizon + 1e-9, 0.05)
         pos = np.repeat(T[None, :3, 3], len(ts), axis=0)
         q = np.repeat(mat_to_quat_batch(T[None, :3, :3]), len(ts), axis=0)
-        self.ctrl.add_chunk(EEChunk.from_pos_quat(self.seq, ts, pos, q, np.full(len(ts), width)), t)
+        chunk = EEChunk.from_pos_quat(self.seq, ts, pos, q, np.full(len(ts), width))
+        # A chunk deferred while the stance recovers (a safe reaction) is expected under
+        # hostile targets; any other refusal (ChunkError) fails the test.
+        with contextlib.suppress(ChunkDeferred):
+            self.ctrl.add_chunk(chunk, t)
         self.seq += 1
 
     def run(self, seconds: float, target=None, check_torque: bool = True) -> None:

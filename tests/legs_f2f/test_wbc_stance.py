@@ -14,8 +14,8 @@ import pytest
 from legs_f2f.sim.backend import Simulation
 from legs_f2f.sim.composer import compose
 from legs_f2f.wbc_bench import COUNTERS, ReferenceGenerator, run_bench
-from wbc.controller import WholeBodyController
-from wbc.messages import ChunkError, EEChunk
+from wbc.controller import ChunkDeferred, WholeBodyController
+from wbc.messages import EEChunk
 from wbc.robots import robot_spec
 from wbc.se3 import mat_to_quat_batch
 
@@ -64,7 +64,7 @@ class Rig:
         q = np.repeat(mat_to_quat_batch(T[None, :3, :3]), 16, axis=0)
         pos = np.repeat(T[None, :3, 3], 16, axis=0)
         chunk = EEChunk.from_pos_quat(self.seq, ts, pos, q, np.full(16, 0.06))
-        with contextlib.suppress(ChunkError):  # deferred while a safe reaction holds: counted
+        with contextlib.suppress(ChunkDeferred):  # a safe reaction holds: counted
             self.ctrl.add_chunk(chunk, t)
         self.seq += 1
 
@@ -152,7 +152,7 @@ def test_hostile_lateral_reversals_for_30_s_without_a_fall():
     for k in range(int(round(31.0 / DT))):
         t = rig.sim.time
         if k % 50 == 0:
-            with contextlib.suppress(ChunkError):  # a deferred chunk is counted
+            with contextlib.suppress(ChunkDeferred):  # a safe reaction holds: counted
                 rig.ctrl.add_chunk(ref.chunk(seq, t), t)
             seq += 1
         ls = rig.sim.robot.read()
