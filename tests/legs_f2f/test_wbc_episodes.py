@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 
 import numpy as np
@@ -13,6 +14,7 @@ from legs_f2f.floating_gripper import FloatingGripperDriver
 from legs_f2f.scenes import make_scene
 from legs_f2f.sim.__main__ import main
 from legs_f2f.wbc_driver import WbcDriver, WbcDriverError
+from wbc.controller import ChunkDeferred
 from wbc.se3 import rotation_angle
 
 NO_VIDEO = EpisodeConfig(record_video=False, tail_s=0.0)
@@ -72,7 +74,9 @@ def test_go2_estimate_and_drifting_odom():
         if k % 50 == 0:
             chunk = expert.act(t)
             np.testing.assert_allclose(expert.T_odom_world, drv.T_odom_world_at(t))
-            drv.add(chunk, t)
+            # The fast first reach can lift feet > 0.1 s: a safe reaction then defers chunks.
+            with contextlib.suppress(ChunkDeferred):
+                drv.add(chunk, t)
         drv.tick(t)
         scene.step()
         if k % 100 == 99:
