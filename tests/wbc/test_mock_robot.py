@@ -9,6 +9,7 @@ import pytest
 from wbc.controller import ControllerConfig, WholeBodyController
 from wbc.mock_robot import MockRobot, check_robot_interface
 from wbc.protocol import LowCmd, ProtocolError
+from wbc.qp_tasks import QPConfig
 from wbc.robots import robot_spec
 
 DT = 0.002
@@ -52,3 +53,21 @@ def test_controller_commands_the_double_within_limits(mode: str) -> None:
         robot.write(cmd)
         robot.step(DT)
     assert ctrl.stats.ticks == 50 and ctrl.stats.errors == 0
+
+
+def test_the_qp_plans_below_the_floor_friction_and_within_the_controller_torque_limits() -> None:
+    """The Go2's QP on the double: its friction pyramids use mu (1 - friction_margin) and its
+    torque bounds are the controller's (effort limits less torque_margin)."""
+    spec = robot_spec("go2_saber")
+    robot = MockRobot(spec.joint_names, spec.effort_limits, q0=spec.nominal_q)
+    cfg = ControllerConfig(torque_margin=0.2, qp=QPConfig(mu=0.9, friction_margin=0.25))
+    ctrl = WholeBodyController(spec, cfg)
+    ctrl.step(robot.read())
+    assert [c.mu for c in ctrl.qp.contacts] == pytest.approx([0.675] * 4)
+    m = ctrl.model
+    lim = np.asarray(m.robot.model.effortLimit)[6:]
+    assert lim == pytest.approx(0.8 * spec.effort_limits[m.spec_idx])
+    assert ctrl.stats.errors == 0
+    for bad in (1.0, -0.1, float("nan")):
+        with pytest.raises(ValueError, match="friction_margin"):
+            QPConfig(friction_margin=bad)
