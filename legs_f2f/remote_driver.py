@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,6 +33,10 @@ from wbc.chunk_link import ChunkLinkClient
 from wbc.messages import EEChunk, RobotState
 from wbc.robots import FINGER_JOINTS
 from wbc.se3 import inv_T, rot_z
+
+if TYPE_CHECKING:
+    from legs_f2f.episode import EpisodeConfig, EpisodeResult
+    from legs_f2f.experts import ExpertPolicy
 
 __all__ = ["RemoteDriver", "RemoteDriverError", "RemoteStats", "run_remote_episode"]
 
@@ -146,12 +151,25 @@ class RemoteDriver:
         ls = self.scene.sim.robot.read()
         return float(sum(ls.q[ls.index(j)] for j in FINGER_JOINTS))
 
-    def robot_state(self) -> RobotState | None:
-        """The newest RobotState the controller sent (its own estimate), or None yet."""
-        if self.link is None:
-            return None
-        self.link.poll(0.0)
-        return self.link.latest
+    def robot_state(self) -> RobotState:
+        """The newest RobotState the controller sent (its own estimate); before its first
+        one (or without the chunk link), the true pose in the controller's odom, where its
+        estimator starts after :meth:`reset`."""
+        if self.link is not None:
+            self.link.poll(0.0)
+            if self.link.latest is not None:
+                return self.link.latest
+        truth = self.scene.sim.truth()
+        T_odom_world = inv_T(self._T_world_odom)
+        ls = self.scene.sim.robot.read()
+        return RobotState(
+            t=float(self.scene.time),
+            T_odom_tcp=T_odom_world @ truth.T_world_tcp,
+            gripper_width=self.width(),
+            T_odom_base=T_odom_world @ truth.T_world_base,
+            joint_names=ls.joint_names,
+            q=ls.q,
+        )
 
     def T_world_odom_at(self, t: float) -> np.ndarray:
         """(4, 4) the controller's odom in world (privileged: expert and scoring)."""
@@ -190,54 +208,16 @@ class RemoteDriver:
             raise RemoteDriverError("call reset() (after scene.reset(seed)) before driving")
 
 
-def run_remote_episode(scene: Scene, policy, seed: int, driver: RemoteDriver, config=None):
-    """:func:`legs_f2f.episode.run_episode` with ``driver`` in place of the in-process one.
+def run_remote_episode(
+    scene: Scene,
+    policy: ExpertPolicy,
+    seed: int,
+    driver: RemoteDriver,
+    config: EpisodeConfig | None = None,
+) -> EpisodeResult:
+    """:func:`legs_f2f.episode.run_episode` with ``driver`` in place of the in-process one
+    (the same loop: the runtime at zero latency). Its ``controller_stats`` are
+    :class:`RemoteStats`."""
+    from legs_f2f.episode import run_episode
 
-    The loop is run_episode's (the same order of act, tick and step); it folds into
-    run_episode once that takes a driver. Returns an
-    :class:`~legs_f2f.episode.EpisodeResult` whose ``controller_stats`` are
-    :class:`RemoteStats`.
-    """
-    from legs_f2f.episode import EpisodeConfig, EpisodeError, EpisodeResult
-    from legs_f2f.scenes.base import VIEW_CAMERA
-    from legs_f2f.sim.video import side_by_side
-
-    config = EpisodeConfig() if config is None else config
-    sc = scene.config.sim
-    ticks_policy = round(policy.period_s / sc.control_dt)
-    if ticks_policy < 1 or abs(ticks_policy * sc.control_dt - policy.period_s) > 1e-9:
-        raise EpisodeError(f"policy period {policy.period_s} s is not a whole number of ticks")
-    ticks_frame = sc.steps_per_frame // sc.steps_per_control
-    scene.reset(seed)
-    driver.reset()
-    policy.reset(scene, T_odom_world=driver.T_odom_world_at)
-    frames, chunks, tick, t_end = [], 0, 0, None
-    max_ticks = int(np.ceil((scene.config.timeout_s + config.tail_s + 1.0) / sc.control_dt))
-    while tick < max_ticks:
-        t = scene.time
-        if tick % ticks_policy == 0 and t_end is None:
-            driver.add(policy.act(t), t)
-            scene.mark_action(t)
-            chunks += 1
-        driver.tick(t)
-        ev = scene.step()
-        tick += 1
-        if config.record_video and tick % ticks_frame == 0:
-            frames.append(
-                side_by_side(
-                    scene.sim.render(VIEW_CAMERA, config.view_size),
-                    scene.sim.render("wrist_cam", config.view_size),
-                )
-            )
-        if ev.done and t_end is None:
-            t_end = scene.time
-        if t_end is not None and scene.time >= t_end + config.tail_s:
-            break
-    return EpisodeResult(
-        seed=int(seed),
-        evaluation=scene.evaluate(),
-        duration_s=scene.time,
-        chunks=chunks,
-        frames=frames,
-        controller_stats=driver.stats_dict(),
-    )
+    return run_episode(scene, policy, seed, config, driver=driver)

@@ -239,10 +239,24 @@ class ActionQueue:
         return tf, g, inside
 
 
+_ROT_EXACT = 1e-12  # [-] max|RᵀR - I| and |det R - 1| below which a rotation passes verbatim
+
+
 def _orthonormal(tf: np.ndarray) -> np.ndarray:
-    """Re-orthonormalise rotation blocks (slerp / arithmetic drift) of (N, 4, 4) transforms."""
+    """Re-orthonormalise rotation blocks (slerp / arithmetic drift) of (N, 4, 4) transforms.
+
+    A block that is already a rotation to within ``_ROT_EXACT`` is kept bit for bit, so a
+    chunk the queue does not aggregate reaches the controller exactly as the policy gave it
+    (the zero-latency episode hands down the expert's chunks unchanged)."""
     out = tf.copy()
     for i in range(out.shape[0]):
+        R = out[i, :3, :3]
+        if (
+            np.max(np.abs(R.T @ R - np.eye(3))) <= _ROT_EXACT
+            and abs(np.linalg.det(R) - 1.0) <= _ROT_EXACT
+        ):
+            out[i, 3] = (0.0, 0.0, 0.0, 1.0)
+            continue
         u, _, vt = np.linalg.svd(out[i, :3, :3])
         r = u @ vt
         if np.linalg.det(r) < 0.0:

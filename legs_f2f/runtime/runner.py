@@ -30,8 +30,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -133,6 +134,9 @@ class RunResult:
         log_t: (K,) tick times [s] (empty unless ``record``).
         log_tcp: (K, 3) measured tcp position in world [m].
         log_sent: every update sent: (effect time, timestamps (n,)).
+        duration_s: simulated time run [s].
+        controller_stats: the driver's counters (``asdict`` of its ``stats``: the whole-body
+            controller's, or the remote link's), None for the floating gripper.
     """
 
     seed: int
@@ -141,6 +145,8 @@ class RunResult:
     log_t: np.ndarray
     log_tcp: np.ndarray
     log_sent: list[tuple[float, np.ndarray]]
+    duration_s: float = 0.0
+    controller_stats: dict | None = None
 
     def to_dict(self) -> dict:
         from legs_f2f.episode import outcome_dict
@@ -170,15 +176,24 @@ class AsyncRunner:
         policy: the policy (its ``reset(seed)`` is called after the scene's reset).
         mode: the mode logic (with its latency model).
         config: clock and recording settings.
+        driver: the embodiment's driver, reused by every episode (e.g. a
+            :class:`~legs_f2f.remote_driver.RemoteDriver` for a controller in another
+            process); None makes a fresh :func:`~legs_f2f.driver.make_driver` per episode.
 
     Raises:
         RunnerError: ``oracle`` on the wall clock.
     """
 
     def __init__(
-        self, scene: Scene, policy: Policy, mode: Mode, config: RunnerConfig | None = None
+        self,
+        scene: Scene,
+        policy: Policy,
+        mode: Mode,
+        config: RunnerConfig | None = None,
+        driver: Driver | None = None,
     ) -> None:
         self.scene, self.policy, self.mode = scene, policy, mode
+        self._driver = driver
         self.config = RunnerConfig() if config is None else config
         if self.config.clock == "wall" and mode.name == "oracle":
             raise RunnerError(
@@ -237,18 +252,39 @@ class AsyncRunner:
 
     # --- the loop -------------------------------------------------------------------------
 
-    def run(self, seed: int) -> RunResult:
+    def run(
+        self,
+        seed: int,
+        *,
+        on_reset: Callable[[Scene], None] | None = None,
+        on_frame: Callable[[Scene], None] | None = None,
+        on_update: Callable[[float, EEChunk], None] | None = None,
+    ) -> RunResult:
         """One episode from ``scene.reset(seed)`` to the verdict (plus ``tail_s``).
 
         Latency draws come from ``default_rng([seed, 1])``, separate from the scene's own
         generator, so a mode with fixed delays and one with jitter see the same world.
+
+        Args:
+            seed: episode seed (>= 0).
+            on_reset: called once with the scene after the resets, before the first action
+                (t = 0), e.g. to record the first dataset frame; it must not change the
+                simulation.
+            on_frame: called with the scene at every camera period after t = 0 (right after
+                the control tick that ends on it, before the verdict's tail is checked),
+                e.g. to record a dataset frame or a video frame; it must not change the
+                simulation.
+            on_update: called with ``(t, update)`` when an update goes to the controller
+                (after the driver took it).
         """
         s, mode, cfg = self.scene, self.mode, self.config
         c = mode.config
-        driver = make_driver(s)
+        driver = make_driver(s) if self._driver is None else self._driver
         s.reset(seed)
         driver.reset()
         self.policy.reset(seed)
+        if on_reset is not None:
+            on_reset(s)
         rng = np.random.default_rng([int(seed), 1])
         obs = ObservationBuffer(capacity=max(64, 2 * mode.n_obs_steps))
         queue = mode.make_queue()
@@ -266,110 +302,129 @@ class AsyncRunner:
         wall0, sim0 = time.perf_counter(), s.time
         max_ticks = int(math.ceil((s.config.timeout_s + cfg.tail_s + 1.0) / self._control_dt))
         t_end: float | None = None
+
+        def serve(t: float) -> None:
+            """Steps 2-4: compute due jobs, queue ready chunks, hand due updates down."""
+            nonlocal jobs, t_free, play_until, marked
+            # 2 compute
+            for j in jobs:
+                if j.chunk is None and j.future is None and j.t_compute <= t + _TOL:
+                    true_future = None
+                    if mode.name == "oracle":
+                        true_future = self._true_future(driver, t)
+                    t_seen = t if true_future is not None else j.window.t
+                    inp = mode.build_input(  # in the odom of the observation's capture
+                        j.window, queue, true_future, driver.T_odom_world_at(t_seen)
+                    )
+                    if wall:
+                        j.future = pool.submit(_timed_call, self.policy, inp)
+                    else:
+                        j.chunk = _checked(self.policy(inp), inp)
+                        j.t_ready = max(j.t_start + j.dt_i, j.t_compute)
+                if j.future is not None and j.chunk is None and j.future.done():
+                    chunk, took = j.future.result()
+                    j.chunk = _checked(chunk, None)
+                    j.dt_i = took
+                    j.t_ready = max(j.t_start + took, t)
+                    t_free = j.t_ready
+            # 3 ready -> queue
+            for j in jobs:
+                if j.chunk is not None and not j.inserted and j.t_ready <= t + _TOL:
+                    t_eff = j.t_ready + j.dt_c
+                    if mode.name == "oracle":
+                        t_eff = max(j.t_start + j.dt_i + j.dt_c, j.t_compute)
+                    j.stamps = mode.stamps(j.window.t, len(j.chunk), t_resume=t_eff)
+                    n = len(j.stamps)
+                    rep = queue.insert(
+                        j.stamps, j.chunk.T_odom_tcp[:n], j.chunk.gripper_width[:n], now=t_eff
+                    )
+                    j.inserted = True
+                    stats.chunks += 1
+                    stats.actions_received += rep.received
+                    stats.actions_stale += rep.stale
+                    stats.fully_stale += rep.chunk is None
+                    stats.inference_s.append(j.dt_i)
+                    stats.delay_s.append(t_eff - j.window.t)
+                    if rep.chunk is not None:
+                        updates.append((t_eff, rep.chunk))
+                        play_until = max(play_until, rep.chunk.t_end)
+            jobs = [j for j in jobs if not j.inserted]
+            # 4 updates due
+            while updates and updates[0][0] <= t + _TOL:
+                _, ch = updates.pop(0)
+                try:
+                    driver.add(ch, t)
+                except ChunkError:
+                    stats.refused += 1
+                else:
+                    stats.updates += 1
+                    if on_update is not None:
+                        on_update(t, ch)
+                if not marked:
+                    s.mark_action(t)
+                    marked = True
+
+        def request(t: float) -> bool:
+            """Step 5: start a job on the newest frame if the policy is idle and wants one."""
+            nonlocal t_free, last_obs_t
+            idle = t + _TOL >= t_free and (not c.blocking or not jobs)
+            if t_end is not None or not idle:
+                return False
+            got = obs.arrived(t)
+            if not got:
+                return False
+            f = got[-1]
+            if c.blocking:
+                ok = not updates and f.t_capture >= play_until - _TOL
+            else:
+                ok = f.t_capture >= last_obs_t + c.replan_steps * c.dt - _TOL
+            if not ok:
+                return False
+            t_start = max(f.t_arrival, t_free)
+            window = obs.window(t_start, mode.n_obs_steps)
+            dt_i = self.latency.inference.sample(rng)
+            dt_c = self.latency.controller.sample(rng)
+            t_compute = t_start
+            if mode.name == "oracle":
+                t_compute = window.t + mode.H * c.dt
+            jobs.append(
+                _Job(t_start=t_start, window=window, t_compute=t_compute, dt_i=dt_i, dt_c=dt_c)
+            )
+            stats.obs_age_s.append(t_start - window.t)
+            last_obs_t = f.t_capture
+            t_free = math.inf if wall else t_start + dt_i
+            return True
+
         try:
+            # 1 camera: the frame of t = 0
+            obs.push(self._capture(driver, s.time, s.time + self.latency.obs.sample(rng)))
             for tick in range(max_ticks):
                 t = s.time
-                # 1 camera
-                if tick % self._ticks_frame == 0:
-                    obs.push(self._capture(driver, t, t + self.latency.obs.sample(rng)))
-                # 2 compute
-                for j in jobs:
-                    if j.chunk is None and j.future is None and j.t_compute <= t + _TOL:
-                        true_future = None
-                        if mode.name == "oracle":
-                            true_future = self._true_future(driver, t)
-                        t_seen = t if true_future is not None else j.window.t
-                        inp = mode.build_input(  # in the odom of the observation's capture
-                            j.window, queue, true_future, driver.T_odom_world_at(t_seen)
-                        )
-                        if wall:
-                            j.future = pool.submit(_timed_call, self.policy, inp)
-                        else:
-                            j.chunk = _checked(self.policy(inp), inp)
-                            j.t_ready = max(j.t_start + j.dt_i, j.t_compute)
-                    if j.future is not None and j.chunk is None and j.future.done():
-                        chunk, took = j.future.result()
-                        j.chunk = _checked(chunk, None)
-                        j.dt_i = took
-                        j.t_ready = max(j.t_start + took, t)
-                        t_free = j.t_ready
-                # 3 ready -> queue
-                for j in jobs:
-                    if j.chunk is not None and not j.inserted and j.t_ready <= t + _TOL:
-                        t_eff = j.t_ready + j.dt_c
-                        if mode.name == "oracle":
-                            t_eff = max(j.t_start + j.dt_i + j.dt_c, j.t_compute)
-                        j.stamps = mode.stamps(j.window.t, len(j.chunk), t_resume=t_eff)
-                        n = len(j.stamps)
-                        rep = queue.insert(
-                            j.stamps, j.chunk.T_odom_tcp[:n], j.chunk.gripper_width[:n], now=t_eff
-                        )
-                        j.inserted = True
-                        stats.chunks += 1
-                        stats.actions_received += rep.received
-                        stats.actions_stale += rep.stale
-                        stats.fully_stale += rep.chunk is None
-                        stats.inference_s.append(j.dt_i)
-                        stats.delay_s.append(t_eff - j.window.t)
-                        if rep.chunk is not None:
-                            updates.append((t_eff, rep.chunk))
-                            play_until = max(play_until, rep.chunk.t_end)
-                jobs = [j for j in jobs if not j.inserted]
-                # 4 updates due
-                while updates and updates[0][0] <= t + _TOL:
-                    _, ch = updates.pop(0)
-                    try:
-                        driver.add(ch, t)
-                        stats.updates += 1
-                    except ChunkError:
-                        stats.refused += 1
-                    if not marked:
-                        s.mark_action(t)
-                        marked = True
-                # 5 request
-                idle = t + _TOL >= t_free and (not c.blocking or not jobs)
-                if t_end is None and idle:
-                    got = obs.arrived(t)
-                    if got:
-                        f = got[-1]
-                        if c.blocking:
-                            ok = not updates and f.t_capture >= play_until - _TOL
-                        else:
-                            ok = f.t_capture >= last_obs_t + c.replan_steps * c.dt - _TOL
-                        if ok:
-                            t_start = max(f.t_arrival, t_free)
-                            window = obs.window(t_start, mode.n_obs_steps)
-                            dt_i = self.latency.inference.sample(rng)
-                            dt_c = self.latency.controller.sample(rng)
-                            t_compute = t_start
-                            if mode.name == "oracle":
-                                t_compute = window.t + mode.H * c.dt
-                            jobs.append(
-                                _Job(
-                                    t_start=t_start,
-                                    window=window,
-                                    t_compute=t_compute,
-                                    dt_i=dt_i,
-                                    dt_c=dt_c,
-                                )
-                            )
-                            stats.obs_age_s.append(t_start - window.t)
-                            last_obs_t = f.t_capture
-                            t_free = math.inf if wall else t_start + dt_i
+                serve(t)
+                # a job requested now whose time has come (zero latency) runs in this tick
+                if request(t):
+                    serve(t)
                 # 6 act
                 driver.tick(t)
                 ev = s.step()
                 if cfg.record:
                     log_t.append(s.time)
                     log_tcp.append(s.sim.truth().T_world_tcp[:3, 3].copy())
-                if wall:
-                    ahead = (s.time - sim0) - (time.perf_counter() - wall0)
-                    if ahead > 0.0:
-                        time.sleep(ahead)
+                frame_due = (tick + 1) % self._ticks_frame == 0
+                if frame_due and on_frame is not None:
+                    on_frame(s)
                 if ev.done and t_end is None:
                     t_end = s.time
                 if t_end is not None and s.time >= t_end + cfg.tail_s:
                     break
+                # 1 camera: the frame of the next tick's time
+                if frame_due:
+                    t = s.time
+                    obs.push(self._capture(driver, t, t + self.latency.obs.sample(rng)))
+                if wall:
+                    ahead = (s.time - sim0) - (time.perf_counter() - wall0)
+                    if ahead > 0.0:
+                        time.sleep(ahead)
         finally:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
@@ -380,6 +435,8 @@ class AsyncRunner:
             log_t=np.array(log_t),
             log_tcp=np.array(log_tcp).reshape(-1, 3),
             log_sent=list(queue.sent),
+            duration_s=float(s.time),
+            controller_stats=None if driver.stats is None else asdict(driver.stats),
         )
 
 
