@@ -3,7 +3,7 @@ the masks that go with them.
 
 The gripper-free frame is rendered by setting the robot geoms' alpha to 0 (MuJoCo skips
 fully transparent geoms in both colour and segmentation rendering) and restoring it at once,
-with no physics step between the renders, so every image of a :class:`Frame` shows the same
+with no physics step between the renders, so every image of a :class:`CameraFrame` shows the same
 instant.
 """
 
@@ -21,8 +21,10 @@ class FrameError(ValueError):
 
 
 @dataclass(frozen=True, kw_only=True)
-class Frame:
-    """One camera frame.
+class CameraFrame:
+    """One recorded camera instant: the images and masks the dataset stores (no robot state
+    and no delivery time: what a policy receives at run time is
+    :class:`legs_f2f.runtime.obs_buffer.Observation`).
 
     Attributes:
         rgb: (H, W, 3) uint8 what the camera sees.
@@ -39,7 +41,7 @@ class Frame:
 
 
 class FrameCapture:
-    """Renders :class:`Frame` s of one object from one camera of a simulation.
+    """Renders :class:`CameraFrame` s of one object from one camera of a simulation.
 
     Args:
         sim: the running simulation.
@@ -66,7 +68,7 @@ class FrameCapture:
         self._label = 1 + sim.scene.objects.index(target)
         self._robot = np.asarray(sim.scene.robot_geoms, dtype=int)
 
-    def capture(self) -> Frame:
+    def capture(self) -> CameraFrame:
         """Render the current instant (no physics step happens in between)."""
         sim, cam, size = self._sim, self._camera, self._size
         rgb = sim.render(cam, size)
@@ -78,7 +80,7 @@ class FrameCapture:
             labels_free = sim.segment(cam, size)
         finally:
             sim.model.geom_rgba[self._robot, 3] = alpha
-        return Frame(
+        return CameraFrame(
             rgb=rgb,
             rgb_nogripper=rgb_free,
             object_mask=labels_free == self._label,
@@ -86,4 +88,4 @@ class FrameCapture:
         )
 
 
-__all__ = ["Frame", "FrameCapture", "FrameError"]
+__all__ = ["CameraFrame", "FrameCapture", "FrameError"]

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from legs_f2f.data.frames import Frame
+from legs_f2f.data.frames import CameraFrame
 from policy.flow_labels import FlowLabelConfig, label_episode
 from policy.obs_schema import STORE_KEYS
 from wbc.se3 import mat_to_quat, so3_log
@@ -75,7 +75,7 @@ class EpisodeRecorder:
 
     def __init__(self, config: RecorderConfig | None = None) -> None:
         self.config = config or RecorderConfig()
-        self._steps: list[tuple[float, np.ndarray, float, float, Frame, np.ndarray]] = []
+        self._steps: list[tuple[float, np.ndarray, float, float, CameraFrame, np.ndarray]] = []
 
     def __len__(self) -> int:
         return len(self._steps)
@@ -87,7 +87,7 @@ class EpisodeRecorder:
         T_tcp: np.ndarray,
         gripper_width: float,
         action_gripper_width: float,
-        frame: Frame,
+        frame: CameraFrame,
         T_object: np.ndarray,
     ) -> None:
         """Record one step.

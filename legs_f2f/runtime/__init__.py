@@ -16,7 +16,7 @@ from legs_f2f.runtime.latency import (
 )
 from legs_f2f.runtime.modes import MODES, Mode, ModeConfig, ModeError
 from legs_f2f.runtime.obs_buffer import (
-    Frame,
+    Observation,
     ObservationBuffer,
     ObservationError,
     ObservationWindow,
@@ -41,7 +41,7 @@ __all__ = [
     "ActionQueueError",
     "ConstantVelocityProvider",
     "Delay",
-    "Frame",
+    "Observation",
     "FutureObservation",
     "FutureObservationProvider",
     "Guidance",

@@ -41,8 +41,10 @@ def _ro(a: np.ndarray | None, shape: tuple[int, ...] | None, name: str) -> np.nd
 
 
 @dataclass(frozen=True, kw_only=True)
-class Frame:
-    """One capture: camera image and robot state at ``t_capture``, delivered at ``t_arrival``.
+class Observation:
+    """What the policy side receives of one capture: the robot state (and wrist image) at
+    ``t_capture``, delivered at ``t_arrival`` (the dataset's images and masks of a camera
+    instant are a different thing, :class:`legs_f2f.data.frames.CameraFrame`).
 
     Attributes:
         t_capture: robot clock at capture [s].
@@ -138,17 +140,17 @@ class ObservationBuffer:
     def __init__(self, capacity: int = 64) -> None:
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise ObservationError(f"capacity must be an int >= 1, got {capacity!r}")
-        self._frames: deque[Frame] = deque(maxlen=capacity)
+        self._frames: deque[Observation] = deque(maxlen=capacity)
 
     def __len__(self) -> int:
         return len(self._frames)
 
     @property
-    def frames(self) -> tuple[Frame, ...]:
+    def frames(self) -> tuple[Observation, ...]:
         """All kept frames, in capture order."""
         return tuple(self._frames)
 
-    def push(self, frame: Frame) -> Frame:
+    def push(self, frame: Observation) -> Observation:
         """Add a capture; its arrival is pushed back so that frames arrive in capture order.
 
         Returns:
@@ -169,11 +171,11 @@ class ObservationBuffer:
         self._frames.append(frame)
         return frame
 
-    def arrived(self, t: float) -> list[Frame]:
+    def arrived(self, t: float) -> list[Observation]:
         """Frames with ``t_arrival <= t``, in capture order."""
         return [f for f in self._frames if f.t_arrival <= t]
 
-    def latest(self, t: float) -> Frame:
+    def latest(self, t: float) -> Observation:
         """The newest frame arrived by ``t``.
 
         Raises:

@@ -1,18 +1,29 @@
 """Drives a scene episode through an inference mode, on the simulation clock or the wall clock.
 
-Per control tick (2 ms) at robot time ``t``, in this order::
+The one episode loop: the evaluation (any mode, any latency), the zero-latency episode of
+the demonstrations and the expert figures (:func:`legs_f2f.episode.run_episode`: mode
+``naive_async``, a zero latency model and a live expert) and a controller in another
+process (``driver=``) all run it. Per control tick (2 ms) at robot time ``t``, in this
+order::
 
-    1 camera period?   capture Frame(t_c = t) -> ObservationBuffer, arriving at t_c + Δo
-    2 job to compute?  build PolicyInput (mode) -> policy -> stamped chunk
+    2 job to compute?  build PolicyInput (mode) -> policy -> ActionChunk
                        (oracle: computed at t_obs + H·δt with the true observation then)
-    3 job ready?       insert into the ActionQueue with now = t_effect (stale actions dropped);
-                       the policy side knows the chunk from here on (s(t+H), RTC guidance)
+    3 job ready?       stamp, insert into the ActionQueue with now = t_effect (stale actions
+                       dropped); the policy side knows the chunk from here on (s(t+H), RTC)
     4 update due?      t >= t_effect: the EEChunk goes to the embodiment's trajectory buffer
     5 policy idle?     request: async: a frame not used yet (>= replan_steps·δt newer);
-                       sync: the last chunk played out and a frame captured since
-    6 embodiment tick, scene.step()
+                       sync: the last chunk played out and a frame captured since;
+                       a job requested now whose compute time has come runs 2-4 again now
+    6 embodiment tick, scene.step(); on_frame at a camera period; verdict and tail
+    1 camera period?   capture Observation(t_c = the new time) -> ObservationBuffer,
+                       arriving at t_c + Δo (the frame of t = 0 is taken after the resets)
 
     capture t_c ──Δo──▶ start ──Δi──▶ ready ──Δc──▶ effect      (one job)
+
+At zero latency a frame captured at t arrives at t, its job starts, is computed and is in
+the controller at t, in the tick of t: the chunk computed on the scene of t is executed from
+t, as the experts are written (with a positive latency the second pass of 2-4 only computes
+the new job a tick earlier, on the same input, so nothing else moves).
 
 Odom: a frame is expressed in the odom the robot believed in when it was captured, the
 driver's ``T_odom_world_at(t_capture)`` (the Go2's pose sensor drifts ≈ 4 mm/√s; identity
@@ -39,7 +50,7 @@ import numpy as np
 from legs_f2f.driver import Driver, make_driver
 from legs_f2f.runtime.latency import LatencyModel
 from legs_f2f.runtime.modes import Mode
-from legs_f2f.runtime.obs_buffer import Frame, ObservationBuffer, ObservationWindow
+from legs_f2f.runtime.obs_buffer import Observation, ObservationBuffer, ObservationWindow
 from legs_f2f.runtime.policy_interface import ActionChunk, FutureObservation, Policy, PolicyInput
 from legs_f2f.scenes.base import Evaluation, Scene
 from legs_f2f.scenes.handover import HandoverScene
@@ -210,7 +221,7 @@ class AsyncRunner:
 
     # --- observation ----------------------------------------------------------------------
 
-    def _capture(self, driver: Driver, t: float, t_arrival: float) -> Frame:
+    def _capture(self, driver: Driver, t: float, t_arrival: float) -> Observation:
         s = self.scene
         T_ow = driver.T_odom_world_at(t)  # the odom the robot believes in at capture
         truth = s.sim.truth()
@@ -228,7 +239,7 @@ class AsyncRunner:
         image = None
         if self.config.render:
             image = s.sim.render(self.config.camera, self.config.image_size)
-        return Frame(
+        return Observation(
             t_capture=t,
             t_arrival=t_arrival,
             T_odom_tcp=tcp,

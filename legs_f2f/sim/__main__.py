@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     ep_cfg = EpisodeConfig(record_video=args.video)
     remote = None
     if args.controller:  # lockstep bridge + chunk link in place of the in-process driver
-        from legs_f2f.remote_driver import RemoteDriver, run_remote_episode
+        from legs_f2f.remote_driver import RemoteDriver
 
         remote = RemoteDriver(scene, args.controller)
     fps = round(1.0 / scene.config.sim.camera_dt)
@@ -155,10 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     for seed in bar:
         try:
-            if remote is not None:
-                r = run_remote_episode(scene, policy, seed, remote, ep_cfg)
-            else:
-                r = run_episode(scene, policy, seed, ep_cfg)
+            r = run_episode(scene, policy, seed, ep_cfg, driver=remote)
         except EpisodeError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2

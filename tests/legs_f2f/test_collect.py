@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from legs_f2f.data import ReplayBuffer
-from legs_f2f.data.frames import Frame, FrameCapture, FrameError
+from legs_f2f.data.frames import CameraFrame, FrameCapture, FrameError
 from legs_f2f.data.recorder import EpisodeRecorder, RecorderConfig, RecorderError
 from legs_f2f.sim.backend import Simulation
 from legs_f2f.sim.composer import ObjectSpec, compose
@@ -58,10 +58,10 @@ def _square(x: int, y: int, size: int = 24) -> np.ndarray:
     return m
 
 
-def _frame(mask: np.ndarray) -> Frame:
+def _frame(mask: np.ndarray) -> CameraFrame:
     rgb = np.zeros(mask.shape + (3,), dtype=np.uint8)
     rgb[mask] = 200
-    return Frame(
+    return CameraFrame(
         rgb=rgb, rgb_nogripper=rgb.copy(), object_mask=mask, gripper_mask=np.zeros_like(mask)
     )
 

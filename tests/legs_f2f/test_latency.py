@@ -13,7 +13,7 @@ from legs_f2f.runtime.latency import (
     horizon_steps,
     parse_latency,
 )
-from legs_f2f.runtime.obs_buffer import Frame, ObservationBuffer, ObservationError
+from legs_f2f.runtime.obs_buffer import Observation, ObservationBuffer, ObservationError
 
 
 def test_paper_horizon_is_four() -> None:
@@ -90,10 +90,10 @@ def test_scaled_to_total_keeps_the_split() -> None:
     assert PAPER_LATENCY.scaled_to_total(0.8).horizon(0.1) == 8
 
 
-def _frame(t: float, dt_obs: float) -> Frame:
+def _frame(t: float, dt_obs: float) -> Observation:
     T = np.eye(4)
     T[0, 3] = t  # the robot moves 1 m/s along x: the pose encodes its capture time
-    return Frame(
+    return Observation(
         t_capture=t, t_arrival=t + dt_obs, T_odom_tcp=T, gripper_width=0.05, objects={"box": T}
     )
 

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from legs_f2f.data.frames import Frame
+from legs_f2f.data.frames import CameraFrame
 from legs_f2f.data.recorder import EpisodeRecorder, RecorderConfig
-from legs_f2f.runtime.obs_buffer import Frame as RuntimeFrame
-from legs_f2f.runtime.obs_buffer import ObservationBuffer
+from legs_f2f.runtime.obs_buffer import Observation, ObservationBuffer
 from legs_f2f.runtime.policy_interface import store_observation
 from legs_f2f.scenes.gym_env import ACTION_SPACE, _observation_space
 from policy import obs_schema as S
@@ -25,7 +24,7 @@ def test_recorder_writes_the_schema() -> None:
         mask = np.zeros((h, w), bool)
         mask[8:14, 4 + i : 12 + i] = True
         rgb = np.full((h, w, 3), 40, np.uint8)
-        frame = Frame(rgb=rgb, rgb_nogripper=rgb, object_mask=mask, gripper_mask=~mask)
+        frame = CameraFrame(rgb=rgb, rgb_nogripper=rgb, object_mask=mask, gripper_mask=~mask)
         rec.add(
             t=0.1 * i,
             T_tcp=make_T(rot_z(0.1 * i), np.array([0.1 * i, 0.0, 1.0])),
@@ -54,7 +53,7 @@ def test_runtime_window_under_the_store_keys() -> None:
     buf = ObservationBuffer()
     for i in range(3):
         buf.push(
-            RuntimeFrame(
+            Observation(
                 t_capture=0.1 * i,
                 t_arrival=0.1 * i,
                 T_odom_tcp=make_T(rot_z(0.2), np.array([0.1 * i, 0.0, 1.0])),

@@ -17,7 +17,7 @@ from legs_f2f.runtime.action_queue import ActionQueue, stamp  # noqa: E402
 from legs_f2f.runtime.future_providers import ConstantVelocityProvider  # noqa: E402
 from legs_f2f.runtime.latency import PAPER_LATENCY, parse_latency  # noqa: E402
 from legs_f2f.runtime.modes import MODES, Mode, ModeConfig, ModeError  # noqa: E402
-from legs_f2f.runtime.obs_buffer import Frame, ObservationBuffer  # noqa: E402
+from legs_f2f.runtime.obs_buffer import Observation, ObservationBuffer  # noqa: E402
 from legs_f2f.runtime.planners import PrivilegedPlanner, make_planner, make_provider  # noqa: E402
 from legs_f2f.runtime.policy_interface import FutureObservation, PolicyInput  # noqa: E402
 from legs_f2f.runtime.rtc import soft_prefix_weights  # noqa: E402
@@ -36,7 +36,7 @@ def _window(n: int = 6, t_last: float = 1.0) -> ObservationBuffer:
         tcp = np.eye(4)
         tcp[0, 3] = 0.1 * t
         buf.push(
-            Frame(
+            Observation(
                 t_capture=t,
                 t_arrival=t + 0.125,
                 T_odom_tcp=tcp,
@@ -184,7 +184,7 @@ def _curved_window(n: int = 6) -> ObservationBuffer:
         T = np.eye(4)
         T[:3, 3] = [0.5 + 0.4 * t**2, -0.2 * t, 0.4]
         buf.push(
-            Frame(
+            Observation(
                 t_capture=t,
                 t_arrival=t + 0.125,
                 T_odom_tcp=np.eye(4),
@@ -265,7 +265,7 @@ def test_naive_async_plans_to_the_observed_pose_of_a_moving_target() -> None:
                 s.step()
             T = s.target_pose()
             buf.push(
-                Frame(
+                Observation(
                     t_capture=s.time,
                     t_arrival=s.time + 0.125,
                     T_odom_tcp=s.tcp_pose(),
