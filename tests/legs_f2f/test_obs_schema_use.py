@@ -29,6 +29,7 @@ def test_recorder_writes_the_schema() -> None:
             t=0.1 * i,
             T_tcp=make_T(rot_z(0.1 * i), np.array([0.1 * i, 0.0, 1.0])),
             gripper_width=0.05,
+            action_gripper_width=0.05,
             frame=frame,
             T_object=np.eye(4),
         )
