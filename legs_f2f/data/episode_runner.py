@@ -8,7 +8,8 @@ Timing (10 Hz recording, 2 ms control)::
         act(t)       act(t)       act(t)         the expert's chunk, executed from t (no latency)
         └─ 50 control ticks: the driver follows its trajectory ─┘
 
-The episode is run by :func:`legs_f2f.episode.run_episode` with the driver every other
+The episode is run by :func:`legs_f2f.episode.run_episode`, the runtime's one loop at zero
+latency (:class:`~legs_f2f.runtime.runner.AsyncRunner`), with the driver every other
 caller uses, :class:`~legs_f2f.floating_gripper.FloatingGripperDriver` (chunks merged into
 the whole-body controller's trajectory buffer, fingers through the force-limited
 :mod:`wbc.gripper` law), so the demonstrations are recorded with the same execution the
@@ -94,7 +95,7 @@ class EpisodeRunner:
         if ticks < 1 or abs(ticks * control_dt * fps - 1.0) > 1e-6:
             raise EpisodeRunnerError(f"1/{fps} Hz is not a whole number of {control_dt} s ticks")
         self._dt = ticks * control_dt
-        registry = getattr(experts, "EXPERTS", {})
+        registry = experts.EXPERTS
         if scene not in registry:
             raise EpisodeRunnerError(
                 f"scene {scene!r} has no registered expert; experts: "

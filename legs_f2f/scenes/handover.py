@@ -48,8 +48,15 @@ class HandoverConfig(SceneConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for n in ("handover_x", "handover_y", "handover_z", "start_x", "start_y", "start_z"):
-            check_range(n, getattr(self, n), -3.0, 3.0)
+        for n, v in (
+            ("handover_x", self.handover_x),
+            ("handover_y", self.handover_y),
+            ("handover_z", self.handover_z),
+            ("start_x", self.start_x),
+            ("start_y", self.start_y),
+            ("start_z", self.start_z),
+        ):
+            check_range(n, v, -3.0, 3.0)
         check_range("(drop_s, hold_s)", (self.drop_s, self.hold_s), 0.01, 10.0)
         check_range("(0, drop_height)", (0.0, self.drop_height), 0.0, 2.0)
 
