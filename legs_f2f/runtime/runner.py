@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 
@@ -184,7 +184,9 @@ class AsyncRunner:
 
     Args:
         scene: a registered scene (any robot it supports).
-        policy: the policy (its ``reset(seed)`` is called after the scene's reset).
+        policy: the policy (its ``reset(seed)`` is called after the scene's reset), or None
+            when the policy side is outside the loop and sends its chunks between ticks
+            (:meth:`episode`).
         mode: the mode logic (with its latency model).
         config: clock and recording settings.
         driver: the embodiment's driver, reused by every episode (e.g. a
@@ -198,7 +200,7 @@ class AsyncRunner:
     def __init__(
         self,
         scene: Scene,
-        policy: Policy,
+        policy: Policy | None,
         mode: Mode,
         config: RunnerConfig | None = None,
         driver: Driver | None = None,
@@ -288,12 +290,39 @@ class AsyncRunner:
             on_update: called with ``(t, update)`` when an update goes to the controller
                 (after the driver took it).
         """
+        ticks = self.episode(seed, on_reset=on_reset, on_frame=on_frame, on_update=on_update)
+        while True:
+            try:
+                next(ticks)
+            except StopIteration as done:
+                return done.value
+
+    def episode(
+        self,
+        seed: int,
+        *,
+        on_reset: Callable[[Scene], None] | None = None,
+        on_frame: Callable[[Scene], None] | None = None,
+        on_update: Callable[[float, EEChunk], None] | None = None,
+    ) -> Generator[Evaluation | ChunkError | None, EEChunk | None, RunResult]:
+        """:meth:`run` one control tick at a time: the loop itself, as a generator.
+
+        It yields the scene's evaluation after the resets and after every tick, and returns
+        the :class:`RunResult` (``StopIteration.value``). Between two ticks the caller may
+        ``send`` EEChunks (odom, its own stamps and seq): each goes to the driver at once, as
+        an update due now, and ``send`` answers None, or the controller's
+        :class:`~wbc.messages.ChunkError` if it refused it (the old trajectory stays); then
+        ``next`` runs the next tick. This is how a policy side outside the loop
+        (:class:`~legs_f2f.scenes.gym_env.SceneEnv`, whose caller is the policy) drives it;
+        with ``policy`` None the loop captures no frames and requests nothing.
+        """
         s, mode, cfg = self.scene, self.mode, self.config
         c = mode.config
         driver = make_driver(s) if self._driver is None else self._driver
         s.reset(seed)
         driver.reset()
-        self.policy.reset(seed)
+        if self.policy is not None:
+            self.policy.reset(seed)
         if on_reset is not None:
             on_reset(s)
         rng = np.random.default_rng([int(seed), 1])
@@ -406,14 +435,34 @@ class AsyncRunner:
             t_free = math.inf if wall else t_start + dt_i
             return True
 
+        def external(msg: EEChunk | None) -> Generator[ChunkError | None, EEChunk | None, None]:
+            """Updates sent from outside between two ticks, each due now."""
+            nonlocal marked
+            while msg is not None:
+                try:
+                    driver.add(msg, s.time)
+                except ChunkError as e:
+                    stats.refused += 1
+                    msg = yield e
+                    continue
+                stats.updates += 1
+                if not marked:
+                    s.mark_action(s.time)
+                    marked = True
+                if on_update is not None:
+                    on_update(s.time, msg)
+                msg = yield None
+
         try:
             # 1 camera: the frame of t = 0
-            obs.push(self._capture(driver, s.time, s.time + self.latency.obs.sample(rng)))
+            if self.policy is not None:
+                obs.push(self._capture(driver, s.time, s.time + self.latency.obs.sample(rng)))
+            yield from external((yield s.evaluate()))
             for tick in range(max_ticks):
                 t = s.time
                 serve(t)
                 # a job requested now whose time has come (zero latency) runs in this tick
-                if request(t):
+                if self.policy is not None and request(t):
                     serve(t)
                 # 6 act
                 driver.tick(t)
@@ -429,13 +478,14 @@ class AsyncRunner:
                 if t_end is not None and s.time >= t_end + cfg.tail_s:
                     break
                 # 1 camera: the frame of the next tick's time
-                if frame_due:
+                if frame_due and self.policy is not None:
                     t = s.time
                     obs.push(self._capture(driver, t, t + self.latency.obs.sample(rng)))
                 if wall:
                     ahead = (s.time - sim0) - (time.perf_counter() - wall0)
                     if ahead > 0.0:
                         time.sleep(ahead)
+                yield from external((yield ev))
         finally:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)

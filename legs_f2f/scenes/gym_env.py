@@ -25,7 +25,7 @@ limit); ``truncated`` is the scene's ``timeout``. ``info`` carries the evaluatio
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Generator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,6 +33,9 @@ import numpy as np
 
 from legs_f2f.driver import DriverError, make_driver
 from legs_f2f.models.gripper import STROKE
+from legs_f2f.runtime.latency import LatencyModel
+from legs_f2f.runtime.modes import Mode, ModeConfig
+from legs_f2f.runtime.runner import AsyncRunner
 from legs_f2f.scenes import SCENES, SceneConfig, SceneConfigError, make_scene
 from legs_f2f.scenes.base import Evaluation, Scene
 from policy.obs_schema import GYM_ACTION, GYM_ACTION_KEYS, GYM_OBSERVATION
@@ -42,6 +45,7 @@ from wbc.se3 import mat_to_quat_batch
 POLICY_PERIOD_S = 0.1  # [s] one env step; dict actions are stamped t + k·POLICY_PERIOD_S
 WRIST_CAMERA = "wrist_cam"
 ACTION_KEYS = GYM_ACTION_KEYS  # ("pos", "quat_wxyz", "gripper_width"), policy.obs_schema
+_ZERO_LATENCY = LatencyModel(obs=0.0, inference=0.0, controller=0.0)
 WIDTH_MARGIN = 0.005  # [m] the measured width may read slightly outside [0, STROKE]
 
 
@@ -181,6 +185,14 @@ class SceneEnv:
         except DriverError as e:
             self._scene.close()
             raise SceneEnvError(f"SceneEnv cannot drive robot {robot!r}: {e}") from e
+        # the runtime's one loop with the policy side outside it: this env's caller
+        self._runner = AsyncRunner(
+            self._scene,
+            None,
+            Mode(ModeConfig(name="naive_async", dt=POLICY_PERIOD_S), _ZERO_LATENCY),
+            driver=self._driver,
+        )
+        self._ticks_run: Generator | None = None
         self.observation_space = _observation_space(self.image_size)
         self.action_space = dict(ACTION_SPACE)
         self._np_random = np.random.default_rng()
@@ -239,13 +251,15 @@ class SceneEnv:
         # ~1000 px of a 48×64 wrist image at the same state), so each episode gets fresh
         # renderers (~0.2 s) and the same seed gives the same pixels.
         self._scene.sim.close()
-        self._scene.reset(int(seed))
-        self._driver.reset()
+        if self._ticks_run is not None:
+            self._ticks_run.close()
+        self._ticks_run = self._runner.episode(int(seed))  # scene.reset, driver.reset
+        ev = next(self._ticks_run)
         self._seed = int(seed)
         self._seq = -1
         self._started = True
         self._ended = False
-        return self._observation(), self._info(self._scene.evaluate())
+        return self._observation(), self._info(ev)
 
     def step(
         self, action: EEChunk | Mapping[str, Any]
@@ -275,19 +289,18 @@ class SceneEnv:
             raise SceneEnvError("call reset() before step()")
         if self._ended:
             raise SceneEnvError("the episode has ended (terminated or truncated); call reset()")
-        s = self._scene
-        t = s.time
-        chunk = self._chunk(action, t)
-        try:
-            self._driver.add(chunk, t)
-        except ChunkError as e:
-            raise ValueError(f"invalid action: {e}") from e
+        s, run = self._scene, self._ticks_run
+        chunk = self._chunk(action, s.time)
+        refused = run.send(chunk)  # to the controller now, between two ticks of the loop
+        if refused is not None:
+            raise ValueError(f"invalid action: {refused}") from refused
         self._seq = chunk.seq
-        s.mark_action(t)
         ev = s.evaluate()
         for _ in range(self._ticks):
-            self._driver.tick(s.time)
-            ev = s.step()
+            try:
+                ev = next(run)
+            except StopIteration as done:  # the verdict ended the loop
+                ev = done.value.evaluation
             if ev.done:
                 break
         truncated = ev.done and ev.failure == "timeout"
@@ -298,6 +311,9 @@ class SceneEnv:
 
     def close(self) -> None:
         """Release the renderers (the environment cannot be used afterwards)."""
+        if self._ticks_run is not None:
+            self._ticks_run.close()
+            self._ticks_run = None
         self._scene.close()
         self._started = False
 
