@@ -175,8 +175,8 @@ def main(argv: list[str] | None = None) -> int:
 def _learned(args: SimCommandConfig, robot: str) -> int:
     """A learned bundle through the runtime with zero latency in ``args.mode`` (no video)."""
     from legs_f2f.driver import DriverError
+    from legs_f2f.episode import ZERO_LATENCY
     from legs_f2f.policy_registry import PolicySpecError, resolve_policy
-    from legs_f2f.runtime.latency import LatencyModel
     from legs_f2f.runtime.modes import Mode, ModeConfig
     from legs_f2f.runtime.planners import make_provider
     from legs_f2f.runtime.runner import AsyncRunner, RunnerConfig
@@ -190,7 +190,7 @@ def _learned(args: SimCommandConfig, robot: str) -> int:
     out = args.out or Path("out") / args.scene
     out.mkdir(parents=True, exist_ok=True)
     scene = make_scene(args.scene, robot=robot)
-    mode = Mode(ModeConfig(name=args.mode), LatencyModel(0.0, 0.0, 0.0), make_provider(args.mode))
+    mode = Mode(ModeConfig(name=args.mode), ZERO_LATENCY, make_provider(args.mode))
     runner = AsyncRunner(scene, policy, mode, RunnerConfig(render=True))
     try:
         details = [runner.run(s).to_dict() for s in range(args.seed, args.seed + args.episodes)]
