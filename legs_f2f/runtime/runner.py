@@ -22,8 +22,10 @@ order::
 
 At zero latency a frame captured at t arrives at t, its job starts, is computed and is in
 the controller at t, in the tick of t: the chunk computed on the scene of t is executed from
-t, as the experts are written (with a positive latency the second pass of 2-4 only computes
-the new job a tick earlier, on the same input, so nothing else moves).
+t, as the experts are written. With a positive latency the second pass of 2-4 computes the
+new job a tick earlier than the first pass of the next tick would, on the same input (its
+window, the same queue, the odom of its capture); it is queued in that tick only if Δi is
+under one control period, so the evaluation's episodes are those of the loop before.
 
 Odom: a frame is expressed in the odom the robot believed in when it was captured, the
 driver's ``T_odom_world_at(t_capture)`` (the Go2's pose sensor drifts ≈ 4 mm/√s; identity

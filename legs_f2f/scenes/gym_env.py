@@ -8,6 +8,10 @@ with the embodiment tracking it, or fewer if the scene reaches its verdict first
     t ──step(chunk)──▶ t + 0.1 ──step(chunk)──▶ t + 0.2 …   (terminated / truncated: reset)
          chunk point k is stamped t + k·0.1 (dict actions) or carries its own stamps (EEChunk)
 
+The episode runs on the runtime's one loop (:meth:`legs_f2f.runtime.runner.AsyncRunner.
+episode`, zero latency, no policy inside it: this environment's caller is the policy side);
+``step`` sends the chunk between two ticks and runs the ticks of one period.
+
 The observation is what the robot senses, never the simulation's ground truth about the
 task's objects: the wrist image, the TCP pose in odom, the measured gripper width and the
 robot clock. The reward is sparse: 1.0 on the step where the scene's success rule holds,
