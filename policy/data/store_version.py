@@ -27,6 +27,8 @@ Versions (each recorded floating-gripper episode of a seed is the same within a 
     pullback_car       1        first versioned stores
                        2        the expert waits at its start pose until the car is in the
                                 wrist view (it used to move towards it from the first step)
+                       3        the expert predicts the car from its seen pose and velocity
+                                and the config's mean decay, not from the hidden launch time
     moving_banana      1        first versioned stores
                        2        the expert waits at its start pose until the banana is in
                                 the wrist view (it used to move towards the invisible
@@ -44,7 +46,7 @@ SCENE_VERSIONS: dict[str, int] = {
     "carrot_handover": 2,
     "tape_measure_hold": 1,
     "hammer_handover": 2,
-    "pullback_car": 2,
+    "pullback_car": 3,
     "moving_banana": 2,
     "rolling_bottle": 2,
 }
