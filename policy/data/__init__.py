@@ -1,1 +1,2 @@
-"""Data the learning side reads: demonstration stores and their versions."""
+"""Data the learning side reads: demonstration stores (a zarr replay buffer in UMI's layout)
+and their scene versions."""
