@@ -81,6 +81,9 @@ class FutureObservation:
         objects: privileged, name -> (4, 4) object pose in odom at ``t``.
         object_vel: privileged, name -> (6,) velocity [m/s, rad/s] in odom at ``t``.
         privileged: other privileged state at ``t`` (only the oracle knows it).
+        keypoints: (K, 2) predicted keypoints (x, y) at t_obs [px of ``image``], or None.
+        flow: (K, 2) their predicted displacement to ``t`` [px], or None.
+        flow_valid: (K,) bool which predicted vectors are valid, or None.
     """
 
     t: float
@@ -89,6 +92,9 @@ class FutureObservation:
     objects: Mapping[str, np.ndarray] = field(default_factory=dict)
     object_vel: Mapping[str, np.ndarray] = field(default_factory=dict)
     privileged: Mapping[str, object] = field(default_factory=dict)
+    keypoints: np.ndarray | None = None
+    flow: np.ndarray | None = None
+    flow_valid: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.source not in ("predicted", "true"):
