@@ -170,8 +170,24 @@ def train(
     resume: bool = False,
     command: str = "",
     progress: bool = True,
+    stop_after: int | None = None,
 ) -> Path:
-    """Train and write the checkpoint (see the module docstring). Returns ``out``."""
+    """Train and write the checkpoint (see the module docstring).
+
+    Args:
+        data: store paths.
+        out: checkpoint directory.
+        model_config: architecture.
+        config: optimisation settings.
+        resume: continue the run whose training state is in ``out``.
+        command: the command line, recorded in config.json.
+        progress: show a progress bar.
+        stop_after: stop (saving the training state, writing no final checkpoint) once this
+            step is done, as an interrupted run would; ``--resume`` continues it.
+
+    Returns:
+        ``out``.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)  # initialisation (the sampler has its own generator)
@@ -293,9 +309,15 @@ def train(
             with log_path.open("a") as f:
                 f.write(json.dumps(line) + "\n")
             acc, n_acc = {}, 0
-        if done % config.ckpt_every == 0 or last:
+        stop = stop_after is not None and done >= stop_after and not last
+        if done % config.ckpt_every == 0 or last or stop:
             meta = {"step": done, "elapsed_s": time.perf_counter() - t0, "run": run}
             _save_state(out, model, opt, gen, meta)
+        if stop:
+            if bar is not None:
+                bar.close()
+            print(f"stopped after step {done}; continue with --resume")
+            return out
     if bar is not None:
         bar.close()
     elapsed = time.perf_counter() - t0
@@ -337,6 +359,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-overlay", action="store_true", help="no gripper-overlay augmentation")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--stop-after", type=int, default=None, help="stop (resumably) at this step")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     mc = CONFIGS[a.config]
@@ -362,6 +385,7 @@ def main(argv: list[str] | None = None) -> int:
         resume=a.resume,
         command=command,
         progress=not a.no_progress,
+        stop_after=a.stop_after,
     )
     return 0
 
