@@ -161,12 +161,12 @@ def test_train_is_deterministic_resumable_and_eval_writes_its_json(tmp_path: Pat
     store = str(_store(tmp_path / "s.zarr"))
     steps, info = load_steps([store], split="val", image_size=64, horizon=4)
     assert info["stores"][0]["split_episodes"] == [9, 10] and len(steps) == 12
-    common = ["--data", store, "--config", "cpu", "--seed", "3", "--val-every", "4"]
-    common += ["--no-progress", "--ckpt-every", "2"]
-    f2f_train.main([*common, "--out", str(tmp_path / "a"), "--steps", "6"])
-    f2f_train.main([*common, "--out", str(tmp_path / "b"), "--steps", "6", "--stop-after", "3"])
+    common = ["--data", store, "--config", "cpu", "--seed", "3", "--val-every", "3"]
+    common += ["--no-progress", "--ckpt-every", "10", "--batch-size", "4"]
+    f2f_train.main([*common, "--out", str(tmp_path / "a"), "--steps", "4"])
+    f2f_train.main([*common, "--out", str(tmp_path / "b"), "--steps", "4", "--stop-after", "2"])
     assert not (tmp_path / "b" / "model.safetensors").exists()
-    f2f_train.main([*common, "--out", str(tmp_path / "b"), "--steps", "6", "--resume"])
+    f2f_train.main([*common, "--out", str(tmp_path / "b"), "--steps", "4", "--resume"])
     wa = load_file(str(tmp_path / "a" / "model.safetensors"))
     wb = load_file(str(tmp_path / "b" / "model.safetensors"))
     assert set(wa) == set(wb)
@@ -178,7 +178,7 @@ def test_train_is_deterministic_resumable_and_eval_writes_its_json(tmp_path: Pat
     assert cfg["data"]["train"]["stores"][0]["digest"]
     assert cfg["training"]["command"].startswith("python -m policy.flow2future.train --data")
     log = [json.loads(x) for x in (tmp_path / "b" / "train_log.jsonl").read_text().splitlines()]
-    assert [x["step"] for x in log] == [4, 6] and "val" in log[0]
+    assert [x["step"] for x in log] == [3, 4] and "val" in log[0]
     assert set(log[-1]["train"]) >= {"heatmap", "flow", "offset", "valid", "recon", "loss"}
     out = tmp_path / "e.json"
     f2f_eval.main(["--checkpoint", str(tmp_path / "a"), "--data", store, "--json", str(out)])

@@ -152,7 +152,7 @@ def test_network_shapes_and_determinism(cfg: Flow2FutureConfig, use_heatmap: boo
     assert (pa.keypoints >= -0.5).all() and (pa.keypoints <= cfg.image_size - 0.5).all()
     la, ta = a.loss(batch, torch.Generator().manual_seed(5))
     lb, _ = b.loss(batch, torch.Generator().manual_seed(5))
-    assert torch.isfinite(la) and float(la) == float(lb)
+    assert torch.isfinite(la) and float(la.detach()) == float(lb.detach())
     want = {"offset", "flow", "valid", "recon"} | ({"heatmap"} if use_heatmap else set())
     assert set(ta) == want
     la.backward()
