@@ -311,7 +311,14 @@ def train(
             acc, n_acc = {}, 0
         stop = stop_after is not None and done >= stop_after and not last
         if done % config.ckpt_every == 0 or last or stop:
-            meta = {"step": done, "elapsed_s": time.perf_counter() - t0, "run": run}
+            meta = {
+                "step": done,
+                "elapsed_s": time.perf_counter() - t0,
+                "run": run,
+                "record_size": train_info["record_size"],
+                "data": {"train": train_info, "val": val_info},
+                "command": command,
+            }
             _save_state(out, model, opt, gen, meta)
         if stop:
             if bar is not None:
@@ -321,23 +328,64 @@ def train(
     if bar is not None:
         bar.close()
     elapsed = time.perf_counter() - t0
+    _write_checkpoint(
+        out,
+        model,
+        config,
+        train_info["record_size"],
+        {"train": train_info, "val": val_info},
+        command,
+        elapsed,
+        config.steps,
+    )
+    print(f"wrote {out} ({elapsed / 60:.1f} min of training)")
+    return out
+
+
+def _write_checkpoint(out, model, config, record_size, data, command, elapsed, step) -> None:
     save_flow2future(
         out,
         model,
-        record_size=tuple(train_info["record_size"]),
+        record_size=tuple(record_size),
         half=True,
         extra={
-            "data": {"train": train_info, "val": val_info},
+            "data": data,
             "training": {
                 "command": command,
                 **dataclasses.asdict(config),
+                "steps_done": step,
                 "train_time_s": round(elapsed, 1),
                 "threads": torch.get_num_threads(),
                 "torch": torch.__version__,
             },
         },
     )
-    print(f"wrote {out} ({elapsed / 60:.1f} min of training)")
+
+
+def export_state(out: str | Path) -> Path:
+    """Write the checkpoint of the training state saved in ``out`` (a run that was stopped
+    before its last step); ``training.steps_done`` says where it stopped."""
+    out = Path(out)
+    if not (out / f"{STATE}.json").exists():
+        raise TrainError(f"no training state in {out}")
+    meta = json.loads((out / f"{STATE}.json").read_text())
+    mc = Flow2FutureConfig.from_dict(meta["run"]["model"])
+    config = TrainConfig(**meta["run"]["train"])
+    tensors = load_file(str(out / f"{STATE}.safetensors"))
+    sd = {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}
+    model = Flow2Future(mc, flow_scale=float(sd["flow_scale"]))
+    model.load_state_dict(sd, strict=True)
+    _write_checkpoint(
+        out,
+        model,
+        config,
+        meta["record_size"],
+        meta["data"],
+        meta["command"],
+        meta["elapsed_s"],
+        meta["step"],
+    )
+    print(f"wrote {out} from the state at step {meta['step']} of {config.steps}")
     return out
 
 
@@ -345,7 +393,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m policy.flow2future.train", description=__doc__.split("\n")[0]
     )
-    p.add_argument("--data", action="append", required=True, help="a store (repeatable)")
+    p.add_argument("--data", action="append", help="a store (repeatable)")
     p.add_argument("--config", choices=sorted(CONFIGS), default="cpu")
     p.add_argument("--out", required=True, help="checkpoint directory")
     p.add_argument("--steps", type=int, default=TrainConfig.steps)
@@ -360,8 +408,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--stop-after", type=int, default=None, help="stop (resumably) at this step")
+    p.add_argument(
+        "--export-state", action="store_true", help="write the checkpoint of a stopped run"
+    )
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
+    if a.export_state:
+        export_state(a.out)
+        return 0
+    if not a.data:
+        p.error("--data is required")
     mc = CONFIGS[a.config]
     if a.no_heatmap:
         mc = dataclasses.replace(mc, use_heatmap=False)
@@ -394,4 +450,12 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-__all__ = ["TrainConfig", "TrainError", "main", "train", "validate", "validation_steps"]
+__all__ = [
+    "TrainConfig",
+    "TrainError",
+    "export_state",
+    "main",
+    "train",
+    "validate",
+    "validation_steps",
+]

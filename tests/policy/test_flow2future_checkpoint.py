@@ -166,6 +166,9 @@ def test_train_is_deterministic_resumable_and_eval_writes_its_json(tmp_path: Pat
     f2f_train.main([*common, "--out", str(tmp_path / "a"), "--steps", "4"])
     f2f_train.main([*common, "--out", str(tmp_path / "b"), "--steps", "4", "--stop-after", "2"])
     assert not (tmp_path / "b" / "model.safetensors").exists()
+    f2f_train.main(["--out", str(tmp_path / "b"), "--export-state"])  # a stopped run's model
+    cfg = json.loads((tmp_path / "b" / "config.json").read_text())
+    assert cfg["training"]["steps_done"] == 2 and cfg["training"]["steps"] == 4
     f2f_train.main([*common, "--out", str(tmp_path / "b"), "--steps", "4", "--resume"])
     wa = load_file(str(tmp_path / "a" / "model.safetensors"))
     wb = load_file(str(tmp_path / "b" / "model.safetensors"))
