@@ -211,3 +211,19 @@ def test_wo_heatmap_variant_trains_and_loads(tmp_path: Path):
     assert p.config == dataclasses.replace(CPU, use_heatmap=False)
     pred = p.predict(np.zeros((6, 48, 48, 3), np.uint8))
     assert pred.heatmap is None and pred.flow.shape == (1, 4, 2)
+
+
+def test_shipped_checkpoint_loads_and_predicts():
+    path = Path(__file__).resolve().parents[2] / "checkpoints" / "flow2future" / "cpu"
+    assert (path / "model.safetensors").stat().st_size < 25e6
+    p = load_flow2future(path)
+    assert (p.config.n_frames, p.config.horizon, p.config.num_keypoints) == (6, 4, 4)
+    assert p.record_size == (96, 96)
+    cfg = json.loads((path / "config.json").read_text())
+    assert {s["scene"] for s in cfg["data"]["train"]["stores"]} == {
+        "carrot_handover",
+        "moving_banana",
+        "pullback_car",
+    }
+    pred = p.predict(np.zeros((6, 96, 96, 3), np.uint8))
+    assert np.isfinite(pred.flow).all() and pred.keypoints.shape == (1, 4, 2)
