@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from legs_f2f.runtime.flow2future_provider import Flow2FutureProvider, Flow2FutureProviderError
-from legs_f2f.runtime.obs_buffer import Frame, ObservationBuffer
+from legs_f2f.runtime.obs_buffer import Observation, ObservationBuffer
 from legs_f2f.runtime.policy_interface import FutureObservationProvider
 from policy.flow2future.checkpoint import save_flow2future
 from policy.flow2future.config import CPU
@@ -30,7 +30,7 @@ def _window(n: int, images: bool = True):
     buf = ObservationBuffer()
     for i in range(n):
         buf.push(
-            Frame(
+            Observation(
                 t_capture=0.1 * i,
                 t_arrival=0.1 * i + 0.05,
                 T_odom_tcp=np.eye(4),
