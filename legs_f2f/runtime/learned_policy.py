@@ -1,0 +1,273 @@
+"""The learned diffusion policy behind the runtime's :class:`Policy` interface, and bundles.
+
+A bundle is a directory with one checkpoint per variant (``BUNDLE/<variant>/model.safetensors
++ config.json``, see :mod:`policy.diffusion.checkpoint`). Each mode uses its variant::
+
+    sync, naive_async, rtc -> umi     mf_umi -> mf_umi     vlash -> vlash
+    f2f -> f2f_ap (ô from the Flow2Future module it was trained with)
+    oracle -> f2f_ap fed the ground-truth flow painted the same way (the upper bound)
+
+One inference (the processor, LeRobot's split: the model maps tensors to tensors)::
+
+    PolicyInput ─▶ last To frames (painted with each frame's flow for f2f / oracle)
+                ─▶ stem ─▶ feats (1, To, C, s, s)
+                ─▶ proprio: the Tp newest tcp poses relative to the anchor + widths
+                ─▶ DDIM (16 steps; rtc: guided by the running chunk) ─▶ (N, 10) relative
+                ─▶ T_odom_tcp = T_odom_anchor @ T_anchor_k, width clipped to [0, max]
+
+The anchor is the mode's (``inp.anchor_T_odom_tcp``: s(t) or s(t+H)) for the variants
+trained on it; a variant trained with the s(t) anchor (``no_future_state``) takes the newest
+frame's pose. The adapter reads only the images and the robot state of the window, never the
+privileged object poses, except in ``oracle``, whose ground truth is its point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from legs_f2f.runtime.policy_interface import ActionChunk, PolicyInput
+from policy import rot6d
+from policy.diffusion import flow_paint
+from policy.diffusion.checkpoint import CheckpointError, load_policy, read_config
+from policy.diffusion.dataset import proprio_vector
+from policy.diffusion.encoder import preprocess_images
+from policy.diffusion.normalizer import GRIPPER_MAX
+
+MODE_VARIANTS = {
+    "sync": "umi",
+    "naive_async": "umi",
+    "rtc": "umi",
+    "mf_umi": "mf_umi",
+    "vlash": "vlash",
+    "f2f": "f2f_ap",
+    "oracle": "f2f_ap",
+}
+"""The variant each inference mode runs."""
+
+
+class BundleError(ValueError):
+    """A bundle directory that is missing, lacks a variant, or cannot serve a mode."""
+
+
+class LearnedPolicyError(ValueError):
+    """A policy input the checkpoint was not trained for (frames, latency, anchor)."""
+
+
+class LearnedPolicy:
+    """One checkpoint as a runtime :class:`~legs_f2f.runtime.policy_interface.Policy`.
+
+    Args:
+        ckpt: the variant's checkpoint directory.
+        mode: the inference mode it serves (decides where ô's flow comes from).
+        flow_source: for painted variants, a callable ``(frames (B, 6, H, W, 3) uint8) ->
+            (keypoints (B, K, 2), flow (B, K, 2), valid (B, K))`` [px]; None for ``oracle``
+            (ground truth) and the real-image variants.
+    """
+
+    def __init__(self, ckpt: Path, mode: str, flow_source: object | None = None) -> None:
+        try:
+            self.model, self.config = load_policy(Path(ckpt))
+        except CheckpointError as e:
+            raise BundleError(str(e)) from None
+        self.mode = mode
+        self.variant = self.model.variant
+        self.flow_source = flow_source
+        self._gen = torch.Generator().manual_seed(0)
+        self._flow_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        if self.variant.uses_flow and mode != "oracle" and flow_source is None:
+            raise BundleError(
+                f"variant {self.variant.name!r} in mode {mode!r} needs a Flow2Future predictor"
+            )
+        self.n_frames_f2f = 6
+
+    def reset(self, seed: int) -> None:
+        self._gen = torch.Generator().manual_seed(int(seed))
+        self._flow_cache.clear()
+
+    # --- the processor --------------------------------------------------------------------
+
+    def _flows(self, inp: PolicyInput, idx: list[int]) -> list[tuple[np.ndarray, ...]]:
+        """(keypoints, flow, valid) of window frames ``idx``, each predicted from the 6 frames
+        ending at it (the window's oldest repeated where it is short); a frame's prediction is
+        reused by later calls."""
+        w = inp.obs
+        out = []
+        for j in idx:
+            t = float(w.timestamps[j])
+            if t not in self._flow_cache:
+                sel = np.clip(np.arange(j - self.n_frames_f2f + 1, j + 1), 0, None)
+                kp, fl, va = self.flow_source(w.images[sel][None])
+                self._flow_cache[t] = (kp[0], fl[0], va[0])
+            out.append(self._flow_cache[t])
+        if len(self._flow_cache) > 64:
+            for t in sorted(self._flow_cache)[:-16]:
+                del self._flow_cache[t]
+        return out
+
+    def _frames(self, inp: PolicyInput) -> np.ndarray:
+        w, v = inp.obs, self.variant
+        if w.images is None:
+            raise LearnedPolicyError(
+                "the learned policy needs images (run the runtime with render=True)"
+            )
+        n = len(w)
+        if n < v.n_obs_frames:
+            raise LearnedPolicyError(f"variant {v.name!r} wants {v.n_obs_frames} frames, got {n}")
+        idx = list(range(n - v.n_obs_frames, n))
+        frames = w.images[idx]
+        if not v.uses_flow:
+            return frames
+        if self.mode == "oracle":
+            flows = self._true_flows(inp, idx)
+        else:
+            flows = self._flows(inp, idx)
+        return np.stack(
+            [
+                flow_paint.paint(f, kp, fl, style=v.paint_style, valid=va)
+                for f, (kp, fl, va) in zip(frames, flows, strict=True)
+            ]
+        )
+
+    def _true_flows(self, inp: PolicyInput, idx: list[int]) -> list[tuple[np.ndarray, ...]]:
+        raise LearnedPolicyError(
+            "oracle needs the ground-truth flow of the window's frames, which the runtime's "
+            "observations do not carry yet"
+        )
+
+    def __call__(self, inp: PolicyInput) -> ActionChunk:
+        v, a = self.variant, self.model.arch
+        offset = round((inp.t_anchor - inp.obs.t) / inp.dt)
+        if offset != v.action_offset_steps:
+            raise LearnedPolicyError(
+                f"variant {v.name!r} predicts actions from t+{v.action_offset_steps} steps; "
+                f"mode {inp.mode!r} asks from t+{offset} (latency H = {inp.horizon})"
+            )
+        if inp.chunk_len > a.chunk_len:
+            raise LearnedPolicyError(f"chunk_len {inp.chunk_len} > the model's {a.chunk_len}")
+        w = inp.obs
+        T_anchor = np.asarray(inp.anchor_T_odom_tcp) if v.anchor == "future" else w.T_odom_tcp[-1]
+        tp = v.n_obs_poses
+        sel = np.arange(len(w) - tp, len(w)).clip(0)
+        proprio = proprio_vector(T_anchor, w.T_odom_tcp[sel], w.gripper_width[sel])
+        with torch.no_grad():
+            x = preprocess_images(self._frames(inp), a.image_size)
+            feats = self.model.stem(x)[None]
+        guide = weights = None
+        if inp.guidance is not None:
+            n = min(len(inp.guidance.weights), a.chunk_len)
+            rel = rot6d.relative(T_anchor, np.asarray(inp.guidance.T_odom_tcp)[:n])
+            g = np.zeros((a.chunk_len, 10))
+            g[:n, :9] = rot6d.matrix_to_pose9(rel)
+            g[:n, 9] = inp.guidance.gripper_width[:n]
+            wts = np.zeros(a.chunk_len)
+            wts[:n] = inp.guidance.weights[:n]
+            guide = torch.from_numpy(g).float()[None]
+            weights = torch.from_numpy(wts).float()[None]
+        rel = (
+            self.model.sample(
+                feats, torch.from_numpy(proprio).float()[None], self._gen, guide, weights
+            )[0]
+            .double()
+            .numpy()[: inp.chunk_len]
+        )
+        T = rot6d.absolute(T_anchor, rot6d.pose9_to_matrix(rel[:, :9]))
+        return ActionChunk(T_odom_tcp=T, gripper_width=np.clip(rel[:, 9], 0.0, GRIPPER_MAX))
+
+
+@dataclass(kw_only=True)
+class Bundle:
+    """The checkpoints of one scene, by variant.
+
+    Attributes:
+        path: the bundle directory.
+        variants: variant name -> checkpoint directory.
+    """
+
+    path: Path
+    variants: dict[str, Path] = field(default_factory=dict)
+
+    def policy_for_mode(self, mode: str) -> LearnedPolicy:
+        """The policy that serves ``mode`` (see :data:`MODE_VARIANTS`).
+
+        Raises:
+            BundleError: an unknown mode, or the bundle lacks the mode's variant.
+        """
+        if mode not in MODE_VARIANTS:
+            raise BundleError(f"unknown mode {mode!r}; valid: {', '.join(MODE_VARIANTS)}")
+        name = MODE_VARIANTS[mode]
+        if name not in self.variants:
+            raise BundleError(
+                f"bundle {self.path} has no {name!r} checkpoint (needed by mode {mode!r}); "
+                f"it has: {', '.join(sorted(self.variants)) or 'none'}"
+            )
+        d = self.variants[name]
+        flow_source = None
+        if mode == "f2f" and read_config(d)["variant"]["image"] == "painted":
+            flow_source = _flow2future_source(d)
+        return LearnedPolicy(d, mode, flow_source)
+
+
+def _flow2future_source(ckpt: Path) -> object:
+    """The Flow2Future predictor a painted checkpoint was trained with, as a flow callable."""
+    flow = read_config(ckpt).get("flow") or {}
+    if flow.get("source") != "flow2future":
+        raise BundleError(
+            f"{ckpt} was trained on ground-truth flow labels; mode 'f2f' needs a checkpoint "
+            "trained with --flow2future DIR"
+        )
+    from policy.flow2future.checkpoint import load_flow2future
+
+    from policy.diffusion.train import dir_digest
+
+    d = Path(flow["flow2future"])
+    if not d.is_absolute():
+        d = Path(ckpt).resolve().parents[3] / d  # relative to the repository root
+    if not d.exists():
+        raise BundleError(f"{ckpt} needs the Flow2Future checkpoint {d}, which is missing")
+    if dir_digest(d) != flow.get("flow2future_sha256"):
+        raise BundleError(
+            f"Flow2Future checkpoint {d} differs from the one {ckpt} was trained with"
+        )
+    pred = load_flow2future(d)
+
+    def source(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        out = pred.predict(frames)
+        return np.asarray(out.keypoints), np.asarray(out.flow), np.asarray(out.valid)
+
+    return source
+
+
+def load_bundle(path: str | Path) -> Bundle:
+    """The bundle at ``path``: every subdirectory holding a policy checkpoint.
+
+    Raises:
+        BundleError: ``path`` is not a directory or holds no checkpoint.
+    """
+    p = Path(path)
+    if not p.is_dir():
+        raise BundleError(f"policy bundle {p} is not a directory")
+    variants: dict[str, Path] = {}
+    for d in sorted(p.iterdir()):
+        if (d / "config.json").exists() and (d / "model.safetensors").exists():
+            try:
+                name = read_config(d)["variant"]["name"]
+            except (CheckpointError, KeyError) as e:
+                raise BundleError(f"{d}: {e}") from None
+            variants[name] = d
+    if not variants:
+        raise BundleError(f"policy bundle {p} holds no checkpoint (DIR/<variant>/config.json)")
+    return Bundle(path=p, variants=variants)
+
+
+__all__ = [
+    "MODE_VARIANTS",
+    "Bundle",
+    "BundleError",
+    "LearnedPolicy",
+    "LearnedPolicyError",
+    "load_bundle",
+]

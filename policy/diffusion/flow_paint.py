@@ -1,0 +1,67 @@
+"""Painting flow vectors on o(t) to make ô(t+H), as the policy's training and runtime see it.
+
+Each valid keypoint ``p`` (x, y) [px] gets a line from ``p`` to ``p + flow`` and a dot at its
+tip, drawn with anti-aliasing in one colour (``pink``, the paper's; ``green`` for the
+ablation). The line width scales with the image (2 px at 96²)::
+
+    o(t) ──paint(kp, flow)──▶ ô(t+H):   •────●   (from where the object is to where it will be)
+
+This module has the same call as the Flow2Future package's painter
+(``paint(image, keypoints, flow, *, style, valid)``) so that the policy can be trained with
+either; the checkpoint records which painter and style it was trained with.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+PAINTER = "policy.diffusion.flow_paint/1"
+COLORS = {"pink": (255, 0, 255), "green": (0, 255, 0)}  # RGB
+
+
+def paint(
+    image: np.ndarray,
+    keypoints: np.ndarray,
+    flow: np.ndarray,
+    *,
+    style: str = "pink",
+    valid: np.ndarray | None = None,
+) -> np.ndarray:
+    """A copy of ``image`` with the flow drawn on it.
+
+    Args:
+        image: (H, W, 3) uint8 RGB.
+        keypoints: (K, 2) (x, y) [px].
+        flow: (K, 2) displacement to t+H [px].
+        style: ``pink`` or ``green``.
+        valid: (K,) bool, keypoints to draw (default all finite ones).
+
+    Returns:
+        (H, W, 3) uint8.
+    """
+    if style not in COLORS:
+        raise ValueError(f"style must be one of {tuple(COLORS)}, got {style!r}")
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"image must be (H, W, 3) uint8, got {image.shape} {image.dtype}")
+    kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 2)
+    fl = np.asarray(flow, dtype=np.float64).reshape(-1, 2)
+    if kp.shape != fl.shape:
+        raise ValueError(f"keypoints {kp.shape} and flow {fl.shape} differ")
+    ok = np.all(np.isfinite(kp), axis=1) & np.all(np.isfinite(fl), axis=1)
+    if valid is not None:
+        ok &= np.asarray(valid, dtype=bool).reshape(-1)
+    out = np.ascontiguousarray(image.copy())
+    th = max(1, round(image.shape[0] / 48))
+    shift = 4  # sub-pixel precision of cv2's fixed-point coordinates
+    sc = 1 << shift
+    for (x, y), (dx, dy) in zip(kp[ok], fl[ok], strict=True):
+        a = (round(x * sc), round(y * sc))
+        b = (round((x + dx) * sc), round((y + dy) * sc))
+        cv2.line(out, a, b, COLORS[style], th, cv2.LINE_AA, shift)
+        cv2.circle(out, b, th * sc, COLORS[style], -1, cv2.LINE_AA, shift)
+    return out
+
+
+__all__ = ["COLORS", "PAINTER", "paint"]

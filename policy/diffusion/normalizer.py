@@ -1,0 +1,112 @@
+"""The normaliser of actions and proprioception, saved inside every checkpoint.
+
+An action or proprio step is 10-D ``[p (3) [m], rot6d (6), width (1) [m]]``. Each dimension is
+mapped affinely, ``x_n = (x − offset) · scale``:
+
+    position   min-max over the training data to [-1, 1], the half-range at least
+               ``min_half_range`` (a dimension that barely varies must not blow its noise up)
+    rot6d      left as is (already in [-1, 1])
+    gripper    a fixed range [0, ``GRIPPER_MAX``] m to [-1, 1]
+
+Min-max on rot6d dimensions that barely vary multiplied their noise by several hundred, so
+rotation is never rescaled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+GRIPPER_MAX = 0.09  # [m] fixed gripper range (the Saber gripper opens 0.08 m)
+MIN_HALF_RANGE = 0.01  # [m]
+
+
+class NormalizerError(ValueError):
+    """Data or arrays the normaliser cannot be built from."""
+
+
+def _layout(n_steps: int) -> np.ndarray:
+    """(10·n,) kind per dim: 0 position, 1 rot6d, 2 gripper."""
+    return np.tile(np.array([0] * 3 + [1] * 6 + [2]), n_steps)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Normalizer:
+    """Affine per-dimension normaliser of the 10-D action and proprio vectors.
+
+    Attributes:
+        action_offset, action_scale: (10,) for every action of a chunk.
+        proprio_offset, proprio_scale: (10·T_obs,) for the proprio vector.
+    """
+
+    action_offset: np.ndarray
+    action_scale: np.ndarray
+    proprio_offset: np.ndarray
+    proprio_scale: np.ndarray
+
+    def __post_init__(self) -> None:
+        for n in ("action_offset", "action_scale", "proprio_offset", "proprio_scale"):
+            a = np.asarray(getattr(self, n), dtype=np.float64).reshape(-1)
+            if not np.all(np.isfinite(a)):
+                raise NormalizerError(f"{n} has non-finite values")
+            object.__setattr__(self, n, a)
+        if self.action_offset.shape != (10,) or self.action_scale.shape != (10,):
+            raise NormalizerError("action offset and scale must be (10,)")
+        if self.proprio_offset.shape != self.proprio_scale.shape or self.proprio_offset.size % 10:
+            raise NormalizerError("proprio offset and scale must be (10·T,) of equal size")
+        if np.any(self.action_scale <= 0) or np.any(self.proprio_scale <= 0):
+            raise NormalizerError("scales must be > 0")
+
+    @classmethod
+    def fit(cls, actions: np.ndarray, proprio: np.ndarray) -> Normalizer:
+        """From training data: actions (M, 10), proprio (M, 10·T)."""
+        actions, proprio = np.asarray(actions, float), np.asarray(proprio, float)
+        if actions.ndim != 2 or actions.shape[1] != 10 or proprio.ndim != 2:
+            raise NormalizerError(
+                f"fit wants actions (M, 10) and proprio (M, 10·T), got {actions.shape}, "
+                f"{proprio.shape}"
+            )
+        if proprio.shape[1] % 10 or len(actions) == 0 or len(proprio) == 0:
+            raise NormalizerError(f"proprio must be (M, 10·T) with M > 0, got {proprio.shape}")
+
+        def one(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            kind = _layout(x.shape[1] // 10)
+            lo, hi = x.min(axis=0), x.max(axis=0)
+            mid, half = (lo + hi) / 2, np.maximum((hi - lo) / 2, MIN_HALF_RANGE)
+            off = np.where(kind == 0, mid, np.where(kind == 2, GRIPPER_MAX / 2, 0.0))
+            sc = np.where(kind == 0, 1.0 / half, np.where(kind == 2, 2.0 / GRIPPER_MAX, 1.0))
+            return off, sc
+
+        ao, asc = one(actions)
+        po, psc = one(proprio)
+        return cls(action_offset=ao, action_scale=asc, proprio_offset=po, proprio_scale=psc)
+
+    def _t(self, a: np.ndarray, like: torch.Tensor) -> torch.Tensor:
+        return torch.as_tensor(a, dtype=like.dtype, device=like.device)
+
+    def normalize_action(self, a: torch.Tensor) -> torch.Tensor:
+        """(..., 10) -> normalised."""
+        return (a - self._t(self.action_offset, a)) * self._t(self.action_scale, a)
+
+    def unnormalize_action(self, a: torch.Tensor) -> torch.Tensor:
+        """Normalised (..., 10) -> physical units."""
+        return a / self._t(self.action_scale, a) + self._t(self.action_offset, a)
+
+    def normalize_proprio(self, p: torch.Tensor) -> torch.Tensor:
+        """(..., 10·T) -> normalised."""
+        return (p - self._t(self.proprio_offset, p)) * self._t(self.proprio_scale, p)
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {k: getattr(self, k).tolist() for k in self.__dataclass_fields__}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Normalizer:
+        try:
+            return cls(**{k: np.asarray(d[k], float) for k in cls.__dataclass_fields__})
+        except KeyError as e:
+            raise NormalizerError(f"normaliser is missing {e.args[0]!r}") from None
+
+
+__all__ = ["GRIPPER_MAX", "Normalizer", "NormalizerError"]
