@@ -153,6 +153,9 @@ class ArchConfig:
         action_dim: 10 (pos 3, rot6d 6, gripper 1).
         train_timesteps: DDPM steps in training (100).
         inference_steps: DDIM steps when sampling (16).
+        prediction: what the U-Net outputs: ``sample`` (the clean chunk x_0; learns the
+            conditional mean at high noise fast, which few training steps need) or
+            ``epsilon`` (the noise, Diffusion Policy's default).
         projection_dim: output of each contrastive projector.
     """
 
@@ -172,6 +175,7 @@ class ArchConfig:
     action_dim: int = 10
     train_timesteps: int = 100
     inference_steps: int = 16
+    prediction: str = "sample"
     projection_dim: int = 64
 
     def __post_init__(self) -> None:
@@ -200,6 +204,8 @@ class ArchConfig:
         _int(self.train_timesteps, "train_timesteps", 2, 10000)
         _int(self.inference_steps, "inference_steps", 1, self.train_timesteps)
         _int(self.projection_dim, "projection_dim", 1, 4096)
+        if self.prediction not in ("sample", "epsilon"):
+            raise ConfigError(f"prediction must be 'sample' or 'epsilon', got {self.prediction!r}")
         for n in ("vit_dim", "vit_depth", "vit_heads", "vit_patch", "diffusion_step_dim"):
             _int(getattr(self, n), n, 1, 4096)
 

@@ -11,7 +11,8 @@ Tensor contracts (To frames, Tp proprio steps, N = 16 actions of Da = 10)::
     actions (B, N, Da)        [p, rot6d, commanded width] of steps t+offset … relative to the
                               anchor; a_0 is (0, I, w) up to the demonstrator's own motion
 
-Loss: ‖ε̂ − ε‖² (DDPM, 100 steps) + λ · flow-contrastive (f2f variants: the top embeds the
+Loss: ‖x̂_0 − x_0‖² (``prediction="sample"``, the cpu default) or ‖ε̂ − ε‖² (DDPM, 100
+steps) + λ · flow-contrastive (f2f variants: the top embeds the
 newest painted ô(t+H) and the real o(t+H) through separate projectors). Sampling: DDIM with
 16 steps, optionally guided by the running chunk (RTC).
 """
@@ -62,7 +63,7 @@ class DiffusionPolicy(nn.Module):
         if variant.contrastive_weight > 0:
             self.proj_p = _projector(arch.frame_dim, arch.projection_dim)
             self.proj_g = _projector(arch.frame_dim, arch.projection_dim)
-        self.ddim = DDIM(arch.train_timesteps, arch.inference_steps)
+        self.ddim = DDIM(arch.train_timesteps, arch.inference_steps, prediction=arch.prediction)
 
     def trainable(self) -> list[nn.Parameter]:
         return [p for n, p in self.named_parameters() if not n.startswith("stem.")]
@@ -97,7 +98,7 @@ class DiffusionPolicy(nn.Module):
         eps = torch.randn(x0.shape, generator=generator)
         k = torch.randint(0, self.ddim.T, (b,), generator=generator)
         pred = self.unet(self.ddim.add_noise(x0, eps, k), k, cond)
-        denoise = F.mse_loss(pred, eps)
+        denoise = F.mse_loss(pred, x0 if self.arch.prediction == "sample" else eps)
         con = torch.zeros(())
         v = self.variant
         if self.proj_p is not None:

@@ -1,8 +1,8 @@
 """DDPM training noise and DDIM sampling (with RTC guidance), as Diffusion Policy uses them.
 
-Training (100 steps, squared-cosine β schedule, ε-prediction)::
+Training (100 steps, squared-cosine β schedule, ε- or x_0-prediction)::
 
-    x_k = √ᾱ_k · x_0 + √(1 − ᾱ_k) · ε,    loss = ‖ε_θ(x_k, k, c) − ε‖²
+    x_k = √ᾱ_k · x_0 + √(1 − ᾱ_k) · ε,    loss = ‖ε_θ(x_k, k, c) − ε‖²  (or ‖x̂_θ − x_0‖²)
 
 Sampling (DDIM, η = 0, 16 of the 100 steps, x̂_0 clipped to [-clip, clip])::
 
@@ -44,9 +44,18 @@ class DDIM:
         clip: x̂_0 is clipped to [-clip, clip] (normalised actions live in [-1, 1]).
     """
 
-    def __init__(self, train_timesteps: int = 100, inference_steps: int = 16, clip: float = 1.0):
+    def __init__(
+        self,
+        train_timesteps: int = 100,
+        inference_steps: int = 16,
+        clip: float = 1.0,
+        prediction: str = "epsilon",
+    ):
         if not 1 <= inference_steps <= train_timesteps:
             raise ValueError(f"need 1 <= inference_steps <= {train_timesteps}")
+        if prediction not in ("epsilon", "sample"):
+            raise ValueError(f"prediction must be 'epsilon' or 'sample', got {prediction!r}")
+        self.prediction = prediction
         self.T = int(train_timesteps)
         self.n_inf = int(inference_steps)
         self.clip = float(clip)
@@ -71,7 +80,8 @@ class DDIM:
         """Denoise from Gaussian noise.
 
         Args:
-            eps_model: (x_k (B, N, D), k (B,)) -> ε (B, N, D).
+            eps_model: (x_k (B, N, D), k (B,)) -> ε (B, N, D), or x̂_0 with
+                ``prediction="sample"``.
             shape: (B, N, D).
             generator: the initial noise's generator.
             guide: (B, N, D) normalised running chunk A, or None.
@@ -86,9 +96,10 @@ class DDIM:
         x0 = x
         for i, k in enumerate(self.timesteps.tolist()):
             kk = torch.full((shape[0],), k, dtype=torch.long)
-            eps = eps_model(x, kk)
+            out = eps_model(x, kk)
             a = ac[k]
-            x0 = ((x - (1 - a).sqrt() * eps) / a.sqrt()).clamp(-self.clip, self.clip)
+            x0 = out if self.prediction == "sample" else (x - (1 - a).sqrt() * out) / a.sqrt()
+            x0 = x0.clamp(-self.clip, self.clip)
             if w is not None:
                 x0 = w * guide + (1 - w) * x0
             eps = (x - a.sqrt() * x0) / (1 - a).sqrt()

@@ -61,7 +61,7 @@ def test_a_few_hundred_steps_learn():
         loss.backward()
         opt.step()
     after = held_out()
-    assert before > 0.5
+    assert before > 0.1
     assert after < 0.5 * before, (before, after)
     # the sampled chunks head towards the right cell
     pred = model.sample(data["feats"][:32], data["proprio"][:32], torch.Generator().manual_seed(1))

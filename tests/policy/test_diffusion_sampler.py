@@ -33,6 +33,20 @@ def test_ddim_recovers_a_gaussian_trajectory_distribution():
     assert 0.88 * sigma < float(x.std(0).mean()) < 1.05 * sigma
 
 
+def test_ddim_with_sample_prediction():
+    ddim = DDIM(100, 16, clip=10.0, prediction="sample")
+    n, sigma = 16, 0.1
+    mu = torch.linspace(-0.5, 0.5, n).view(1, n, 1)
+
+    def x0_model(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:  # E[x_0 | x_k]
+        a = ddim.alphas_cumprod[k].view(-1, 1, 1)
+        return mu + a.sqrt() * sigma**2 / (a * sigma**2 + 1 - a) * (x - a.sqrt() * mu)
+
+    x = ddim.sample(x0_model, (4000, n, 1), torch.Generator().manual_seed(0))
+    assert (x.mean(0) - mu[0]).abs().max() < 0.01
+    assert 0.65 * sigma < float(x.std(0).mean()) < 1.05 * sigma
+
+
 def test_training_corruption_matches_the_schedule():
     ddim = DDIM(100, 16)
     x0 = torch.ones(3, 4, 2)

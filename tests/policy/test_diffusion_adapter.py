@@ -1,0 +1,154 @@
+"""Checkpoints, bundles and the runtime adapter of the learned policy."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from legs_f2f.runtime.learned_policy import BundleError, LearnedPolicyError, load_bundle
+from legs_f2f.runtime.obs_buffer import Frame, ObservationBuffer
+from legs_f2f.runtime.policy_interface import ActionChunk, PolicyInput
+from policy import rot6d
+from policy.diffusion.checkpoint import CheckpointError, load_policy, save_policy
+from policy.diffusion.config import variant
+from policy.diffusion.normalizer import Normalizer
+from policy.diffusion.policy import DiffusionPolicy
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_diffusion_learning import TINY  # noqa: E402
+
+
+def _save(d: Path, name: str, flow: dict | None = None) -> DiffusionPolicy:
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    a = rng.normal(scale=0.05, size=(64, 10))
+    a[:, 3:9] += [1, 0, 0, 0, 1, 0]
+    norm = Normalizer.fit(a, np.concatenate([a, a], axis=1))
+    m = DiffusionPolicy(TINY, variant(name), norm)
+    save_policy(d / name, m, {"flow": flow or {"source": None}})
+    return m
+
+
+def _window(shift: np.ndarray):
+    """A recorded window of 2 frames (the robot moving 1 cm in x), moved by ``shift``."""
+    rng = np.random.default_rng(3)
+    buf = ObservationBuffer()
+    for i in range(2):
+        T = rot6d.pose_to_matrix(np.array([0.3 + 0.01 * i, 0.0, 0.4]), np.array([0.0, 0.2, 0.0]))
+        buf.push(
+            Frame(
+                t_capture=0.1 * i,
+                t_arrival=0.1 * i,
+                T_odom_tcp=shift @ T,
+                gripper_width=0.08,
+                image=rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+            )
+        )
+    return buf.window(1.0, 2)
+
+
+def _input(mode: str, window, anchor_offset: int = 0) -> PolicyInput:
+    return PolicyInput(
+        mode=mode,
+        obs=window,
+        dt=0.1,
+        horizon=4,
+        chunk_len=16,
+        t_anchor=window.t + 0.1 * anchor_offset,
+        anchor_T_odom_tcp=window.T_odom_tcp[-1],
+        anchor_gripper_width=0.08,
+    )
+
+
+def test_checkpoint_round_trip_and_refusals(tmp_path):
+    m = _save(tmp_path, "umi")
+    got, cfg = load_policy(tmp_path / "umi", variant="umi")
+    for (k, a), b in zip(m.state_dict().items(), got.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b, msg=k)
+    assert cfg["variant"]["name"] == "umi" and cfg["normalizer"]["action_scale"]
+    with pytest.raises(CheckpointError, match="variant 'umi', expected 'vlash'"):
+        load_policy(tmp_path / "umi", variant="vlash")
+    with pytest.raises(CheckpointError, match="Flow2Future"):
+        load_policy(tmp_path / "umi", flow2future_digest="abc")
+    w = tmp_path / "umi" / "model.safetensors"
+    w.write_bytes(w.read_bytes()[:-8] + b"\0" * 8)
+    with pytest.raises(CheckpointError, match="sha256"):
+        load_policy(tmp_path / "umi")
+    with pytest.raises(CheckpointError, match="holds no policy checkpoint"):
+        load_policy(tmp_path / "nothing")
+
+
+def test_bundle_errors(tmp_path):
+    with pytest.raises(BundleError, match="not a directory"):
+        load_bundle(tmp_path / "missing")
+    with pytest.raises(BundleError, match="holds no checkpoint"):
+        load_bundle(tmp_path)
+    _save(tmp_path, "umi")
+    _save(tmp_path, "f2f_ap", {"source": "labels"})
+    b = load_bundle(tmp_path)
+    assert set(b.variants) == {"umi", "f2f_ap"}
+    with pytest.raises(BundleError, match="no 'vlash' checkpoint.*mode 'vlash'"):
+        b.policy_for_mode("vlash")
+    with pytest.raises(BundleError, match="unknown mode"):
+        b.policy_for_mode("teleport")
+    with pytest.raises(BundleError, match="ground-truth flow labels"):
+        b.policy_for_mode("f2f")
+
+
+class _PointMass(torch.nn.Module):
+    """The exact denoiser for a single known chunk (stands in for a trained U-Net, so the
+    adapter's output is known in closed form)."""
+
+    def __init__(self, x0: torch.Tensor, ddim) -> None:
+        super().__init__()
+        self.x0, self.ac, self.pred = x0, ddim.alphas_cumprod, ddim.prediction
+
+    def forward(self, x, k, cond):
+        if self.pred == "sample":
+            return self.x0.expand_as(x)
+        a = self.ac[k].view(-1, 1, 1)
+        return (x - a.sqrt() * self.x0) / (1 - a).sqrt()
+
+
+def _known_chunk() -> np.ndarray:
+    """(16, 10) a 10 cm line in x with a slow yaw, gripper closing."""
+    s = np.linspace(0, 1, 16)
+    T = rot6d.pose_to_matrix(np.c_[0.1 * s, 0 * s, 0 * s], np.c_[0 * s, 0 * s, 0.3 * s])
+    return np.c_[rot6d.matrix_to_pose9(T), 0.08 * (1 - s)]
+
+
+def test_adapter_returns_a_chunk_in_odom(tmp_path):
+    torch.set_num_threads(1)
+    _save(tmp_path, "umi")
+    _save(tmp_path, "vlash")
+    b = load_bundle(tmp_path)
+    pol = b.policy_for_mode("sync")
+    rel = _known_chunk()
+    x0 = pol.model.normalizer.normalize_action(torch.from_numpy(rel).float())[None]
+    pol.model.unet = _PointMass(x0, pol.model.ddim)
+    pol.reset(7)
+    w0 = _window(np.eye(4))
+    c0 = pol(_input("sync", w0))
+    assert isinstance(c0, ActionChunk) and len(c0) == 16
+    assert np.all(c0.gripper_width >= 0)
+    # the chunk is in odom: moving the whole recorded window moves the chunk with it
+    X = rot6d.pose_to_matrix(np.array([1.0, -2.0, 0.1]), np.array([0.0, 0.0, 1.2]))
+    pol.reset(7)
+    c1 = pol(_input("sync", _window(X)))
+    np.testing.assert_allclose(c1.T_odom_tcp, X @ c0.T_odom_tcp, atol=1e-4)
+    np.testing.assert_allclose(c1.gripper_width, c0.gripper_width, atol=1e-5)
+    # and it is the known relative chunk put on the anchor (the newest frame's pose)
+    want = rot6d.absolute(w0.T_odom_tcp[-1], rot6d.pose9_to_matrix(rel[:, :9]))
+    np.testing.assert_allclose(c0.T_odom_tcp, want, atol=1e-4)
+    np.testing.assert_allclose(c0.gripper_width, rel[:, 9], atol=1e-5)
+    # a variant trained for actions from t+H refuses a mode that asks from t
+    v = b.policy_for_mode("vlash")
+    v.model.unet = _PointMass(x0, v.model.ddim)
+    with pytest.raises(LearnedPolicyError, match=r"t\+4 steps; mode 'vlash' asks from t\+0"):
+        v(dataclasses.replace(_input("vlash", w0)))
+    assert len(v(_input("vlash", w0, anchor_offset=4))) == 16
