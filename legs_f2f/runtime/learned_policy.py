@@ -83,6 +83,13 @@ class LearnedPolicy:
                 f"variant {self.variant.name!r} in mode {mode!r} needs a Flow2Future predictor"
             )
         self.n_frames_f2f = 6
+        self._paint = None
+        if self.variant.uses_flow:
+            name = (self.config.get("flow") or {}).get("painter", flow_paint.PAINTER)
+            try:
+                self._paint = flow_paint.painter(name)
+            except (ValueError, ImportError) as e:
+                raise BundleError(f"{ckpt}: painter {name!r} is not available: {e}") from None
 
     def reset(self, seed: int) -> None:
         self._gen = torch.Generator().manual_seed(int(seed))
@@ -127,7 +134,7 @@ class LearnedPolicy:
             flows = self._flows(inp, idx)
         return np.stack(
             [
-                flow_paint.paint(f, kp, fl, style=v.paint_style, valid=va)
+                self._paint(f, kp, fl, style=v.paint_style, valid=va)
                 for f, (kp, fl, va) in zip(frames, flows, strict=True)
             ]
         )

@@ -7,16 +7,23 @@ ablation). The line width scales with the image (2 px at 96²)::
     o(t) ──paint(kp, flow)──▶ ô(t+H):   •────●   (from where the object is to where it will be)
 
 This module has the same call as the Flow2Future package's painter
-(``paint(image, keypoints, flow, *, style, valid)``) so that the policy can be trained with
-either; the checkpoint records which painter and style it was trained with.
+(``paint(image, keypoints, flow, *, style, valid)``, whose colour also encodes the vector) so
+that the policy can be trained with either; the checkpoint records which painter and style it
+was trained with, and the runtime paints with the same one (:func:`painter`).
 """
 
 from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
 
 import cv2
 import numpy as np
 
 PAINTER = "policy.diffusion.flow_paint/1"
+FLOW2FUTURE_PAINTER = "policy.flow2future.paint"
+PAINTERS = {PAINTER: "policy.diffusion.flow_paint", FLOW2FUTURE_PAINTER: "policy.flow2future.paint"}
+"""Painter name (recorded in checkpoints) -> the module whose ``paint`` it is."""
 COLORS = {"pink": (255, 0, 255), "green": (0, 255, 0)}  # RGB
 
 
@@ -64,4 +71,15 @@ def paint(
     return out
 
 
-__all__ = ["COLORS", "PAINTER", "paint"]
+def painter(name: str) -> Callable[..., np.ndarray]:
+    """The ``paint`` function of the painter ``name`` (:data:`PAINTERS`).
+
+    Raises:
+        ValueError: an unknown painter.
+    """
+    if name not in PAINTERS:
+        raise ValueError(f"unknown painter {name!r}; known: {', '.join(PAINTERS)}")
+    return importlib.import_module(PAINTERS[name]).paint
+
+
+__all__ = ["COLORS", "FLOW2FUTURE_PAINTER", "PAINTER", "PAINTERS", "paint", "painter"]

@@ -170,6 +170,7 @@ def build_samples(
     flow2future: Path | None,
     cache: Path,
     seed: int,
+    painter: str | None = None,
     progress: bool = True,
 ) -> tuple[SampleSet, torch.nn.Module, dict, dict]:
     """Everything before the loop: episodes, ô, the stem (pretrained once) and its features.
@@ -177,6 +178,9 @@ def build_samples(
     Returns:
         The samples, the frozen stem, the flow record for the checkpoint, the backbone record.
     """
+    if painter is None:
+        painter = flow_paint.FLOW2FUTURE_PAINTER if flow2future else flow_paint.PAINTER
+    paint_fn = flow_paint.painter(painter)
     need_bb = not (backbone_dir / "model.safetensors").exists()
     ep = load_episodes(paths, data_cfg, flow=True, masks=need_bb or v.num_keypoints != 4)
     flow_rec: dict = {"source": None}
@@ -192,22 +196,24 @@ def build_samples(
         else:
             kp, fl, va = labels_flow(ep, v.num_keypoints if v.uses_flow else 4)
             flow_rec = {"source": FLOW_LABELS}
-        painted = paint_frames(ep, kp, fl, va, v.paint_style, flow_paint.paint)
-        flow_rec.update(
-            painter=flow_paint.PAINTER, style=v.paint_style, num_keypoints=int(kp.shape[1])
-        )
+        painted = paint_frames(ep, kp, fl, va, v.paint_style, paint_fn)
+        flow_rec.update(painter=painter, style=v.paint_style, num_keypoints=int(kp.shape[1]))
     if need_bb:
         if a.name != "cpu":
             raise TrainError("only the cpu config has a pretrained stem; give --backbone DIR")
-        bb_painted = painted if v.paint_style == "pink" and v.num_keypoints == 4 else None
-        if bb_painted is None:
+        same = flow_rec["source"] == FLOW_LABELS and v.paint_style == "pink"
+        bb_painted = painted if same and v.num_keypoints == 4 else None
+        if bb_painted is None:  # the backbone always sees the ground-truth flow, painted pink
             kp, fl, va = labels_flow(ep, 4)
-            bb_painted = paint_frames(ep, kp, fl, va, "pink", flow_paint.paint)
+            bb_painted = paint_frames(ep, kp, fl, va, "pink", paint_fn)
         stem, rep = pretrain_stem(
             ep, bb_painted, a, steps=backbone_steps, seed=seed, progress=progress
         )
         save_backbone(
-            backbone_dir, stem, a, {"data": {"stores": paths, "digest": ep.digest}, "train": rep}
+            backbone_dir,
+            stem,
+            a,
+            {"data": {"stores": paths, "digest": ep.digest}, "painter": painter, "train": rep},
         )
         print(
             f"backbone pretrained in {rep['time_s']} s (val loss {rep['val_loss']}) -> "
@@ -274,6 +280,7 @@ def train(args: argparse.Namespace) -> dict:
         flow2future=Path(args.flow2future) if args.flow2future else None,
         cache=cache,
         seed=args.seed,
+        painter=args.painter,
         progress=not args.no_progress,
     )
     t_prep = time.perf_counter() - t_prep
@@ -390,6 +397,11 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--backbone", default=None, help="stem dir (default OUT/../backbone)")
     ap.add_argument("--backbone-steps", type=int, default=1500)
+    ap.add_argument(
+        "--painter",
+        default=None,
+        help="painter of ô (default: Flow2Future's with --flow2future, else this package's)",
+    )
     ap.add_argument("--cache", default=None, help="Flow2Future cache (default OUT/../cache)")
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--per-episode", type=int, default=8)
