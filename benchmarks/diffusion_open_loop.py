@@ -38,6 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", action="append", default=None)
     ap.add_argument("--max-samples", type=int, default=400)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--split", default="val", choices=("val", "train"), help="held-out or not")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     rows = []
@@ -65,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
             painted = paint_frames(ep, kp, f, va, v.paint_style, flow_paint.paint)
             feats = stem_features(model.stem, painted, arch.image_size)
         ss = SampleSet(ep, v, arch, feats, real)
-        ids = ss.val_ids[:: max(1, len(ss.val_ids) // a.max_samples)]
+        pool = ss.val_ids if a.split == "val" else ss.train_ids
+        ids = pool[:: max(1, len(pool) // a.max_samples)]
         m = open_loop_metrics(model, ss, ids)
         m.update(
             variant=v.name,

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import hashlib
 import json
 import math
@@ -253,9 +254,11 @@ def train(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     v, a = variant(args.variant), arch(args.config)
     if args.channels:
-        import dataclasses
-
         a = dataclasses.replace(a, unet_channels=tuple(int(c) for c in args.channels.split(",")))
+    if args.top_channels:
+        a = dataclasses.replace(a, top_channels=args.top_channels)
+    if args.frame_dim:
+        a = dataclasses.replace(a, frame_dim=args.frame_dim)
     if a.name != "cpu":
         raise TrainError(
             "the paper config is instantiated and timed here (benchmarks/diffusion_latency.py); "
@@ -408,6 +411,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--ema", type=float, default=0.999)
     ap.add_argument("--channels", default=None, help="U-Net channels, e.g. 32,64,128")
+    ap.add_argument("--top-channels", type=int, default=None, help="keypoints of the top")
+    ap.add_argument("--frame-dim", type=int, default=None, help="embedding of one frame")
     ap.add_argument(
         "--no-shift",
         dest="shift",
