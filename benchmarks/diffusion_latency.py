@@ -95,10 +95,10 @@ def main(argv: list[str] | None = None) -> int:
     v = variant("f2f_ap")
     z = np.zeros((4, 10))
     z[:, 3:9] = [1, 0, 0, 0, 1, 0]
-    model = DiffusionPolicy(pa, v, Normalizer.fit(z, np.concatenate([z, z], 1))).eval()
+    model = DiffusionPolicy(pa, v, Normalizer.fit(z, np.concatenate([z, z, z], 1))).eval()
     n_par = sum(p.numel() for p in model.parameters())
     x = torch.rand(1, 2, 3, 224, 224)
-    prop = torch.zeros(1, 20)
+    prop = torch.zeros(1, 30)
     times = []
     for i in range(a.paper_calls + 1):
         t0 = time.perf_counter()

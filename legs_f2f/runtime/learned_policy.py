@@ -11,7 +11,9 @@ One inference (the processor, LeRobot's split: the model maps tensors to tensors
 
     PolicyInput ─▶ last To frames (painted with each frame's flow for f2f / oracle)
                 ─▶ stem ─▶ feats (1, To, C, s, s)
-                ─▶ proprio: the Tp newest tcp poses relative to the anchor + widths
+                ─▶ proprio: the Tp newest tcp poses relative to the anchor + widths, and the
+                   anchor relative to the episode's first pose (kept from the first call
+                   after ``reset``)
                 ─▶ DDIM (16 steps; rtc: guided by the running chunk) ─▶ (N, 10) relative
                 ─▶ T_odom_tcp = T_odom_anchor @ T_anchor_k, width clipped to [0, max]
 
@@ -78,6 +80,7 @@ class LearnedPolicy:
         self.flow_source = flow_source
         self._gen = torch.Generator().manual_seed(0)
         self._flow_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._T_start: np.ndarray | None = None
         if self.variant.uses_flow and mode != "oracle" and flow_source is None:
             raise BundleError(
                 f"variant {self.variant.name!r} in mode {mode!r} needs a Flow2Future predictor"
@@ -94,6 +97,7 @@ class LearnedPolicy:
     def reset(self, seed: int) -> None:
         self._gen = torch.Generator().manual_seed(int(seed))
         self._flow_cache.clear()
+        self._T_start = None
 
     # --- the processor --------------------------------------------------------------------
 
@@ -159,7 +163,9 @@ class LearnedPolicy:
         T_anchor = np.asarray(inp.anchor_T_odom_tcp) if v.anchor == "future" else w.T_odom_tcp[-1]
         tp = v.n_obs_poses
         sel = np.arange(len(w) - tp, len(w)).clip(0)
-        proprio = proprio_vector(T_anchor, w.T_odom_tcp[sel], w.gripper_width[sel])
+        if self._T_start is None:  # the episode's first pose: the oldest frame of the first call
+            self._T_start = np.array(w.T_odom_tcp[0])
+        proprio = proprio_vector(T_anchor, w.T_odom_tcp[sel], w.gripper_width[sel], self._T_start)
         with torch.no_grad():
             x = preprocess_images(self._frames(inp), a.image_size)
             feats = self.model.stem(x)[None]
@@ -237,7 +243,8 @@ def _flow2future_source(ckpt: Path) -> object:
         raise BundleError(f"{ckpt} needs the Flow2Future checkpoint {d}, which is missing")
     if dir_digest(d) != flow.get("flow2future_sha256"):
         raise BundleError(
-            f"Flow2Future checkpoint {d} differs from the one {ckpt} was trained with"
+            f"Flow2Future checkpoint {d} is not the one {ckpt} was trained with; retrain it: "
+            f"{read_config(ckpt).get('command', '?')}"
         )
     pred = load_flow2future(d)
 

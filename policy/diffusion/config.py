@@ -52,7 +52,9 @@ class VariantConfig:
     Attributes:
         name: the variant's name (:data:`VARIANTS`).
         n_obs_frames: image frames per sample (T_obs = 2, mf_umi 6).
-        n_obs_poses: proprioceptive steps (T_obs = 2 for every variant).
+        n_obs_poses: proprioceptive steps (T_obs = 2 for every variant); the proprio vector
+            also holds the anchor relative to the episode's start pose (UMI's ``wrt_start``),
+            10·(n_obs_poses + 1) numbers in all.
         image: ``real`` o(·) or ``painted`` ô(·+H).
         anchor: ``now`` (s(t)) or ``future`` (s(t+H)).
         action_offset_steps: actions start at t + this many steps (0 or H).

@@ -5,7 +5,9 @@ For a sample at step t of an episode [s, e) (indices clipped into the episode, a
 Policy pads)::
 
     frames     t-To+1 … t            real o(·) or painted ô(·+H) (o(j) + flow j → j+H)
-    proprio    t-Tp+1 … t            T_anchor_j = inv(T_anchor) T_j as [p, rot6d] + width_j
+    proprio    t-Tp+1 … t            T_anchor_j = inv(T_anchor) T_j as [p, rot6d] + width_j,
+                                     then inv(T_start) T_anchor + width_t (UMI's wrt_start:
+                                     where the chunk starts, from the episode's first pose)
     anchor     t (s(t)) or t+H (s(t+H), the demonstrated pose H steps later)
     actions    t+off … t+off+N-1     inv(T_anchor) T_k as [p, rot6d] + commanded width_k
     future     t+H                   the real o(t+H) (target of the flow-contrastive loss)
@@ -253,10 +255,22 @@ def sample_indices(ep: Episodes, v: VariantConfig, chunk_len: int) -> dict[str, 
     }
 
 
-def proprio_vector(T_anchor: np.ndarray, T_obs: np.ndarray, width: np.ndarray) -> np.ndarray:
-    """(…, 4, 4) anchor, (…, Tp, 4, 4) poses, (…, Tp) widths [m] -> (…, 10·Tp)."""
+def proprio_vector(
+    T_anchor: np.ndarray, T_obs: np.ndarray, width: np.ndarray, T_start: np.ndarray
+) -> np.ndarray:
+    """The proprio vector (…, 10·(Tp + 1)).
+
+    Args:
+        T_anchor: (…, 4, 4) the chunk's anchor.
+        T_obs: (…, Tp, 4, 4) the observed tcp poses.
+        width: (…, Tp) their gripper widths [m].
+        T_start: (…, 4, 4) the episode's first tcp pose.
+    """
+    width = np.asarray(width)
     p9 = rot6d.matrix_to_pose9(rot6d.relative(T_anchor, T_obs))
-    x = np.concatenate([p9, np.asarray(width)[..., None]], axis=-1)
+    x = np.concatenate([p9, width[..., None]], axis=-1)
+    ws = rot6d.matrix_to_pose9(rot6d.relative(T_start, np.asarray(T_anchor)[..., None, :, :]))
+    x = np.concatenate([x, np.concatenate([ws, width[..., -1:, None]], axis=-1)], axis=-2)
     return x.reshape(*x.shape[:-2], -1)
 
 
@@ -318,7 +332,7 @@ class SampleSet:
         self.idx = idx
         Ta = ep.T[idx["anchor"]]
         self.proprio = torch.from_numpy(
-            proprio_vector(Ta, ep.T[idx["proprio"]], ep.width[idx["proprio"]])
+            proprio_vector(Ta, ep.T[idx["proprio"]], ep.width[idx["proprio"]], ep.T[ep.start])
         ).float()
         self.actions = torch.from_numpy(
             action_targets(Ta, ep.T[idx["actions"]], ep.width_cmd[idx["actions"]])

@@ -3,8 +3,9 @@
 Tensor contracts (To frames, Tp proprio steps, N = 16 actions of Da = 10)::
 
     feats   (B, To, C, s, s)  frozen-stem features of o(·) or the painted ô(·+H)
-    proprio (B, 10·Tp)        EE poses of the Tp newest frames relative to the anchor
-                              [p, rot6d] + gripper width, physical units
+    proprio (B, 10·(Tp+1))    EE poses of the Tp newest frames relative to the anchor
+                              [p, rot6d] + gripper width, and the anchor relative to the
+                              episode's first pose (UMI's wrt_start), physical units
         ─▶ top (per frame, shared) ─▶ (B, To·F) ⊕ normalised proprio ─▶ cond (B, Dc)
     cond, x_k (B, N, Da), k ─▶ FiLM U-Net ─▶ ε̂ (B, N, Da)
 
@@ -50,11 +51,12 @@ class DiffusionPolicy(nn.Module):
         self.stem = make_stem(arch)
         self.stem.requires_grad_(False)
         self.top = make_top(arch)
-        cond_dim = variant.n_obs_frames * arch.frame_dim + 10 * variant.n_obs_poses
-        if normalizer.proprio_offset.size != 10 * variant.n_obs_poses:
+        n_prop = 10 * (variant.n_obs_poses + 1)
+        cond_dim = variant.n_obs_frames * arch.frame_dim + n_prop
+        if normalizer.proprio_offset.size != n_prop:
             raise ValueError(
                 f"normaliser is for {normalizer.proprio_offset.size // 10} proprio steps, the "
-                f"variant has {variant.n_obs_poses}"
+                f"variant has {variant.n_obs_poses} + 1 (the start-relative anchor)"
             )
         self.unet = ConditionalUnet1D(
             arch.action_dim, cond_dim, arch.unet_channels, arch.kernel_size, arch.diffusion_step_dim

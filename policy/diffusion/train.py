@@ -67,13 +67,12 @@ class TrainError(ValueError):
 
 
 def dir_digest(d: Path) -> str:
-    """sha256 over the files of a checkpoint directory (names and bytes, sorted)."""
-    h = hashlib.sha256()
-    for p in sorted(Path(d).rglob("*")):
-        if p.is_file():
-            h.update(str(p.relative_to(d)).encode())
-            h.update(p.read_bytes())
-    return h.hexdigest()
+    """sha256 of a Flow2Future checkpoint's weights (``DIR/model.safetensors``), so a copy of
+    the same checkpoint elsewhere (with a README beside it) has the same digest."""
+    w = Path(d) / "model.safetensors"
+    if not w.exists():
+        raise TrainError(f"{d} holds no Flow2Future checkpoint (model.safetensors)")
+    return hashlib.sha256(w.read_bytes()).hexdigest()
 
 
 def labels_flow(ep: Episodes, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

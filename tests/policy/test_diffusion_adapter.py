@@ -28,7 +28,7 @@ def _save(d: Path, name: str, flow: dict | None = None) -> DiffusionPolicy:
     rng = np.random.default_rng(0)
     a = rng.normal(scale=0.05, size=(64, 10))
     a[:, 3:9] += [1, 0, 0, 0, 1, 0]
-    norm = Normalizer.fit(a, np.concatenate([a, a], axis=1))
+    norm = Normalizer.fit(a, np.concatenate([a, a, a], axis=1))
     m = DiffusionPolicy(TINY, variant(name), norm)
     save_policy(d / name, m, {"flow": flow or {"source": None}})
     return m

@@ -34,7 +34,7 @@ def _task(rng: np.random.Generator, n: int) -> dict[str, torch.Tensor]:
     act[..., 9] = 0.08
     return {
         "feats": torch.from_numpy(feats),
-        "proprio": torch.zeros(n, 20),
+        "proprio": torch.zeros(n, 30),
         "actions": torch.from_numpy(act),
     }
 

@@ -25,12 +25,12 @@ def test_variant_trains_and_loads(name, tmp_path):
     v = variant(name)
     a = np.zeros((8, 10))
     a[:, 3:9] = [1, 0, 0, 0, 1, 0]
-    norm = Normalizer.fit(a, np.tile(a, (1, v.n_obs_poses)))
+    norm = Normalizer.fit(a, np.tile(a, (1, v.n_obs_poses + 1)))
     m = DiffusionPolicy(TINY, v, norm)
     b = 8
     batch = {
         "feats": torch.randn(b, v.n_obs_frames, 8, 4, 4),
-        "proprio": torch.zeros(b, 10 * v.n_obs_poses),
+        "proprio": torch.zeros(b, 10 * (v.n_obs_poses + 1)),
         "actions": torch.from_numpy(np.tile(a[:1], (b, 16, 1))).float(),
         "future_feats": torch.randn(b, 8, 4, 4),
         "episode": torch.tensor([0, 0, 0, 0, 1, 1, 1, 1]),
@@ -39,7 +39,7 @@ def test_variant_trains_and_loads(name, tmp_path):
     ls = m.loss(batch, torch.Generator().manual_seed(0))
     ls["loss"].backward()
     assert torch.isfinite(ls["loss"])
-    assert (float(ls["contrastive"]) > 0) == (v.contrastive_weight > 0)
+    assert (float(ls["contrastive"].detach()) > 0) == (v.contrastive_weight > 0)
     save_policy(tmp_path / name, m, {"flow": {"source": "labels"}}, fp16=True)
     got, cfg = load_policy(tmp_path / name, variant=name)
     assert got.variant == v and cfg["fp16"]
