@@ -17,6 +17,10 @@ One inference (the processor, LeRobot's split: the model maps tensors to tensors
                 ─▶ DDIM (16 steps; rtc: guided by the running chunk) ─▶ (N, 10) relative
                 ─▶ T_odom_tcp = T_odom_anchor @ T_anchor_k, width clipped to [0, max]
 
+Every call of an episode starts DDIM from the same initial noise (drawn from the episode
+seed), so the sampler is a deterministic function of the observation: consecutive chunks
+from similar observations agree instead of hopping between the modes of the distribution.
+
 The anchor is the mode's (``inp.anchor_T_odom_tcp``: s(t) or s(t+H)) for the variants
 trained on it; a variant trained with the s(t) anchor (``no_future_state``) takes the newest
 frame's pose. The adapter reads only the images and the robot state of the window, never the
@@ -78,7 +82,7 @@ class LearnedPolicy:
         self.mode = mode
         self.variant = self.model.variant
         self.flow_source = flow_source
-        self._gen = torch.Generator().manual_seed(0)
+        self._seed = 0
         self._flow_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._T_start: np.ndarray | None = None
         if self.variant.uses_flow and mode != "oracle" and flow_source is None:
@@ -95,7 +99,7 @@ class LearnedPolicy:
                 raise BundleError(f"{ckpt}: painter {name!r} is not available: {e}") from None
 
     def reset(self, seed: int) -> None:
-        self._gen = torch.Generator().manual_seed(int(seed))
+        self._seed = int(seed)
         self._flow_cache.clear()
         self._T_start = None
 
@@ -182,7 +186,11 @@ class LearnedPolicy:
             weights = torch.from_numpy(wts).float()[None]
         rel = (
             self.model.sample(
-                feats, torch.from_numpy(proprio).float()[None], self._gen, guide, weights
+                feats,
+                torch.from_numpy(proprio).float()[None],
+                torch.Generator().manual_seed(self._seed),  # the same noise every call
+                guide,
+                weights,
             )[0]
             .double()
             .numpy()[: inp.chunk_len]
