@@ -232,16 +232,19 @@ class Bundle:
         return LearnedPolicy(d, mode, flow_source)
 
 
-def _flow2future_source(ckpt: Path) -> object:
-    """The Flow2Future predictor a painted checkpoint was trained with, as a flow callable."""
+def flow2future_dir(ckpt: Path) -> Path:
+    """The Flow2Future checkpoint directory a painted checkpoint was trained with, checked.
+
+    Raises:
+        BundleError: the checkpoint was trained on ground-truth flow labels, or its
+            Flow2Future checkpoint is missing or is not the one it was trained with (digest).
+    """
     flow = read_config(ckpt).get("flow") or {}
     if flow.get("source") != "flow2future":
         raise BundleError(
             f"{ckpt} was trained on ground-truth flow labels; mode 'f2f' needs a checkpoint "
             "trained with --flow2future DIR"
         )
-    from policy.flow2future.checkpoint import load_flow2future
-
     from policy.diffusion.train import dir_digest
 
     d = Path(flow["flow2future"])
@@ -254,6 +257,14 @@ def _flow2future_source(ckpt: Path) -> object:
             f"Flow2Future checkpoint {d} is not the one {ckpt} was trained with; retrain it: "
             f"{read_config(ckpt).get('command', '?')}"
         )
+    return d
+
+
+def _flow2future_source(ckpt: Path) -> object:
+    """The Flow2Future predictor a painted checkpoint was trained with, as a flow callable."""
+    from policy.flow2future.checkpoint import load_flow2future
+
+    d = flow2future_dir(ckpt)
     pred = load_flow2future(d)
 
     def source(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -291,5 +302,6 @@ __all__ = [
     "BundleError",
     "LearnedPolicy",
     "LearnedPolicyError",
+    "flow2future_dir",
     "load_bundle",
 ]

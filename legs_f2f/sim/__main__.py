@@ -1,11 +1,18 @@
 """``python -m legs_f2f.sim [SCENE]``: run a scene's episodes and write their summary.
 
-``python -m legs_f2f.sim carrot_handover [--robot R --policy expert --episodes N --seed S
---out DIR]`` runs N episodes (episode i uses seed S + i), writes ``DIR/summary.json`` and
-``DIR/episode_<seed>.mp4`` (third-person view beside the wrist view), and prints the result.
-``--policy DIR`` runs a learned bundle instead of the scene's expert, through the runtime with
-zero latency in ``--mode`` (no video). ``python -m legs_f2f.sim stand`` runs the standing demo
-(Go2 + Saber stands, UR5e holds). The flags are the fields of :class:`SimCommandConfig`.
+``python -m legs_f2f.sim carrot_handover`` runs the shipped carrot-handover F2F-AP bundle
+(``checkpoints/policy/carrot_handover/``) on the scene's own robot (the Go2 + Saber) through
+the whole-body controller and the asynchronous runtime at the paper's latency (Δo 0.125 +
+Δi 0.2 + Δc 0.05 s, mode ``f2f``), writes ``DIR/summary.json`` and ``DIR/episode_<seed>.mp4``
+(the third-person view beside the wrist view; in ``f2f`` the wrist view is ô(t+H), the
+newest frame the policy saw with the Flow2Future flow painted on it), and prints the result.
+
+The default policy is the scene's shipped F2F-AP bundle (``checkpoints/policy/SCENE/``) where
+one ships, else the scene's scripted expert (the command says which). ``--policy expert``
+runs the expert live at zero latency; ``--policy DIR`` runs any bundle, in ``--mode`` (default
+``f2f``) at ``--latency`` (default the paper's). ``python -m legs_f2f.sim stand`` runs the
+standing demo (Go2 + Saber stands, UR5e holds). The flags are the fields of
+:class:`SimCommandConfig`.
 """
 
 from __future__ import annotations
@@ -14,12 +21,27 @@ import argparse
 import json
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+SHIPPED_BUNDLES = REPO_ROOT / "checkpoints" / "policy"
+"""``SHIPPED_BUNDLES/SCENE/`` holds a scene's shipped bundle (one checkpoint per variant)."""
+LEARNED_MODE = "f2f"
+LEARNED_LATENCY = "0.125,0.2,0.05"  # the paper's Δo, Δi, Δc [s]
 
 
 def _h(help_: str, **kw: object) -> dict:
     return {"help": help_, **kw}
+
+
+def shipped_bundle(scene: str) -> Path | None:
+    """The scene's shipped bundle directory, or None where none ships (no F2F-AP in it)."""
+    d = SHIPPED_BUNDLES / scene
+    ok = (d / "f2f_ap" / "config.json").exists() and (d / "f2f_ap" / "model.safetensors").exists()
+    return d if ok else None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -29,12 +51,15 @@ class SimCommandConfig:
     Attributes:
         scene: ``stand`` or a scene name.
         robot: embodiment, or None for the scene's own robot.
-        policy: ``expert`` or a directory of learned checkpoints.
-        mode: the inference mode a learned policy runs in (zero latency).
+        policy: ``expert``, a directory of learned checkpoints, or None for the default: the
+            scene's shipped F2F-AP bundle where one ships, else the expert.
+        mode: the inference mode of a learned policy, None for ``f2f``.
+        latency: ``OBS,INFERENCE,CONTROLLER`` [s] of a learned policy, None for the paper's.
         episodes: number of episodes.
         seed: episode i uses seed + i.
         out: output directory (default ``out/SCENE``).
-        video: write the MP4s (expert only).
+        video: write the MP4s.
+        timeout_s: episode time limit [s], None for the scene's own (short test runs).
         duration: simulated time of the standing demo [s].
         controller: chunk-link endpoint of an out-of-process controller, or None (in process).
     """
@@ -44,14 +69,32 @@ class SimCommandConfig:
         default=None,
         metadata=_h("embodiment (the scene's own robot; 'gripper' for the floating UMI gripper)"),
     )
-    policy: str = field(
-        default="expert", metadata=_h("'expert' or a directory of learned checkpoints")
+    policy: str | None = field(
+        default=None,
+        metadata=_h(
+            "'expert' or a directory of learned checkpoints (a bundle); default: the scene's "
+            "shipped F2F-AP bundle, checkpoints/policy/SCENE, where one ships, else 'expert'"
+        ),
     )
-    mode: str = field(default="sync", metadata=_h("inference mode of a learned policy"))
+    mode: str | None = field(
+        default=None,
+        metadata=_h(f"inference mode of a learned policy (default: {LEARNED_MODE})"),
+    )
+    latency: str | None = field(
+        default=None,
+        metadata=_h(
+            "OBS,INFERENCE,CONTROLLER [s] of a learned policy (default: the paper's, "
+            f"{LEARNED_LATENCY}); jitter as 0.2+-0.05 or 0.2~0.05"
+        ),
+    )
     episodes: int = field(default=1, metadata=_h("number of episodes"))
     seed: int = field(default=0, metadata=_h("episode i uses seed SEED + i"))
     out: Path | None = field(default=None, metadata=_h("output directory (out/SCENE)"))
     video: bool = field(default=True, metadata=_h("write the MP4s"))
+    timeout_s: float | None = field(
+        default=None,
+        metadata=_h("[s] episode time limit (default: the scene's); for short trial runs"),
+    )
     duration: float = field(default=4.0, metadata=_h("[s] simulated time (stand)"))
     controller: str | None = field(
         default=None,
@@ -63,15 +106,21 @@ class SimCommandConfig:
 
     def __post_init__(self) -> None:
         from legs_f2f.policy_registry import check_policy_spec
+        from legs_f2f.runtime.latency import parse_latency
         from legs_f2f.runtime.modes import MODES
 
-        check_policy_spec(self.policy)
-        if self.mode not in MODES:
+        if self.policy is not None:
+            check_policy_spec(self.policy)
+        if self.mode is not None and self.mode not in MODES:
             raise ValueError(f"unknown mode {self.mode!r}; valid modes: {', '.join(MODES)}")
+        if self.latency is not None:
+            parse_latency(self.latency)
         if not (isinstance(self.episodes, int) and self.episodes >= 1):
             raise ValueError(f"--episodes must be >= 1, got {self.episodes!r}")
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ValueError(f"--seed must be >= 0, got {self.seed!r}")
+        if self.timeout_s is not None and not 0.5 <= self.timeout_s <= 600.0:
+            raise ValueError(f"--timeout-s must be in [0.5, 600] s, got {self.timeout_s!r}")
 
 
 def _stand(args: SimCommandConfig) -> int:
@@ -129,8 +178,39 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    if args.policy != "expert":
-        return _learned(args, robot)
+    spec = args.policy
+    if spec is None:  # the default: the scene's shipped F2F-AP bundle, else the expert
+        bundle = shipped_bundle(args.scene)
+        if bundle is None:
+            print(
+                f"{args.scene}: no shipped policy bundle ({_shown(SHIPPED_BUNDLES / args.scene)}"
+                "): running the scripted expert (--policy DIR runs a learned bundle)"
+            )
+            spec = "expert"
+        else:
+            spec = str(bundle)
+            print(
+                f"{args.scene}: running the shipped F2F-AP bundle {_shown(bundle)} "
+                "(--policy expert runs the scripted expert)"
+            )
+    scene_config = None
+    if args.timeout_s is not None:
+        scene_config = replace(cls.config_cls(), timeout_s=args.timeout_s)
+    if spec != "expert":
+        if args.controller:
+            print(
+                "error: --controller runs the scripted expert only; add --policy expert",
+                file=sys.stderr,
+            )
+            return 2
+        return _learned(args, robot, spec, scene_config)
+    if args.mode is not None or args.latency is not None:
+        print(
+            "error: --mode and --latency are for a learned policy (--policy DIR); the expert "
+            "runs live at zero latency (python -m legs_f2f.eval runs it through the modes)",
+            file=sys.stderr,
+        )
+        return 2
 
     from tqdm import tqdm
 
@@ -140,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
 
     out = args.out or Path("out") / args.scene
     out.mkdir(parents=True, exist_ok=True)
-    scene = cls(robot=robot)
+    scene = cls(robot=robot, config=scene_config)
     policy = make_expert(args.scene)
     ep_cfg = EpisodeConfig(record_video=args.video)
     remote = None
@@ -168,51 +248,169 @@ def main(argv: list[str] | None = None) -> int:
             videos.append(str(path))
         bar.set_postfix(success=f"{sum(d['success'] for d in details)}/{len(details)}")
     scene.close()
-    _summarise(args, robot, out, details, videos)
+    _summarise(args.scene, robot, "expert", {}, out, details, videos)
     return 0
 
 
-def _learned(args: SimCommandConfig, robot: str) -> int:
-    """A learned bundle through the runtime with zero latency in ``args.mode`` (no video)."""
-    from legs_f2f.driver import DriverError
-    from legs_f2f.episode import ZERO_LATENCY
-    from legs_f2f.policy_registry import PolicySpecError, resolve_policy
-    from legs_f2f.runtime.modes import Mode, ModeConfig
+def _shown(p: Path) -> str:
+    """``p`` relative to the working directory where it lies below it."""
+    try:
+        return str(p.relative_to(Path.cwd()))
+    except ValueError:
+        return str(p)
+
+
+class _KeepLast:
+    """A future-observation provider that keeps the last ô(t+H) it gave (for the video)."""
+
+    def __init__(self, provider: object) -> None:
+        self.provider = provider
+        self.n_frames = provider.n_frames
+        self.last = None
+
+    def __call__(self, window: object, t_future: float) -> object:
+        self.last = self.provider(window, t_future)
+        return self.last
+
+
+def _provider(spec: str, mode: str, policy: object) -> object | None:
+    """The future-observation provider of ``mode``: for a painted learned variant in ``f2f``
+    the :class:`~legs_f2f.runtime.flow2future_provider.Flow2FutureProvider` of the Flow2Future
+    checkpoint it was trained with; else the runtime's default (``make_provider``)."""
+    from legs_f2f.runtime.learned_policy import (
+        MODE_VARIANTS,
+        LearnedPolicy,
+        flow2future_dir,
+        load_bundle,
+    )
     from legs_f2f.runtime.planners import make_provider
+
+    if mode != "f2f" or not isinstance(policy, LearnedPolicy) or not policy.variant.uses_flow:
+        return make_provider(mode)
+    from legs_f2f.runtime.flow2future_provider import Flow2FutureProvider
+
+    ckpt = load_bundle(spec).variants[MODE_VARIANTS[mode]]
+    return Flow2FutureProvider.from_checkpoint(
+        flow2future_dir(ckpt), style=policy.variant.paint_style
+    )
+
+
+def _wrist_view(image: np.ndarray, height: int) -> np.ndarray:
+    """(h, w, 3) uint8 resized to ``height`` rows, aspect kept."""
+    import cv2
+
+    h, w = image.shape[:2]
+    size = (max(2, round(w * height / h)), height)
+    return cv2.resize(np.ascontiguousarray(image), size, interpolation=cv2.INTER_LINEAR)
+
+
+def _learned(args: SimCommandConfig, robot: str, spec: str, scene_config: object) -> int:
+    """A learned bundle through the runtime in ``args.mode`` at ``args.latency`` (defaults:
+    ``f2f`` at the paper's latency); the video's wrist view is ô(t+H) where the mode paints it."""
+    from tqdm import tqdm
+
+    from legs_f2f.driver import DriverError
+    from legs_f2f.episode import EpisodeConfig
+    from legs_f2f.policy_registry import PolicySpecError, resolve_policy
+    from legs_f2f.runtime.flow2future_provider import Flow2FutureProviderError
+    from legs_f2f.runtime.latency import parse_latency
+    from legs_f2f.runtime.learned_policy import BundleError, LearnedPolicy, LearnedPolicyError
+    from legs_f2f.runtime.modes import Mode, ModeConfig, ModeError
     from legs_f2f.runtime.runner import AsyncRunner, RunnerConfig
     from legs_f2f.scenes import make_scene
+    from legs_f2f.scenes.base import VIEW_CAMERA
+    from legs_f2f.sim.video import VideoWriter, side_by_side
 
+    mode_name = args.mode or LEARNED_MODE
+    latency_text = args.latency or LEARNED_LATENCY
+    latency = parse_latency(latency_text)
     try:
-        policy = resolve_policy(args.policy, scene=args.scene, mode=args.mode)
-    except PolicySpecError as e:
+        policy = resolve_policy(spec, scene=args.scene, mode=mode_name)
+        provider = _KeepLast(p) if (p := _provider(spec, mode_name, policy)) else None
+        mode = Mode(ModeConfig(name=mode_name), latency, provider)
+    except (PolicySpecError, BundleError, ModeError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    name = policy.variant.name if isinstance(policy, LearnedPolicy) else "learned"
+    if isinstance(policy, LearnedPolicy) and policy.variant.action_offset_steps != mode.offset:
+        print(
+            f"error: the {name!r} checkpoint predicts actions from t+"
+            f"{policy.variant.action_offset_steps} steps, but mode {mode_name!r} at latency "
+            f"{latency_text} s starts them at t+{mode.offset} (H = {mode.H}); use a latency "
+            f"with H = {policy.variant.action_offset_steps} (e.g. {LEARNED_LATENCY})",
+            file=sys.stderr,
+        )
         return 2
     out = args.out or Path("out") / args.scene
     out.mkdir(parents=True, exist_ok=True)
-    scene = make_scene(args.scene, robot=robot)
-    mode = Mode(ModeConfig(name=args.mode), ZERO_LATENCY, make_provider(args.mode))
-    runner = AsyncRunner(scene, policy, mode, RunnerConfig(render=True))
+    scene = make_scene(args.scene, robot=robot, config=scene_config)
+    view = EpisodeConfig().view_size  # (height, width) of the third-person view, as the expert's
+    tail_s = EpisodeConfig().tail_s if args.video else 0.0
+    runner = AsyncRunner(scene, policy, mode, RunnerConfig(render=True, tail_s=tail_s))
+    fps = round(1.0 / scene.config.sim.camera_dt)
+    details, videos = [], []
+    bar = tqdm(
+        range(args.seed, args.seed + args.episodes),
+        desc=f"{args.scene}/{robot}/{name}",
+        unit="episode",
+    )
     try:
-        details = [runner.run(s).to_dict() for s in range(args.seed, args.seed + args.episodes)]
-    except DriverError as e:
+        for seed in bar:
+            if provider is not None:
+                provider.last = None
+            writer = VideoWriter(out / f"episode_{seed}.mp4", fps=fps) if args.video else None
+
+            def frame(s: object, writer: VideoWriter | None = writer) -> None:
+                bar.set_postfix_str(f"t = {s.time:.1f} s", refresh=False)
+                if writer is None:
+                    return
+                f = provider.last if provider is not None else None
+                wrist = f.image if f is not None and f.image is not None else None
+                if wrist is None:
+                    wrist = s.sim.render(runner.config.camera, runner.config.image_size)
+                writer.add(
+                    side_by_side(s.sim.render(VIEW_CAMERA, view), _wrist_view(wrist, view[0]))
+                )
+
+            try:
+                r = runner.run(seed, on_frame=frame)
+            finally:
+                if writer is not None:
+                    writer.close()
+            if writer is not None:
+                videos.append(str(writer.path))
+            d = r.to_dict()
+            d.pop("runtime", None)
+            details.append(d)
+            bar.set_postfix(success=f"{sum(d['success'] for d in details)}/{len(details)}")
+    except (DriverError, LearnedPolicyError, Flow2FutureProviderError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     finally:
         scene.close()
-    for d in details:
-        d.pop("runtime", None)
-    _summarise(args, robot, out, details, [])
+    extra = {"bundle": _shown(Path(spec)), "mode": mode_name, "latency_s": latency.as_dict()}
+    _summarise(args.scene, robot, name, extra, out, details, videos)
     return 0
 
 
 def _summarise(
-    args: SimCommandConfig, robot: str, out: Path, details: list[dict], videos: list[str]
+    scene: str,
+    robot: str,
+    policy: str,
+    extra: dict,
+    out: Path,
+    details: list[dict],
+    videos: list[str],
 ) -> None:
+    """Write ``out/summary.json`` (scene, robot, policy, ``extra`` (a learned policy's bundle,
+    mode and latency), episodes, success rate, mean execution time, the episodes) and print
+    the verdict."""
     times = [d["execution_time_s"] for d in details if d["success"]]
     summary = {
-        "scene": args.scene,
+        "scene": scene,
         "robot": robot,
-        "policy": args.policy,
+        "policy": policy,
+        **extra,
         "episodes": len(details),
         "success_rate": sum(d["success"] for d in details) / len(details),
         "mean_execution_time_s": round(sum(times) / len(times), 3) if times else None,
@@ -223,8 +421,12 @@ def _summarise(
         res = "success" if d["success"] else f"failure ({d['failure']})"
         exe = f" in {d['execution_time_s']:.2f} s" if d["success"] else ""
         print(f"seed {d['seed']}: {res}{exe}")
+    how = ""
+    if extra:
+        lat = extra["latency_s"]
+        how = f" ({extra['mode']}, latency {lat['obs']}+{lat['inference']}+{lat['controller']} s)"
     print(
-        f"{args.scene} / {robot} / {args.policy}: success rate "
+        f"{scene} / {robot} / {policy}{how}: success rate "
         f"{summary['success_rate']:.2f} over {len(details)} episode(s); wrote "
         f"{out / 'summary.json'}" + (f" and {len(videos)} video(s)" if videos else "")
     )

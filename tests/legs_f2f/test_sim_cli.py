@@ -14,6 +14,8 @@ def test_runs_episodes_and_writes_summary(tmp_path, capsys):
             "carrot_handover",
             "--robot",
             "gripper",
+            "--policy",
+            "expert",
             "--episodes",
             "2",
             "--seed",

@@ -27,10 +27,13 @@ def _clean(stats: dict, duration_s: float) -> None:
     assert stats["refused_chunks"] == 0 and stats["watchdog_timeouts"] == 0
 
 
-def test_main_command_default_runs_the_go2(tmp_path, capsys):
-    """`python -m legs_f2f.sim carrot_handover --episodes 1 --no-video`: the scene's own robot."""
+def test_main_command_expert_runs_the_go2(tmp_path, capsys):
+    """`python -m legs_f2f.sim carrot_handover --policy expert --episodes 1 --no-video`: the
+    scene's own robot (the default policy, the shipped F2F-AP bundle, is tested in
+    test_main_command.py)."""
     out = tmp_path / "carrot"
-    assert main(["carrot_handover", "--episodes", "1", "--no-video", "--out", str(out)]) == 0
+    argv = ["carrot_handover", "--policy", "expert", "--episodes", "1", "--no-video"]
+    assert main([*argv, "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert (s["robot"], s["episodes"], s["success_rate"]) == ("go2_saber", 1, 1.0)
     assert s["episodes_detail"][0]["failure"] is None
