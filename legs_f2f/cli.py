@@ -2,7 +2,8 @@
 
 Each init field of a frozen dataclass becomes ``--field-name`` (or ``metadata["flag"]``, or an
 optional positional argument with ``metadata["positional"]``), with ``metadata["help"]`` and
-``metadata["choices"]``; its type says how the text is read::
+``metadata["choices"]`` (the help ends with the default unless it names its own with
+``default:``); its type says how the text is read::
 
     int, float, str, Path        as is
     X | None                     X, default None
@@ -73,13 +74,14 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str,
             )
             continue
         shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
+        suffix = f" (default: {shown})" if "default:" not in help_ else ""  # or it says its own
         if positional:
             parser.add_argument(
                 f.name,
                 nargs="?",
                 type=_parser_for(tp, f.name),
                 default=default,
-                help=f"{help_} (default: {shown})" if help_ else None,
+                help=f"{help_}{suffix}" if help_ else None,
             )
             continue
         parser.add_argument(
@@ -88,7 +90,7 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str,
             type=_parser_for(tp, f.name),
             default=default,
             choices=f.metadata.get("choices"),
-            help=f"{help_} (default: {shown})" if help_ else None,
+            help=f"{help_}{suffix}" if help_ else None,
         )
 
 

@@ -89,7 +89,7 @@ class SimCommandConfig:
     )
     episodes: int = field(default=1, metadata=_h("number of episodes"))
     seed: int = field(default=0, metadata=_h("episode i uses seed SEED + i"))
-    out: Path | None = field(default=None, metadata=_h("output directory (out/SCENE)"))
+    out: Path | None = field(default=None, metadata=_h("output directory (default: out/SCENE)"))
     video: bool = field(default=True, metadata=_h("write the MP4s"))
     timeout_s: float | None = field(
         default=None,
