@@ -360,8 +360,10 @@ def _learned(args: SimCommandConfig, robot: str, spec: str, scene_config: object
                 provider.last = None
             writer = VideoWriter(out / f"episode_{seed}.mp4", fps=fps) if args.video else None
 
-            def frame(s: object, writer: VideoWriter | None = writer) -> None:
-                bar.set_postfix_str(f"t = {s.time:.1f} s", refresh=False)
+            won = f"success={sum(d['success'] for d in details)}/{len(details)}, "
+
+            def frame(s: object, writer: VideoWriter | None = writer, won: str = won) -> None:
+                bar.set_postfix_str(f"{won}t={s.time:.1f} s")  # simulated time, at 10 Hz
                 if writer is None:
                     return
                 f = provider.last if provider is not None else None
@@ -372,12 +374,9 @@ def _learned(args: SimCommandConfig, robot: str, spec: str, scene_config: object
                     side_by_side(s.sim.render(VIEW_CAMERA, view), _wrist_view(wrist, view[0]))
                 )
 
-            try:
-                r = runner.run(seed, on_frame=frame)
-            finally:
-                if writer is not None:
-                    writer.close()
+            r = runner.run(seed, on_frame=frame)  # a crash leaves only the .part video
             if writer is not None:
+                writer.close()
                 videos.append(str(writer.path))
             d = r.to_dict()
             d.pop("runtime", None)
