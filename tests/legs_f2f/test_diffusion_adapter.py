@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from legs_f2f.runtime.learned_policy import BundleError, LearnedPolicyError, load_bundle
-from legs_f2f.runtime.obs_buffer import Frame, ObservationBuffer
+from legs_f2f.runtime.obs_buffer import Observation, ObservationBuffer
 from legs_f2f.runtime.policy_interface import ActionChunk, PolicyInput
 from policy import rot6d
 from policy.diffusion.checkpoint import CheckpointError, load_policy, save_policy
@@ -41,7 +41,7 @@ def _window(shift: np.ndarray):
     for i in range(2):
         T = rot6d.pose_to_matrix(np.array([0.3 + 0.01 * i, 0.0, 0.4]), np.array([0.0, 0.2, 0.0]))
         buf.push(
-            Frame(
+            Observation(
                 t_capture=0.1 * i,
                 t_arrival=0.1 * i,
                 T_odom_tcp=shift @ T,
