@@ -5,7 +5,8 @@ A bundle is a directory with one checkpoint per variant (``BUNDLE/<variant>/mode
 
     sync, naive_async, rtc -> umi     mf_umi -> mf_umi     vlash -> vlash
     f2f -> f2f_ap (ô from the Flow2Future module it was trained with)
-    oracle -> f2f_ap fed the ground-truth flow painted the same way (the upper bound)
+    oracle -> f2f_ap fed the ground-truth flow painted the same way (the upper bound): not
+              yet, the runtime's frames carry no object masks (BundleError says so)
 
 One inference (the processor, LeRobot's split: the model maps tensors to tensors)::
 
@@ -70,8 +71,8 @@ class LearnedPolicy:
         ckpt: the variant's checkpoint directory.
         mode: the inference mode it serves (decides where ô's flow comes from).
         flow_source: for painted variants, a callable ``(frames (B, 6, H, W, 3) uint8) ->
-            (keypoints (B, K, 2), flow (B, K, 2), valid (B, K))`` [px]; None for ``oracle``
-            (ground truth) and the real-image variants.
+            (keypoints (B, K, 2), flow (B, K, 2), valid (B, K))`` [px]; None for the
+            real-image variants.
     """
 
     def __init__(self, ckpt: Path, mode: str, flow_source: object | None = None) -> None:
@@ -85,7 +86,12 @@ class LearnedPolicy:
         self._seed = 0
         self._flow_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._T_start: np.ndarray | None = None
-        if self.variant.uses_flow and mode != "oracle" and flow_source is None:
+        if self.variant.uses_flow and mode == "oracle":
+            raise BundleError(
+                "mode 'oracle' (f2f_ap fed the ground-truth flow) is not available: the "
+                "runtime's observations carry no object masks to label the true flow from"
+            )
+        if self.variant.uses_flow and flow_source is None:
             raise BundleError(
                 f"variant {self.variant.name!r} in mode {mode!r} needs a Flow2Future predictor"
             )
@@ -136,21 +142,12 @@ class LearnedPolicy:
         frames = w.images[idx]
         if not v.uses_flow:
             return frames
-        if self.mode == "oracle":
-            flows = self._true_flows(inp, idx)
-        else:
-            flows = self._flows(inp, idx)
+        flows = self._flows(inp, idx)
         return np.stack(
             [
                 self._paint(f, kp, fl, style=v.paint_style, valid=va)
                 for f, (kp, fl, va) in zip(frames, flows, strict=True)
             ]
-        )
-
-    def _true_flows(self, inp: PolicyInput, idx: list[int]) -> list[tuple[np.ndarray, ...]]:
-        raise LearnedPolicyError(
-            "oracle needs the ground-truth flow of the window's frames, which the runtime's "
-            "observations do not carry yet"
         )
 
     def __call__(self, inp: PolicyInput) -> ActionChunk:
