@@ -200,6 +200,8 @@ def test_sim_cli_runs_the_episode_with_the_controller_out_of_process(tmp_path) -
                 "-m",
                 "legs_f2f.sim",
                 "carrot_handover",
+                "--policy",
+                "expert",
                 "--no-video",
                 "--out",
                 str(tmp_path / "out"),
