@@ -38,8 +38,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", action="append", default=None)
     ap.add_argument("--max-samples", type=int, default=400)
     ap.add_argument("--json", type=Path, default=None)
-    ap.add_argument("--cache", type=Path, default=Path("/tmp/diffusion_cache"),
-                    help="Flow2Future prediction cache (train's --cache)")
+    ap.add_argument(
+        "--cache",
+        type=Path,
+        default=Path("/tmp/diffusion_cache"),
+        help="Flow2Future prediction cache (train's --cache)",
+    )
     ap.add_argument("--split", default="val", choices=("val", "train"), help="held-out or not")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -60,9 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         if v.uses_flow:
             fl = cfg["flow"]
             if fl["source"] == "flow2future":
-                kp, f, va, _ = predicted_flow(
-                    ep, Path(fl["flow2future"]), a.cache, False
-                )
+                kp, f, va, _ = predicted_flow(ep, Path(fl["flow2future"]), a.cache, False)
             else:
                 kp, f, va = labels_flow(ep, v.num_keypoints)
             painted = paint_frames(ep, kp, f, va, v.paint_style, flow_paint.paint)
