@@ -21,7 +21,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from wbc.protocol import LowCmd, LowState, ProtocolError, RobotInterface
+from wbc.protocol import LowCmd, LowState, ProtocolError, RobotInterface, full_command
 
 GRAVITY = 9.81  # [m/s²] what a level accelerometer at rest reads along +z
 
@@ -80,16 +80,7 @@ class MockRobot:
         )
 
     def write(self, cmd: LowCmd) -> None:
-        unknown = [j for j in cmd.joint_names if j not in self._names]
-        if unknown:
-            raise ProtocolError(
-                f"LowCmd names unknown joints {unknown}; robot joints are {', '.join(self._names)}"
-            )
-        idx = np.array([self._names.index(j) for j in cmd.joint_names], dtype=int)
-        n = len(self._names)
-        full = {k: np.zeros(n) for k in ("q_des", "dq_des", "kp", "kd", "tau_ff")}
-        for k, a in full.items():  # joints the command does not name get zero torque
-            a[idx] = getattr(cmd, k)
+        full = full_command(cmd, self._names)
         self._full = full
 
     def step(self, dt: float) -> None:

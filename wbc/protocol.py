@@ -115,6 +115,32 @@ class LowCmd:
         return self.tau_ff + self.kp * (self.q_des - q) + self.kd * (self.dq_des - dq)
 
 
+def full_command(cmd: LowCmd, joint_names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """``cmd``'s five arrays in the robot's joint order; joints it does not name get zeros.
+
+    Args:
+        cmd: the command.
+        joint_names: all the robot's joints, in its order.
+
+    Returns:
+        ``{"q_des", "dq_des", "kp", "kd", "tau_ff"}`` -> (len(joint_names),) arrays.
+
+    Raises:
+        ProtocolError: ``cmd`` names a joint the robot does not have.
+    """
+    unknown = [j for j in cmd.joint_names if j not in joint_names]
+    if unknown:
+        raise ProtocolError(
+            f"LowCmd names unknown joints {unknown}; robot joints are {', '.join(joint_names)}"
+        )
+    idx = np.array([joint_names.index(j) for j in cmd.joint_names], dtype=int)
+    n = len(joint_names)
+    full = {k: np.zeros(n) for k in ("q_des", "dq_des", "kp", "kd", "tau_ff")}
+    for k, a in full.items():  # joints the command does not name get zero torque
+        a[idx] = getattr(cmd, k)
+    return full
+
+
 @runtime_checkable
 class RobotInterface(Protocol):
     """What the controller talks to: the MuJoCo backend or a real robot's adapter."""

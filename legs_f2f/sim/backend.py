@@ -19,7 +19,7 @@ import numpy as np
 
 from legs_f2f.sim.composer import ComposedScene
 from legs_f2f.sim.config import SimConfig
-from wbc.protocol import LowCmd, LowState, ProtocolError
+from wbc.protocol import LowCmd, LowState, full_command
 from wbc.robots import FEET
 
 
@@ -98,16 +98,7 @@ class MujocoRobot:
         return out
 
     def write(self, cmd: LowCmd) -> None:
-        unknown = [j for j in cmd.joint_names if j not in self._names]
-        if unknown:
-            raise ProtocolError(
-                f"LowCmd names unknown joints {unknown}; robot joints are {', '.join(self._names)}"
-            )
-        idx = np.array([self._names.index(j) for j in cmd.joint_names], dtype=int)
-        n = len(self._names)
-        full = {k: np.zeros(n) for k in ("q_des", "dq_des", "kp", "kd", "tau_ff")}
-        for k, a in full.items():  # joints the command does not name get zero torque
-            a[idx] = getattr(cmd, k)
+        full = full_command(cmd, self._names)
         self._cmd = cmd
         self._full = full
 
