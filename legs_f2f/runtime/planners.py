@@ -109,9 +109,8 @@ class _SceneView:
         return self._holding
 
     def tcp_start(self) -> np.ndarray:
-        """(4, 4) the scene's start / look pose: static scene knowledge, like the config
-        (every scene's ``tcp_start`` is a constant of its class)."""
-        return SCENES[self.name].tcp_start(self)  # type: ignore[arg-type]
+        """(4, 4) the scene's start / look pose: static scene knowledge, like the config."""
+        return SCENES[self.name].tcp_start()
 
     def platform_velocity(self, t: float) -> float:  # noqa: ARG002 - seen now, not planned
         """The y velocity of what the target rides on, as seen: the target's [m/s]."""

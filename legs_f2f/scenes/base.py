@@ -227,12 +227,13 @@ class Scene(ABC):
         verdict (e.g. success confirmed now but reached at the release). The base class
         handles timeout, falls and divergence."""
 
+    @classmethod
     @abstractmethod
-    def tcp_start(self) -> np.ndarray:
+    def tcp_start(cls) -> np.ndarray:
         """(4, 4) T_world_tcp where the floating gripper starts and the expert looks from.
 
-        A constant of the scene class (it reads nothing of the episode): the runtime's
-        privileged view gives it to the experts.
+        A constant of the scene class (it reads nothing of the episode), so the runtime's
+        privileged view can give it to the experts.
         """
 
     # --- public API --------------------------------------------------------------------------

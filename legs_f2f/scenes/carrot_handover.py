@@ -87,5 +87,6 @@ class CarrotHandover(HandoverScene):
         )
         self._extend_hand(spec)
 
-    def tcp_start(self) -> np.ndarray:
+    @classmethod
+    def tcp_start(cls) -> np.ndarray:
         return make_T(R_APPROACH_FORWARD, np.array([0.35, 0.0, 0.45]))

@@ -89,6 +89,7 @@ class HammerHandover(HandoverScene):
         )
         self._extend_hand(spec)
 
-    def tcp_start(self) -> np.ndarray:
+    @classmethod
+    def tcp_start(cls) -> np.ndarray:
         # looking ahead over the table, towards where the human comes from
         return make_T(rot_y(-LOOK_PITCH) @ R_TOP_DOWN, np.array([-0.1, 0.0, TABLE_HEIGHT + 0.3]))

@@ -158,7 +158,8 @@ class MovingBanana(Scene):
         err = self.platform_velocity(self.time) - d.qvel[self._pv]
         d.qfrc_applied[self._pv] = PLATE_MASS * self.config.drive_gain * err
 
-    def tcp_start(self) -> np.ndarray:
+    @classmethod
+    def tcp_start(cls) -> np.ndarray:
         return make_T(R_TOP_DOWN, np.array([-0.1, 0.0, TABLE_HEIGHT + 0.3]))
 
     def _score(self) -> tuple | None:

@@ -166,7 +166,8 @@ class PullbackCar(Scene):
         w = d.qvel[self._vadr + 3 : self._vadr + 6]
         d.xfrc_applied[self._car, 5] = -0.002 * w[2]  # wheels resist turning in place
 
-    def tcp_start(self) -> np.ndarray:
+    @classmethod
+    def tcp_start(cls) -> np.ndarray:
         return make_T(R_TOP_DOWN, np.array([-0.1, 0.0, TABLE_HEIGHT + 0.3]))
 
     def _score(self) -> tuple | None:

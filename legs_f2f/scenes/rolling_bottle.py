@@ -200,7 +200,8 @@ class RollingBottle(Scene):
         self._k += 1
         self.data.xfrc_applied[self._body, :2] = self._slosh
 
-    def tcp_start(self) -> np.ndarray:
+    @classmethod
+    def tcp_start(cls) -> np.ndarray:
         return make_T(R_TOP_DOWN, np.array([-0.1, 0.0, TABLE_HEIGHT + 0.3]))
 
     def in_bin(self) -> bool:

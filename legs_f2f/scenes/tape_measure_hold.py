@@ -182,7 +182,8 @@ class TapeMeasureHold(HandoverScene):
         over = np.linalg.norm(p[:2] - np.array(MEASURE_XY)) <= self.config.place_tol
         return bool(over and self.contacts.touching(self.data, self._card) and self.holding())
 
-    def tcp_start(self) -> np.ndarray:
+    @classmethod
+    def tcp_start(cls) -> np.ndarray:
         return make_T(R_APPROACH_FORWARD, np.array([0.35, 0.0, 0.45]))
 
     def _score(self) -> tuple | None:
