@@ -31,7 +31,8 @@ import cv2
 import numpy as np
 import torch
 
-from policy.flow2future.checkpoint import load_flow2future, read_config
+from policy.data.replay_buffer import ReplayBufferError
+from policy.flow2future.checkpoint import CheckpointError, load_flow2future, read_config
 from policy.flow2future.dataset import constant_velocity_flow, open_store, split_episodes
 from policy.flow2future.metrics import FlowErrors
 from policy.flow2future.paint import paint
@@ -155,8 +156,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=1)
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
-    predictor = load_flow2future(a.checkpoint)
-    res = evaluate(predictor, a.data, split=a.split, video=a.video, video_episodes=a.video_episodes)
+    try:
+        predictor = load_flow2future(a.checkpoint)
+        res = evaluate(
+            predictor, a.data, split=a.split, video=a.video, video_episodes=a.video_episodes
+        )
+    except (CheckpointError, ReplayBufferError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     res["checkpoint"] = str(Path(a.checkpoint).resolve())
     res["train_time_s"] = read_config(a.checkpoint).get("training", {}).get("train_time_s")
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)

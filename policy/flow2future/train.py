@@ -32,7 +32,8 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from policy.flow2future.checkpoint import save_flow2future
+from policy.data.replay_buffer import ReplayBufferError
+from policy.flow2future.checkpoint import CheckpointError, save_flow2future
 from policy.flow2future.config import CONFIGS, Flow2FutureConfig
 from policy.flow2future.dataset import StepArrays, TrainingSampler, flow_scale, load_steps
 from policy.flow2future.metrics import FlowErrors
@@ -412,12 +413,21 @@ def main(argv: list[str] | None = None) -> int:
         "--export-state", action="store_true", help="write the checkpoint of a stopped run"
     )
     a = p.parse_args(argv)
+    if not a.export_state and not a.data:
+        p.error("--data is required")
     torch.set_num_threads(a.threads)
+    try:
+        _run(a, argv)
+    except (TrainError, CheckpointError, ReplayBufferError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _run(a: argparse.Namespace, argv: list[str] | None) -> None:
     if a.export_state:
         export_state(a.out)
-        return 0
-    if not a.data:
-        p.error("--data is required")
+        return
     mc = CONFIGS[a.config]
     if a.no_heatmap:
         mc = dataclasses.replace(mc, use_heatmap=False)
@@ -443,7 +453,6 @@ def main(argv: list[str] | None = None) -> int:
         progress=not a.no_progress,
         stop_after=a.stop_after,
     )
-    return 0
 
 
 if __name__ == "__main__":

@@ -195,10 +195,17 @@ def test_train_is_deterministic_resumable_and_eval_writes_its_json(tmp_path: Pat
     assert res["ms_per_prediction"]["p50"] > 0 and res["ms_per_prediction"]["p99"] > 0
 
 
-def test_training_refuses_an_old_store(tmp_path: Path):
+def test_training_refuses_an_old_store(tmp_path: Path, capsys):
     store = str(_store(tmp_path / "old.zarr", n_episodes=2, version=0))
     with pytest.raises(StoreVersionError, match="recollect"):
-        f2f_train.main(["--data", store, "--out", str(tmp_path / "x"), "--steps", "1"])
+        f2f_train.train(
+            [store], tmp_path / "x", model_config=CPU, config=f2f_train.TrainConfig(steps=1)
+        )
+    # the command line says the same as an error line, exit 2, no traceback
+    assert f2f_train.main(["--data", store, "--out", str(tmp_path / "x"), "--steps", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "recollect" in err
+    assert not (tmp_path / "x" / "model.safetensors").exists()
 
 
 def test_wo_heatmap_variant_trains_and_loads(tmp_path: Path):
