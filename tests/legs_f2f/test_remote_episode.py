@@ -128,6 +128,11 @@ def test_chunk_link_then_controller_die_mid_episode(tmp_path) -> None:
         st = drv.stats
         assert st.timeouts == 0 and not drv.bridge.holding, "the controller stopped answering"
         assert scene.sim.truth().T_world_base[2, 3] > 0.2, "the robot did not keep standing"
+        # serve's status line comes once a wall-clock second: wait for the one after the
+        # watchdog fired (the lockstep episode can take less than a second of wall time)
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not _watchdog_logged(tmp_path / "serve.log"):
+            time.sleep(0.05)
         proc.kill()  # the controller dies
         proc.wait(10)
         drv.bridge.config = BridgeConfig(clock="lockstep", timeout_s=0.05, domain_id=domain)
@@ -140,7 +145,12 @@ def test_chunk_link_then_controller_die_mid_episode(tmp_path) -> None:
         scene.close()
         _finish(proc)
     text = (tmp_path / "serve.log").read_text()
-    assert "watchdog 1" in text or "watchdog: 1" in text or "'watchdog': 1" in text, text[-1500:]
+    assert _watchdog_logged(tmp_path / "serve.log"), text[-1500:]
+
+
+def _watchdog_logged(log) -> bool:
+    text = log.read_text() if log.exists() else ""
+    return "watchdog 1" in text or "watchdog: 1" in text or "'watchdog': 1" in text
 
 
 def test_bridge_dies_and_the_controller_stops_commanding(tmp_path) -> None:
