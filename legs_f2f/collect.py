@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 # the settings stored in the buffer's attributes; --resume refuses a mismatch
-_SETTINGS = ("scene", "robot", "fps", "size", "seed", "camera", "flow_horizon")
+_SETTINGS = ("scene", "robot", "fps", "size", "seed", "camera", "flow_horizon", "learner", "beta")
 
 
 class CollectError(ValueError):
@@ -48,6 +48,10 @@ class CollectConfig:
         flow_horizon: H of the flow labels [frames].
         resume: append to an existing buffer.
         overwrite: replace an existing buffer.
+        learner: a policy bundle directory: record relabelled (DAgger) episodes, its ``umi``
+            checkpoint driving the gripper and the expert labelling every step
+            (:mod:`legs_f2f.data.dagger`); None records the expert's demonstrations.
+        beta: with a learner, the probability that the expert drives a segment.
     """
 
     scene: str
@@ -60,6 +64,8 @@ class CollectConfig:
     flow_horizon: int = 4
     resume: bool = False
     overwrite: bool = False
+    learner: Path | None = None
+    beta: float = 0.3
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -74,10 +80,16 @@ class CollectConfig:
             raise CollectError(f"--horizon must be >= 1, got {self.flow_horizon}")
         if self.resume and self.overwrite:
             raise CollectError("--resume and --overwrite exclude each other")
+        if not 0.0 <= self.beta <= 1.0:
+            raise CollectError(f"--beta must be in [0, 1], got {self.beta}")
+        if self.learner is not None and not Path(self.learner).is_dir():
+            raise CollectError(f"--learner {self.learner} is not a policy bundle directory")
 
     def settings(self) -> dict:
         """The settings a resumed collection must share (JSON)."""
         d = asdict(self) | {"robot": "gripper"}
+        d["learner"] = None if self.learner is None else str(self.learner)
+        d["beta"] = None if self.learner is None else self.beta
         return {k: d[k] for k in _SETTINGS}
 
 
@@ -137,9 +149,21 @@ def collect(cfg: CollectConfig, *, progress: bool = True) -> dict:
     if buf.repaired["steps"] or buf.repaired["episode_ends"]:
         print(f"removed {buf.repaired['steps']} uncommitted steps left by an interrupted run")
     start = buf.n_episodes
-    runner = EpisodeRunner(
-        cfg.scene, fps=cfg.fps, size=cfg.size, camera=cfg.camera, flow_horizon=cfg.flow_horizon
-    )
+    kw = dict(fps=cfg.fps, size=cfg.size, camera=cfg.camera, flow_horizon=cfg.flow_horizon)
+    if cfg.learner is None:
+        runner = EpisodeRunner(cfg.scene, **kw)
+    else:
+        import torch
+
+        from legs_f2f.data.dagger import DaggerRunner
+        from legs_f2f.runtime.learned_policy import BundleError, load_bundle
+
+        torch.set_num_threads(1)  # one small inference per chunk: threads only contend
+        try:
+            learner = load_bundle(cfg.learner).policy_for_mode("sync")
+        except BundleError as e:
+            raise CollectError(f"--learner: {e}") from None
+        runner = DaggerRunner(cfg.scene, learner, beta=cfg.beta, seed=cfg.seed, **kw)
     results, t0 = [], time.perf_counter()
     try:
         bar = tqdm(
@@ -201,6 +225,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--horizon", type=int, default=4, help="flow label horizon H [frames]")
     ap.add_argument("--resume", action="store_true", help="continue an existing buffer")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing buffer")
+    ap.add_argument(
+        "--learner",
+        type=Path,
+        default=None,
+        help="policy bundle: record DAgger episodes (its umi drives, the expert labels)",
+    )
+    ap.add_argument("--beta", type=float, default=0.3, help="DAgger: expert-driven fraction")
     args = ap.parse_args(argv)
     from legs_f2f.data import ReplayBufferError
     from legs_f2f.scenes import SceneConfigError
@@ -217,6 +248,8 @@ def main(argv: list[str] | None = None) -> int:
             flow_horizon=args.horizon,
             resume=args.resume,
             overwrite=args.overwrite,
+            learner=args.learner,
+            beta=args.beta,
         )
         s = collect(cfg)
     except (CollectError, ReplayBufferError, SceneConfigError, FileExistsError) as e:
@@ -226,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"{s['scene']}: {s['recorded_now']} episodes recorded now, {s['episodes']} in "
         f"{s['out']} (version {s['scene_version']}; {s['steps']} frames at {s['fps']:g} Hz, "
-        f"{s['size']}²); expert success "
+        f"{s['size']}²); {'expert' if cfg.learner is None else 'episode'} success "
         f"{rate}; flow labels valid {s['flow_valid_fraction'] or 0:.0%}; "
         f"{s['episodes_per_minute'] or 0} episodes/min"
     )

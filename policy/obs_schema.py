@@ -173,8 +173,21 @@ STORE: tuple[Field, ...] = (
         unit="-",
         doc="keypoint measured at t",
     ),
+    Field(
+        key="expert_chunk",
+        shape=("N", "L", 10),
+        dtype="float32",
+        frame="odom",
+        unit="m|-|m",
+        doc="optional (DAgger stores): the expert's plan from the step's measured pose, L "
+        "points one period apart, as position, rot6d and gripper width",
+    ),
 )
 """The per-step arrays of a demonstration store episode (``legs_f2f.data.recorder``)."""
+
+OPTIONAL_STORE_KEYS: tuple[str, ...] = ("expert_chunk",)
+"""Store keys only some stores have (``expert_chunk``: the relabelled stores of
+``legs_f2f.dagger``, whose executed motion is not the demonstration)."""
 
 GYM_OBSERVATION: tuple[Field, ...] = (
     Field(key="rgb", shape=("H", "W", 3), dtype="uint8", frame="image", unit="-", doc="wrist"),
@@ -227,6 +240,7 @@ __all__ = [
     "GYM_ACTION_KEYS",
     "GYM_OBSERVATION",
     "GYM_OBSERVATION_KEYS",
+    "OPTIONAL_STORE_KEYS",
     "POLICY_OBSERVATION",
     "STORE",
     "STORE_KEYS",

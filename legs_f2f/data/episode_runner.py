@@ -148,12 +148,13 @@ class EpisodeRunner:
                 frame=self.capture.capture(),
                 T_object=sc.target_pose(),
             )
+            self._captured(sc, pending)
             ended = sc.evaluate().done
 
         self.recorder = EpisodeRecorder(self.recorder.config)  # no steps of an aborted run
         r = run_episode(
             self.scene,
-            _CommandedWidth(self.expert, on_chunk),
+            self._actor(on_chunk),
             seed,
             self._episode,
             on_frame=record,
@@ -162,6 +163,16 @@ class EpisodeRunner:
         if pending is not None:
             flush(last)
         return self.recorder.finish(), r.evaluation
+
+    def _actor(self, on_chunk) -> _CommandedWidth:  # noqa: ANN001
+        """What drives the gripper: the expert (a subclass may put a learner in its place);
+        ``on_chunk(t, chunk)`` must see every chunk it returns."""
+        return _CommandedWidth(self.expert, on_chunk)
+
+    def _captured(self, scene: Scene, step: dict) -> None:
+        """Called with each captured step (the keyword arguments of
+        :meth:`~legs_f2f.data.recorder.EpisodeRecorder.add` but the commanded width) before
+        it waits for its chunk; a subclass may add to it (e.g. ``expert_chunk``)."""
 
     def close(self) -> None:
         self.scene.close()

@@ -20,6 +20,9 @@ Per step (N steps, H×W images, K keypoints), in UMI's names and ours:
     flow                       (N, K, 2)    float32 [px] keypoint displacement to t + H
     flow_valid                 (N, K)       bool
     flow_tracked               (N, K)       bool    keypoint measured at t
+    expert_chunk               (N, L, 10)   float32 only in relabelled (DAgger) episodes: the
+                                                    expert's plan from the step's measured
+                                                    pose (position, rot6d, width)
 
 The keys, shapes, dtypes and frames are declared in :mod:`policy.obs_schema` (``STORE``); an
 array not declared there is refused. Poses are in the frame the scene gives them in (world
@@ -76,6 +79,7 @@ class EpisodeRecorder:
     def __init__(self, config: RecorderConfig | None = None) -> None:
         self.config = config or RecorderConfig()
         self._steps: list[tuple[float, np.ndarray, float, float, CameraFrame, np.ndarray]] = []
+        self._labels: list[np.ndarray | None] = []
 
     def __len__(self) -> int:
         return len(self._steps)
@@ -89,6 +93,7 @@ class EpisodeRecorder:
         action_gripper_width: float,
         frame: CameraFrame,
         T_object: np.ndarray,
+        expert_chunk: np.ndarray | None = None,
     ) -> None:
         """Record one step.
 
@@ -100,6 +105,8 @@ class EpisodeRecorder:
                 executed from ``t``) [m], >= 0.
             frame: the camera frame taken at ``t``.
             T_object: (4, 4) target object pose.
+            expert_chunk: (L, 10) the expert's plan from this step (position, rot6d, width),
+                for relabelled (DAgger) episodes; every step of an episode has one or none.
         """
         T_tcp, T_object = np.asarray(T_tcp, float), np.asarray(T_object, float)
         if T_tcp.shape != (4, 4) or T_object.shape != (4, 4):
@@ -122,6 +129,19 @@ class EpisodeRecorder:
             first = self._steps[0][4]
             if frame.rgb.shape != first.rgb.shape:
                 raise RecorderError(f"frame size {frame.rgb.shape} != {first.rgb.shape}")
+            if (expert_chunk is None) != (self._labels[0] is None):
+                raise RecorderError("every step of an episode has an expert_chunk, or none does")
+        if expert_chunk is not None:
+            expert_chunk = np.asarray(expert_chunk, dtype=np.float32)
+            if expert_chunk.ndim != 2 or expert_chunk.shape[1] != 10 or len(expert_chunk) < 2:
+                raise RecorderError(f"expert_chunk must be (L >= 2, 10), got {expert_chunk.shape}")
+            if not np.isfinite(expert_chunk).all():
+                raise RecorderError(f"non-finite expert_chunk at t = {t}")
+            if self._labels and expert_chunk.shape != self._labels[0].shape:
+                raise RecorderError(
+                    f"expert_chunk {expert_chunk.shape} != the episode's {self._labels[0].shape}"
+                )
+        self._labels.append(expert_chunk)
         self._steps.append(
             (float(t), T_tcp, float(gripper_width), float(action_gripper_width), frame, T_object)
         )
@@ -131,7 +151,8 @@ class EpisodeRecorder:
         if not self._steps:
             raise RecorderError("cannot finish an episode with no steps")
         ts, tcps, widths, actions, frames, objs = zip(*self._steps, strict=True)
-        self._steps = []
+        labels = self._labels
+        self._steps, self._labels = [], []
         n = len(ts)
         pose = np.stack([_pose6(T) for T in tcps]).astype(np.float32)  # (N, 6)
         masks = np.stack([f.object_mask for f in frames])
@@ -161,6 +182,8 @@ class EpisodeRecorder:
             "flow_valid": lab.valid,
             "flow_tracked": lab.tracked,
         }
+        if labels[0] is not None:
+            out["expert_chunk"] = np.stack(labels)
         undeclared = sorted(set(out) - set(STORE_KEYS))
         if undeclared:
             raise RecorderError(f"arrays {undeclared} are not declared in policy.obs_schema.STORE")

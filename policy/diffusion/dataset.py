@@ -12,6 +12,11 @@ Policy pads)::
     actions    t+off … t+off+N-1     inv(T_anchor) T_k as [p, rot6d] + commanded width_k
     future     t+H                   the real o(t+H) (target of the flow-contrastive loss)
 
+A relabelled (DAgger) store also has ``expert_chunk`` (N, L, 10), the expert's plan from each
+step's measured pose (:mod:`legs_f2f.data.dagger`): there the gripper was driven by a learner,
+so the recorded motion is not a demonstration, and a step's actions are the plan's points
+off … off+N-1 instead, with the s(t+H) anchor the plan's point H.
+
 Every frame goes through the frozen stem once (real and painted), and the features stay in
 memory as fp16; batches are then index lookups. Batches hold ``steps_per_episode`` time steps
 of each of ``B / steps_per_episode`` episodes, so the contrastive loss's temporal mask has
@@ -141,6 +146,14 @@ class Episodes:
     gripper_mask: np.ndarray | None
     scenes: list[str]
     digest: str
+    expert_chunk: np.ndarray | None = None
+
+    @property
+    def labelled(self) -> np.ndarray:
+        """(N,) bool: the frame's targets come from ``expert_chunk`` (a relabelled store)."""
+        if self.expert_chunk is None:
+            return np.zeros(len(self), bool)
+        return np.isfinite(self.expert_chunk[:, 0, 0])
 
     def __len__(self) -> int:
         return int(self.T.shape[0])
@@ -190,6 +203,9 @@ def load_episodes(
                 f"{GRIPPER_TARGET_KEY!r}; recollect the store with the current collector)"
             )
         d = {k: r.get(k)[:n] for k in want}
+        if "expert_chunk" in r.keys:
+            d["expert_chunk"] = r.get("expert_chunk")[:n]
+            h.update(np.ascontiguousarray(d["expert_chunk"]).tobytes())
         h.update(json.dumps(r.attrs, sort_keys=True, default=str).encode())
         h.update(ends.tobytes())
         for k in ("robot0_eef_pos", cfg.gripper_key):
@@ -209,6 +225,7 @@ def load_episodes(
         parts.setdefault("episode", []).append(ep_local + ep_base)
         parts.setdefault("step", []).append(np.arange(n) - np.repeat(starts, lens))
         parts.setdefault("split", []).append(ep_local >= n_ep - n_val)
+        parts.setdefault("expert_chunk", []).append(d.get("expert_chunk"))
         if flow:
             for k in FLOW_KEYS:
                 parts.setdefault(k, []).append(d[k])
@@ -216,7 +233,19 @@ def load_episodes(
             for k in ("object_mask", "gripper_mask"):
                 parts.setdefault(k, []).append(d[k])
         ep_base += n_ep
+    labels = parts.pop("expert_chunk")
     cat = {k: np.concatenate(v) for k, v in parts.items()}
+    expert_chunk = None
+    if any(x is not None for x in labels):
+        n_pts = max(x.shape[1] for x in labels if x is not None)
+        expert_chunk = np.concatenate(
+            [
+                np.full((len(t), n_pts, 10), np.nan, np.float32)
+                if x is None
+                else np.concatenate([x, np.repeat(x[:, -1:], n_pts - x.shape[1], 1)], 1)
+                for x, t in zip(labels, parts["T"], strict=True)
+            ]
+        )
     return Episodes(
         images=cat["images"],
         T=cat["T"],
@@ -234,6 +263,7 @@ def load_episodes(
         gripper_mask=cat.get("gripper_mask"),
         scenes=scenes,
         digest=h.hexdigest(),
+        expert_chunk=expert_chunk,
     )
 
 
@@ -331,12 +361,20 @@ class SampleSet:
         idx = sample_indices(ep, v, arch.chunk_len)
         self.idx = idx
         Ta = ep.T[idx["anchor"]]
+        T_act, w_act = ep.T[idx["actions"]], ep.width_cmd[idx["actions"]]
+        lab = ep.labelled
+        if lab.any():  # relabelled steps: the expert's plan from the step's measured pose
+            plan = ep.expert_chunk[lab].astype(np.float64)
+            n_pts = plan.shape[1]
+            j = np.minimum(v.action_offset_steps + np.arange(arch.chunk_len), n_pts - 1)
+            T_plan = rot6d.pose9_to_matrix(plan[..., :9])
+            T_act[lab], w_act[lab] = T_plan[:, j], plan[:, j, 9]
+            if v.anchor == "future":
+                Ta[lab] = T_plan[:, min(v.horizon, n_pts - 1)]
         self.proprio = torch.from_numpy(
             proprio_vector(Ta, ep.T[idx["proprio"]], ep.width[idx["proprio"]], ep.T[ep.start])
         ).float()
-        self.actions = torch.from_numpy(
-            action_targets(Ta, ep.T[idx["actions"]], ep.width_cmd[idx["actions"]])
-        ).float()
+        self.actions = torch.from_numpy(action_targets(Ta, T_act, w_act)).float()
         self.feats, self.real_feats = feats, real_feats
         self.frames = torch.from_numpy(idx["frames"])
         self.future = torch.from_numpy(idx["future"])

@@ -1,0 +1,185 @@
+"""Relabelled episodes (DAgger): a learned policy drives the floating gripper, the expert says
+at every step what it would do from there.
+
+A policy trained on demonstrations alone sees only the states the expert visits; its own small
+errors take it to states no demonstration shows, where it errs more (the compounding error of
+behaviour cloning). DAgger (Ross et al., 2011) records the states the learner visits and labels
+each with the expert's action there. Per episode (10 Hz, zero latency)::
+
+    every step t     capture o(t)                         (recorded as in a demonstration)
+                     expert.plan(scene, t, T_tcp(t))      the label: L points from the
+                                                          measured pose (``expert_chunk``)
+    every n steps    with probability beta the expert executes the next n steps (its plan,
+                     replanned each step as in a demonstration), otherwise the learner's
+                     chunk from o(t-1), o(t) (run open loop for n steps, as ``sync`` runs it)
+
+The recorded arrays are those of a demonstration plus ``expert_chunk`` (N, L, 10): position,
+rot6d and width of the expert's plan, in the store's frame. Training
+(:mod:`policy.diffusion.dataset`) takes a step's action targets and its s(t+H) anchor from that
+plan where a store has it, and from the recorded motion otherwise. The expert reads the live
+simulator (privileged, as in collection); the learner reads only the wrist frames and the
+gripper's pose.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from legs_f2f.data.episode_runner import EpisodeRunner, EpisodeRunnerError
+from legs_f2f.experts import ExpertConfig, make_expert
+from legs_f2f.runtime.obs_buffer import ObservationWindow
+from legs_f2f.runtime.policy_interface import Policy, PolicyInput
+from legs_f2f.scenes import Scene
+from policy import rot6d
+from wbc.messages import EEChunk
+
+LABEL_HORIZON = 20  # points of each label: a 16-step chunk from t + H (H = 4)
+
+
+def chunk10(T: np.ndarray, width: np.ndarray) -> np.ndarray:
+    """(L, 4, 4) poses and (L,) widths -> (L, 10) [position, rot6d, width] float32."""
+    return np.concatenate([rot6d.matrix_to_pose9(T), np.asarray(width)[:, None]], -1).astype(
+        np.float32
+    )
+
+
+class _Learner:
+    """The object the episode loop drives: the expert's label every step, the learner's or
+    the expert's chunk to execute."""
+
+    def __init__(self, runner: DaggerRunner, on_chunk) -> None:  # noqa: ANN001
+        self.r, self._on_chunk = runner, on_chunk
+        self._k = 0
+        self._seq = 0
+        self._use_expert = True
+        self._chunk: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    @property
+    def period_s(self) -> float:
+        return self.r._dt
+
+    def reset(self, scene: Scene, **kwargs: object) -> None:
+        self.r.labeler.reset(scene, **kwargs)
+        self._k, self._seq, self._chunk = 0, 0, None
+
+    def _learned(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        h = self.r._history[-self.r.n_obs :]
+        h = [h[0]] * (self.r.n_obs - len(h)) + h
+        ts = np.array([x[0] for x in h])
+        if abs(ts[-1] - t) > 1e-9:
+            raise EpisodeRunnerError(f"the learner plans at {t} s from a frame of {ts[-1]} s")
+        T = np.stack([x[1] for x in h])
+        w = np.array([x[2] for x in h])
+        window = ObservationWindow(
+            t=t,
+            t_delivered=t,
+            timestamps=ts,
+            T_odom_tcp=T,
+            gripper_width=w,
+            images=np.stack([x[3] for x in h]),
+            objects={},
+            object_vel={},
+            privileged={},
+            n_valid=len({float(x) for x in ts}),
+        )
+        inp = PolicyInput(
+            mode="sync",
+            obs=window,
+            dt=self.r._dt,
+            horizon=0,
+            chunk_len=self.r.chunk_len,
+            t_anchor=t,
+            anchor_T_odom_tcp=T[-1],
+            anchor_gripper_width=float(w[-1]),
+        )
+        a = self.r.policy(inp)
+        times = t + self.r._dt * np.arange(len(a.gripper_width))
+        return times, np.asarray(a.T_odom_tcp), np.asarray(a.gripper_width)
+
+    def act(self, t: float) -> EEChunk:
+        r = self.r
+        if r._label is None or abs(r._label[0][0] - t) > 1e-9:
+            raise EpisodeRunnerError(f"no expert label for the step at {t} s")
+        if self._k % r.n_action_steps == 0:
+            self._use_expert = bool(r.rng.random() < r.beta)
+            self._chunk = None if self._use_expert else self._learned(t)
+        self._k += 1
+        if self._use_expert:
+            times, T, w = r._label
+            n = r.expert_horizon
+            times, T, w = times[:n], T[:n], w[:n]
+        else:
+            times, T, w = self._chunk
+            keep = times >= t - 1e-9
+            times, T, w = times[keep], T[keep], w[keep]
+        chunk = EEChunk(seq=self._seq, timestamps=times, T_odom_tcp=T, gripper_width=w)
+        self._seq += 1
+        self._on_chunk(t, chunk)
+        return chunk
+
+
+class DaggerRunner(EpisodeRunner):
+    """Runs and records relabelled episodes of one scene with the floating gripper.
+
+    Args:
+        scene: registered scene name.
+        policy: the learner (a runtime :class:`Policy` that reads a 2-frame window at t and
+            returns its chunk from t, e.g. a ``umi`` checkpoint).
+        beta: probability that the expert executes a segment of ``n_action_steps`` steps.
+        n_action_steps: steps a chunk runs before the next decision.
+        chunk_len: actions the learner is asked for.
+        n_obs: frames of the learner's window.
+        seed: the beta draws' generator (with the episode seed, see :meth:`run`).
+        fps, size, camera, flow_horizon: as :class:`EpisodeRunner`.
+    """
+
+    def __init__(
+        self,
+        scene: str,
+        policy: Policy,
+        *,
+        beta: float = 0.3,
+        n_action_steps: int = 8,
+        chunk_len: int = 16,
+        n_obs: int = 2,
+        seed: int = 0,
+        **kwargs: object,
+    ) -> None:
+        if not 0.0 <= beta <= 1.0:
+            raise EpisodeRunnerError(f"beta must be in [0, 1], got {beta}")
+        if not 1 <= n_action_steps <= chunk_len:
+            raise EpisodeRunnerError(
+                f"n_action_steps must be in [1, chunk_len = {chunk_len}], got {n_action_steps}"
+            )
+        super().__init__(scene, **kwargs)
+        self.policy, self.beta = policy, float(beta)
+        self.n_action_steps, self.chunk_len, self.n_obs = n_action_steps, chunk_len, n_obs
+        self.expert_horizon = self.expert.config.horizon
+        self.labeler = make_expert(
+            scene, ExpertConfig(period_s=self._dt, horizon=max(LABEL_HORIZON, chunk_len))
+        )
+        self._seed = int(seed)
+        self.rng = np.random.default_rng(seed)
+        self._history: list[tuple[float, np.ndarray, float, np.ndarray]] = []
+        self._label: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def _actor(self, on_chunk) -> _Learner:  # noqa: ANN001
+        return _Learner(self, on_chunk)
+
+    def _captured(self, scene: Scene, step: dict) -> None:
+        t, T = float(step["t"]), np.asarray(step["T_tcp"])
+        times, T_world, w = self.labeler.plan(scene, t, T)
+        self._label = (times, T_world, w)
+        step["expert_chunk"] = chunk10(T_world, w)
+        self._history.append((t, T, float(step["gripper_width"]), step["frame"].rgb))
+        del self._history[: -self.n_obs]
+
+    def run(self, seed: int):  # noqa: ANN201 - as EpisodeRunner.run
+        """One relabelled episode from ``seed`` (the beta draws from ``[seed, self.seed]``)."""
+        self.rng = np.random.default_rng([int(seed), self._seed])
+        self._history, self._label = [], None
+        self.policy.reset(seed)
+        return super().run(seed)
+
+
+__all__ = ["LABEL_HORIZON", "DaggerRunner", "chunk10"]

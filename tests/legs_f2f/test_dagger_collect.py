@@ -1,0 +1,96 @@
+"""Relabelled (DAgger) episodes: a learned policy drives, the expert labels every step."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from legs_f2f.data.recorder import EpisodeRecorder, RecorderError
+
+BUNDLE = Path(__file__).resolve().parents[2] / "checkpoints" / "policy" / "carrot_handover"
+
+
+class _Counting:
+    """The real learned policy, with its calls counted."""
+
+    def __init__(self, policy) -> None:  # noqa: ANN001
+        self.policy, self.calls = policy, []
+
+    def reset(self, seed: int) -> None:
+        self.policy.reset(seed)
+
+    def __call__(self, inp):  # noqa: ANN001, ANN204
+        self.calls.append(inp.t_anchor)
+        return self.policy(inp)
+
+
+@pytest.fixture(scope="module")
+def learner():  # noqa: ANN201
+    torch = pytest.importorskip("torch")
+    torch.set_num_threads(1)
+    from legs_f2f.runtime.learned_policy import load_bundle
+
+    return _Counting(load_bundle(BUNDLE).policy_for_mode("sync"))
+
+
+def test_learner_drives_and_every_step_is_labelled_from_its_measured_pose(learner) -> None:  # noqa: ANN001
+    from legs_f2f.data.dagger import LABEL_HORIZON, DaggerRunner
+
+    runner = DaggerRunner("carrot_handover", learner, beta=0.0, size=48)
+    try:
+        learner.calls.clear()
+        ep, ev = runner.run(20001)
+        assert ev.done
+        lab = ep["expert_chunk"]
+        n = len(ep["timestamp"])
+        assert lab.shape == (n, LABEL_HORIZON, 10) and lab.dtype == np.float32
+        assert np.isfinite(lab).all()
+        # each label starts at the measured pose of its step
+        np.testing.assert_allclose(lab[:, 0, :3], ep["robot0_eef_pos"], atol=1e-5)
+        # beta 0: the learner plans every 8 steps (sync), from the frame just captured
+        ts = ep["timestamp"]
+        assert len(learner.calls) == len(range(0, n - 1, 8)) or len(learner.calls) == len(
+            range(0, n, 8)
+        )
+        np.testing.assert_allclose(learner.calls, ts[: len(learner.calls) * 8 : 8], atol=1e-9)
+        # the same seed after the same history gives the same episode (the first episode of a
+        # fresh scene renders its floor slightly differently from one after a learner-driven
+        # episode: a scene-reset leak noted in the closing note, not DAgger's)
+        ep2, _ = runner.run(20001)
+        ep3, _ = runner.run(20001)
+        np.testing.assert_array_equal(ep3["expert_chunk"], ep2["expert_chunk"])
+        np.testing.assert_array_equal(ep3["camera0_rgb"], ep2["camera0_rgb"])
+        # beta 1: the expert drives; the learner is never asked
+        runner.beta = 1.0
+        learner.calls.clear()
+        _, ev4 = runner.run(20001)
+        assert learner.calls == [] and ev4.success
+    finally:
+        runner.close()
+
+
+def test_recorder_takes_expert_chunks_for_every_step_or_none() -> None:
+    from legs_f2f.data.frames import CameraFrame
+
+    f = CameraFrame(
+        rgb=np.zeros((8, 8, 3), np.uint8),
+        rgb_nogripper=np.zeros((8, 8, 3), np.uint8),
+        object_mask=np.zeros((8, 8), bool),
+        gripper_mask=np.zeros((8, 8), bool),
+    )
+    step = dict(T_tcp=np.eye(4), gripper_width=0.08, action_gripper_width=0.08, frame=f)
+    rec = EpisodeRecorder()
+    rec.add(t=0.0, T_object=np.eye(4), expert_chunk=np.zeros((20, 10)), **step)
+    with pytest.raises(RecorderError, match="or none does"):
+        rec.add(t=0.1, T_object=np.eye(4), **step)
+    with pytest.raises(RecorderError, match="expert_chunk"):
+        rec.add(t=0.1, T_object=np.eye(4), expert_chunk=np.zeros((19, 10)), **step)
+    with pytest.raises(RecorderError, match="non-finite"):
+        rec.add(t=0.1, T_object=np.eye(4), expert_chunk=np.full((20, 10), np.nan), **step)
+    rec.add(t=0.1, T_object=np.eye(4), expert_chunk=np.ones((20, 10)), **step)
+    out = rec.finish()
+    assert out["expert_chunk"].shape == (2, 20, 10)
+    rec.add(t=0.0, T_object=np.eye(4), **step)
+    assert "expert_chunk" not in rec.finish()
