@@ -47,7 +47,7 @@ import argparse
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -304,10 +304,15 @@ def run_bench(
     impulse_Ns: float = 10.0,
     suite: str = "classic",
     hostile_segments: tuple[str, ...] = HOSTILE,
+    qp_compare: bool = False,
 ) -> dict:
     """Run the suite; returns the JSON-ready result (plus a ``log`` entry: per-tick arrays).
 
     Args:
+        qp_compare: also solve each tick's QP with the other backend (PlaCo when the
+            controller runs OSQP, and the reverse), at the same state, targets and weights,
+            and report the torque difference under ``qp_compare`` (slows the ticks: time the
+            backends in runs without it).
         suite: ``"classic"`` (hold, step, figure8, approach, push), ``"hostile"`` (the hostile
             segments alone), or ``"all"`` (both, the hostile ones after the push).
         hostile_segments: which hostile segments, in this order.
@@ -377,6 +382,8 @@ def run_bench(
     seq = 0
     next_chunk = 0.0
     fell = False
+    shadow = None
+    cmp_log: list[tuple[float, float, bool]] = []
     for _ in range(n_ticks):
         t = sim.time
         if t >= next_chunk - 1e-9:
@@ -394,6 +401,10 @@ def run_bench(
         cmd = ctrl.step(ls, poses)
         sim.robot.write(cmd)
         c2 = time.perf_counter()
+        if qp_compare and ctrl.qp is not None and ctrl.last_qp is not None:
+            if shadow is None:
+                shadow = _shadow_qp(ctrl)
+            cmp_log.append(_compare_qp(ctrl, shadow))
         # Score against the target of this tick, mapped to world.
         T_target = T_world_odom(t) @ ref.pose(t)
         e_p = float(np.linalg.norm(truth.T_world_tcp[:3, 3] - T_target[:3, 3]))
@@ -457,7 +468,65 @@ def run_bench(
         }
         for k, v in segs.items()
     }
+    if qp_compare:
+        out["qp_compare"] = _compare_summary(ctrl, cmp_log)
     return out
+
+
+def _shadow_qp(ctrl: WholeBodyController):
+    """The other backend's QP on the controller's model (its stance copied each tick)."""
+    from wbc.qp_osqp import OsqpDynamicsQP
+    from wbc.qp_tasks import DynamicsQP
+
+    cls = DynamicsQP if isinstance(ctrl.qp, OsqpDynamicsQP) else OsqpDynamicsQP
+    return cls(ctrl.model, ctrl.config.qp, ctrl.config.control_dt, ctrl._lim_m)
+
+
+def _compare_qp(ctrl: WholeBodyController, shadow) -> tuple[float, float, bool]:
+    """Solve this tick's QP with ``shadow`` as the controller's QP posed it.
+
+    Returns:
+        (max |tau_a - tau_b| [N·m], the same as a fraction of the joint's effort limit [-],
+        whether both solved).
+    """
+    qp = ctrl.qp
+    if qp.floating:
+        shadow.feet_targets = qp.feet_targets.copy()
+        shadow.R_trunk, shadow.trunk_ref = qp.R_trunk, qp.trunk_ref
+        shadow.support, shadow.ground_z = qp.support, qp.ground_z
+        shadow._apply_stance()
+        if shadow.com_on != qp.com_on:
+            shadow._com_task(qp.com_on)
+            shadow.com_on = qp.com_on
+            shadow._com_w = 0.0
+        w = qp.last_weights
+        shadow._apply_weights(*w)
+        shadow._com_w, shadow._wp, shadow._wr, shadow._ee_f = w[0], w[2], w[3], w[4]
+    shadow.set_ee_target(*qp.last_ee_target)
+    res = shadow._solve_backend()
+    a = ctrl.last_qp
+    if not (res.success and a.success):
+        return (math.nan, math.nan, False)
+    d = np.abs(res.tau - a.tau)
+    return (float(d.max()), float((d / ctrl._lim_m).max()), True)
+
+
+def _compare_summary(ctrl: WholeBodyController, log: list) -> dict:
+    d = np.array([r[0] for r in log if r[2]])
+    f = np.array([r[1] for r in log if r[2]])
+    other = "placo" if ctrl.config.qp_backend == "osqp" else "osqp"
+    if not d.size:
+        return {"backend": ctrl.config.qp_backend, "against": other, "ticks": 0}
+    return {
+        "backend": ctrl.config.qp_backend,
+        "against": other,
+        "ticks": int(d.size),
+        "both_failed_or_one_failed": int(sum(1 for r in log if not r[2])),
+        "tau_diff_Nm_p50": round(float(np.percentile(d, 50)), 5),
+        "tau_diff_Nm_p99": round(float(np.percentile(d, 99)), 5),
+        "tau_diff_Nm_max": round(float(d.max()), 5),
+        "tau_diff_frac_max": round(float(f.max()), 6),
+    }
 
 
 def _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, simcfg) -> dict:
@@ -525,6 +594,35 @@ def _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, simcfg) ->
     return out
 
 
+def compare_backends(robot: str, base: ControllerConfig, res: dict, details: dict, **kw) -> dict:
+    """Both QP backends side by side: ``res`` is ``base``'s run; the other backend runs the
+    same suite (same seed) for its tick time and tracking, and a third run of ``base``'s
+    backend solves every tick with both, at the same state and targets, for the torque
+    difference. Returns the JSON entry ``qp_backends``."""
+    other = "placo" if base.qp_backend == "osqp" else "osqp"
+    res_o = run_bench(robot, replace(base, qp_backend=other), **kw)
+    res_o.pop("log")
+    runs = {base.qp_backend: (res, details), other: (res_o, res_o["details"])}
+    out = {
+        k: {
+            "tick_us": r["tick_us"],
+            "qp_term_us": d["tick_terms_us"].get("qp"),
+            "tracking": r["tracking"],
+            "qp_failures": r["qp_failures"],
+            "qp_relaxed": d["qp_relaxed"],
+        }
+        for k, (r, d) in runs.items()
+    }
+    t_o, t_p = out["osqp"]["tick_us"], out["placo"]["tick_us"]
+    out["tick_ratio_placo_over_osqp"] = {
+        q: round(t_p[q] / t_o[q], 3) if t_o[q] > 0 else None for q in ("p50", "p99")
+    }
+    cmp = run_bench(robot, replace(base, qp_backend="osqp"), qp_compare=True, **kw)
+    out["torque_agreement"] = cmp["qp_compare"]
+    out["torque_agreement"]["tracking_osqp_with_shadow"] = cmp["tracking"]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--robot", default="go2_saber", choices=("go2_saber", "ur5e"))
@@ -540,18 +638,29 @@ def main(argv: list[str] | None = None) -> int:
         choices=("classic", "hostile", "all"),
         help="classic segments, hostile segments (Go2), or both",
     )
-    a = p.parse_args(argv)
-    # The simulator is imported here only (run_bench), never at module import.
-    res = run_bench(
-        a.robot,
-        ControllerConfig(mode=a.mode),
-        scale=a.scale,
-        pose_sensor=not a.no_pose_sensor,
-        seed=a.seed,
-        suite=a.suite,
+    p.add_argument(
+        "--qp-backend",
+        default=None,
+        choices=("osqp", "placo"),
+        help="the dynamic mode's QP backend (default: the controller's)",
     )
+    p.add_argument(
+        "--qp-compare",
+        action="store_true",
+        help="dynamic mode: run the suite once per QP backend (tick p50 / p99 of each, their "
+        "ratio, tracking), then once more solving each tick with both (torque agreement)",
+    )
+    a = p.parse_args(argv)
+    base = ControllerConfig(mode=a.mode)
+    if a.qp_backend is not None:
+        base = replace(base, qp_backend=a.qp_backend)
+    kw = dict(scale=a.scale, pose_sensor=not a.no_pose_sensor, seed=a.seed, suite=a.suite)
+    # The simulator is imported here only (run_bench), never at module import.
+    res = run_bench(a.robot, base, **kw)
     res.pop("log")
     details = res.pop("details")
+    if a.qp_compare and a.mode == "dynamic":
+        res["qp_backends"] = compare_backends(a.robot, base, res, details, **kw)
     text = json.dumps(res, indent=2)
     print(text)
     print(json.dumps({"details": details}, indent=2))

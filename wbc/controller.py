@@ -58,6 +58,9 @@ class ControllerConfig:
 
     Attributes:
         mode: ``"dynamic"`` (torque QP) or ``"kinematic"`` (IK + joint PD).
+        qp_backend: the dynamic mode's QP solver: ``"osqp"`` (the same QP as one persistent
+            OSQP problem, :mod:`wbc.qp_osqp`) or ``"placo"`` (PlaCo's DynamicsSolver, which
+            rebuilds it each tick).
         control_dt: tick period [s].
         damping_kd: low-gain joint damping in dynamic mode, per N·m of effort limit
             [N·m·s/rad per N·m].
@@ -84,6 +87,7 @@ class ControllerConfig:
     """
 
     mode: Literal["dynamic", "kinematic"] = "dynamic"
+    qp_backend: Literal["osqp", "placo"] = "placo"
     control_dt: float = 0.002
     damping_kd: float = 0.01
     kin_kp: float = 8.0
@@ -109,6 +113,10 @@ class ControllerConfig:
         if self.mode not in ("dynamic", "kinematic"):
             raise ValueError(
                 f"ControllerConfig.mode must be 'dynamic' or 'kinematic', got {self.mode!r}"
+            )
+        if self.qp_backend not in ("osqp", "placo"):
+            raise ValueError(
+                f"ControllerConfig.qp_backend must be 'osqp' or 'placo', got {self.qp_backend!r}"
             )
         for name in ("control_dt", "watchdog_s"):
             v = getattr(self, name)
@@ -229,6 +237,7 @@ class WholeBodyController:
         self._reach_radius = self._arm_reach() - cfg.reach_margin
         self.last_target: np.ndarray | None = None
         self.last_estimate = None
+        self.last_qp: QPResult | None = None  # the last QP solve (dynamic mode)
         self.slip = SlipMonitor(cfg.slip, sp.feet) if sp.floating else None
         self.last_slip = None  # the last SlipReport (quadruped, dynamic mode)
         self._react_until = -math.inf
@@ -321,9 +330,11 @@ class WholeBodyController:
         self.model.write(est.T_odom_base, est.v_base, est.w_base, q, dq)
         if self.config.mode == "dynamic":
             if self.qp is None:
-                self.qp = DynamicsQP(
-                    self.model, self.config.qp, self.config.control_dt, self._lim_m
-                )
+                if self.config.qp_backend == "osqp":
+                    from wbc.qp_osqp import OsqpDynamicsQP as qp_class
+                else:
+                    qp_class = DynamicsQP
+                self.qp = qp_class(self.model, self.config.qp, self.config.control_dt, self._lim_m)
             else:
                 self.qp.latch()
             ref = self.qp
@@ -337,7 +348,7 @@ class WholeBodyController:
         if self.spec.floating:
             T_b = self.model.frame("base")
             local = np.linalg.solve(T_b, np.append(T_s[:3, 3], 1.0))[:3]
-            c = ref.trunk_ref + ref.trunk_rot.R_world_frame @ local
+            c = ref.trunk_ref + ref.R_trunk @ local
             self._reach = (c, self._reach_radius + self.config.trunk_reach)
             self._floor_z = ref.ground_z + self.config.min_tcp_height
         else:
@@ -477,6 +488,7 @@ class WholeBodyController:
             qp.set_ee_target(T_qp, s.v, s.w, a)
             try:
                 res = qp.solve()
+                self.last_qp = res
                 self.stats.ee_yield_ticks = qp.yield_ticks
             except Exception as e:  # noqa: BLE001 - counted, held
                 res = QPResult(success=False, tau=self._last_tau, qdd=np.zeros(self.model.nv))

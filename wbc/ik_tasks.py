@@ -138,6 +138,7 @@ class KinematicIK:
         self.com_poly.polygon = [np.array(p) for p in reversed(st.hull)]
         self.support = st.support
         self.trunk_rot.R_world_frame = st.R_trunk
+        self.R_trunk = st.R_trunk
         self.trunk_pos.target_world = st.trunk_ref
         self.trunk_ref = st.trunk_ref
         self.ground_z = st.ground_z

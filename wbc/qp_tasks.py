@@ -185,6 +185,18 @@ class DynamicsQP:
         #: the stance's request to yield (wbc.slip yield_excess), set before each solve
         self.stance_excess = 0.0
         self._build()
+        if self.floating:
+            # Balance bookkeeping shared by the backends (set each solve by _balance).
+            self.com_on = False
+            self._com_inside = 0
+            self._com_w = 0.0
+            self._wp, self._wr = config.trunk_pos_weight, config.trunk_rot_weight
+            self._ee_f = 1.0
+            #: capture point's distance outside the shrunk support polygon at the last solve [m]
+            self.balance_out = 0.0
+        self.latch()
+
+    # -- backend hooks (PlaCo here; wbc.qp_osqp.OsqpDynamicsQP overrides them) ---------------
 
     def _build(self) -> None:
         cfg, robot = self.config, self.model.robot
@@ -253,13 +265,76 @@ class DynamicsQP:
             # CoM over the support polygon: soft, weight ramping from 0 to com_weight (large)
             # over com_ramp once the CoM leaves the shrunk polygon; target: its nearest point.
             self.com = None
-            self._com_inside = 0
-            self._com_w = 0.0
-            self._wp, self._wr = cfg.trunk_pos_weight, cfg.trunk_rot_weight
-            self._ee_f = 1.0
-            #: capture point's distance outside the shrunk support polygon at the last solve [m]
-            self.balance_out = 0.0
-        self.latch()
+
+    def _apply_stance(self) -> None:
+        """Write the stance references (``feet_targets``, ``R_trunk``, ``trunk_ref``) into the
+        backend's tasks."""
+        for t, p in zip(self.foot_tasks, self.feet_targets, strict=True):
+            t.target_world = p
+            t.dtarget_world = np.zeros(3)
+            t.ddtarget_world = np.zeros(3)
+        self.trunk_rot.R_world_frame = self.R_trunk
+        self.trunk_pos.target_world = self.trunk_ref
+
+    def set_ee_target(self, T: np.ndarray, v: np.ndarray, w: np.ndarray, a: np.ndarray) -> None:
+        """EE target pose (4, 4), velocity, angular velocity and acceleration in odom."""
+        self.last_ee_target = (T, v, w, a)
+        self.ee.T_world_frame = T
+        self.ee_pos.dtarget_world = v
+        self.ee_pos.ddtarget_world = a
+        self.ee_rot.omega_world = w
+
+    def _com_task(self, on: bool) -> None:
+        """Add or remove the CoM task (its Jacobian costs ~7 us a tick; it is only in the QP
+        while the CoM is outside the shrunk polygon, and a while after)."""
+        if on and self.com is None:
+            cfg = self.config
+            self.com = self.solver.add_com_task(np.asarray(self.model.robot.com_world()))
+            self.com.mask.set_axises("xy")
+            self.com.configure("com", "soft", 0.0)
+            self.com.kp = cfg.com_kp
+            self.com.kd = 2.0 * math.sqrt(cfg.com_kp)
+        elif not on and self.com is not None:
+            self.solver.remove_task(self.com)
+            self.com = None
+
+    def _apply_weights(
+        self, com_w: float, com_target: np.ndarray | None, wp: float, wr: float, f: float
+    ) -> None:
+        """Write this solve's weights: CoM (weight, xyz target; None: the task is off), trunk
+        position / orientation, and the EE factor ``f`` (its weights times f)."""
+        cfg = self.config
+        if self.com is not None:
+            if com_w != self._com_w:
+                self.com.configure("com", "soft", com_w)
+            self.com.target_world = com_target
+        if wp != self._wp:
+            self.trunk_pos.configure("trunk_pos", "soft", wp)
+        if wr != self._wr:
+            self.trunk_rot.configure("trunk_rot", "soft", wr)
+        if f != self._ee_f:
+            self.ee.configure("ee", "soft", cfg.ee_pos_weight * f, cfg.ee_rot_weight * f)
+
+    def _solve_backend(self) -> QPResult:
+        """Solve at the model's current state with the weights applied."""
+        s = self.solver
+        s.extra_force = self.model.damping * self.model.qd
+        r = s.solve(False)
+        if not r.success:
+            # Joint-position and velocity limits are imposed as bounds on the next velocity;
+            # after a fast motion they can conflict with the torque limits. Retry once with
+            # the torque limits alone (the command is clipped anyway), counted as relaxed.
+            s.enable_joint_limits(False)
+            s.enable_velocity_limits(False)
+            try:
+                r = s.solve(False)
+            finally:
+                s.enable_joint_limits(True)
+                s.enable_velocity_limits(True)
+            self.relaxed += 1
+        return QPResult(success=bool(r.success), tau=np.asarray(r.tau)[6:], qdd=np.asarray(r.qdd))
+
+    # -- shared stance and balance logic -------------------------------------------------
 
     def latch(self) -> None:
         """Take the current feet, trunk pose and nominal height as the stance references."""
@@ -267,17 +342,16 @@ class DynamicsQP:
             return
         cfg = self.config
         st = latch_stance(self.model, cfg.com_margin, cfg.trunk_height, cfg.trunk_x_offset)
-        for t, p in zip(self.foot_tasks, st.feet, strict=True):
-            t.target_world = p
-            t.dtarget_world = np.zeros(3)
-            t.ddtarget_world = np.zeros(3)
+        #: (n_feet, 3) stance-foot targets in odom [m]
+        self.feet_targets = np.array(st.feet, dtype=float)
         self.support = st.support
         self.feet_xy = [(float(p[0]), float(p[1])) for p in st.feet]
-        self.trunk_rot.R_world_frame = st.R_trunk
+        #: (3, 3) trunk orientation reference (level, yaw held)
+        self.R_trunk = st.R_trunk
         # Trunk nominal: where it stands at latch (plus trunk_x_offset), same height.
         self.trunk_ref = st.trunk_ref
-        self.trunk_pos.target_world = self.trunk_ref
         self.ground_z = st.ground_z
+        self._apply_stance()
 
     def feet_odom(self) -> np.ndarray:
         """(n_feet, 3) foot contact points in odom at the model's current state [m]."""
@@ -298,10 +372,10 @@ class DynamicsQP:
         shift = np.zeros(2)
         k = 0
         pts = list(self.feet_xy)
-        for i, t in enumerate(self.foot_tasks):
+        for i in range(len(self.feet)):
             if not which[i]:
                 continue
-            t.target_world = p[i]
+            self.feet_targets[i] = p[i]
             shift += p[i, :2] - np.array(pts[i])
             pts[i] = (float(p[i, 0]), float(p[i, 1]))
             k += 1
@@ -310,118 +384,83 @@ class DynamicsQP:
         self.feet_xy = pts
         self.support = shrink_polygon(convex_hull(pts), cfg.com_margin)
         self.trunk_ref = self.trunk_ref + np.array([*(shift / len(self.feet)), 0.0])
-        self.trunk_pos.target_world = self.trunk_ref
+        self._apply_stance()
 
-    def set_ee_target(self, T: np.ndarray, v: np.ndarray, w: np.ndarray, a: np.ndarray) -> None:
-        """EE target pose (4, 4), velocity, angular velocity and acceleration in odom."""
-        self.ee.T_world_frame = T
-        self.ee_pos.dtarget_world = v
-        self.ee_pos.ddtarget_world = a
-        self.ee_rot.omega_world = w
-
-    def _com_task(self, on: bool) -> None:
-        """Add or remove the CoM task (its Jacobian costs ~7 us a tick; it is only in the QP
-        while the CoM is outside the shrunk polygon, and a while after)."""
-        if on and self.com is None:
-            cfg = self.config
-            self.com = self.solver.add_com_task(np.asarray(self.model.robot.com_world()))
-            self.com.mask.set_axises("xy")
-            self.com.configure("com", "soft", 0.0)
-            self.com.kp = cfg.com_kp
-            self.com.kd = 2.0 * math.sqrt(cfg.com_kp)
-            self._com_w = 0.0
-        elif not on and self.com is not None:
-            self.solver.remove_task(self.com)
-            self.com = None
+    def _balance(self) -> None:
+        """This solve's balance weights (floating base): the CoM task, the trunk bounds and the
+        EE yield, from the model's current state; written through :meth:`_apply_weights`."""
+        cfg, robot = self.config, self.model.robot
+        cx, cy, cz = robot.com_world().tolist()
+        # Balance is judged on the divergent component of motion (capture point)
+        # xi = c + dc/omega, omega = sqrt(g / h): a CoM still inside the polygon but moving
+        # out fast (an arm flung by a jumping target drags the trunk) is already lost.
+        xi_x, xi_y = cx, cy
+        if cfg.com_dcm:
+            vx, vy = (robot.com_jacobian()[:2] @ self.model.qd).tolist()
+            om = math.sqrt(9.81 / max(cz - self.ground_z, 0.1))
+            xi_x, xi_y = cx + vx / om, cy + vy / om
+        px, py, out = project_into_polygon(xi_x, xi_y, self.support)
+        self.balance_out = out
+        if out > 0.0:
+            self._com_inside = 0
+            if not self.com_on:
+                self._com_task(True)
+                self.com_on = True
+                self._com_w = 0.0
+        elif self.com_on:
+            self._com_inside += 1
+            if self._com_inside > 250:  # 0.5 s back inside: drop the task
+                self._com_task(False)
+                self.com_on = False
+        com_w, com_target = 0.0, None
+        if self.com_on:
+            com_w = cfg.com_weight * min(out / cfg.com_ramp, 1.0)
+            # CoM target shifted by the capture point's excess (zero-velocity target: the
+            # task's damping brakes the CoM while its stiffness pulls it back in).
+            com_target = np.array([cx + px - xi_x, cy + py - xi_y, cz])
+        # Trunk bounds: the trunk may move freely within trunk_free_pos / trunk_free_rot of
+        # its reference; beyond, its weights ramp up to trunk_bound_weight (> the EE's), so
+        # an EE target the trunk cannot safely help with is given up instead of the stance.
+        T_b = self.model.T_base
+        # Python floats: numpy scalar indexing and arithmetic cost ~0.1 us an operation.
+        bx, by, bz = T_b[:3, 3].tolist()
+        rx, ry, rz = self.trunk_ref.tolist()
+        dx, dy, dz = bx - rx, by - ry, bz - rz
+        dev = math.sqrt(dx * dx + dy * dy + dz * dz)
+        wp = cfg.trunk_pos_weight
+        if dev > cfg.trunk_free_pos:
+            wp += cfg.trunk_bound_weight * min(
+                (dev - cfg.trunk_free_pos) / cfg.trunk_bound_ramp, 1.0
+            )
+        tilt = math.acos(min(1.0, max(-1.0, float(T_b[2, 2]))))
+        wr = cfg.trunk_rot_weight
+        if tilt > cfg.trunk_free_rot:
+            wr += cfg.trunk_bound_weight * min(
+                (tilt - cfg.trunk_free_rot) / cfg.trunk_bound_ramp_rot, 1.0
+            )
+        # Balance over the EE: while the capture point is outside the shrunk polygon the
+        # EE task's weights fall (to ee_yield_min of theirs over ee_yield_dist), so a far
+        # or jumping target cannot outweigh the CoM / trunk tasks with a stiff EE gain.
+        # Likewise once the trunk is past its bound ramp (the bound weights are full and the
+        # trunk still goes: legs straightening, tipping), over one more ramp.
+        excess = 0.0
+        if cfg.ee_yield_dist > 0.0:
+            excess = max(
+                out / cfg.ee_yield_dist,
+                (dev - cfg.trunk_free_pos - cfg.trunk_bound_ramp) / cfg.trunk_bound_ramp,
+                (tilt - cfg.trunk_free_rot) / cfg.trunk_bound_ramp_rot,
+                self.stance_excess,
+            )
+        f = max(cfg.ee_yield_min, 1.0 - excess) if excess > 0.0 else 1.0
+        if f < 1.0:
+            self.yield_ticks += 1
+        self._apply_weights(com_w, com_target, wp, wr, f)
+        #: the weights of the last solve: (com_w, com_target, wp, wr, ee factor)
+        self.last_weights = (com_w, com_target, wp, wr, f)
+        self._com_w, self._wp, self._wr, self._ee_f = com_w, wp, wr, f
 
     def solve(self) -> QPResult:
         """Solve at the model's current state (the controller wrote it)."""
-        s, robot = self.solver, self.model.robot
-        s.extra_force = self.model.damping * self.model.qd
         if self.floating:
-            cfg = self.config
-            cx, cy, cz = robot.com_world().tolist()
-            # Balance is judged on the divergent component of motion (capture point)
-            # xi = c + dc/omega, omega = sqrt(g / h): a CoM still inside the polygon but moving
-            # out fast (an arm flung by a jumping target drags the trunk) is already lost.
-            xi_x, xi_y = cx, cy
-            if cfg.com_dcm:
-                vx, vy = (robot.com_jacobian()[:2] @ self.model.qd).tolist()
-                om = math.sqrt(9.81 / max(cz - self.ground_z, 0.1))
-                xi_x, xi_y = cx + vx / om, cy + vy / om
-            px, py, out = project_into_polygon(xi_x, xi_y, self.support)
-            self.balance_out = out
-            if out > 0.0:
-                self._com_inside = 0
-                self._com_task(True)
-            elif self.com is not None:
-                self._com_inside += 1
-                if self._com_inside > 250:  # 0.5 s back inside: drop the task
-                    self._com_task(False)
-            if self.com is not None:
-                w = cfg.com_weight * min(out / cfg.com_ramp, 1.0)
-                if w != self._com_w:
-                    self.com.configure("com", "soft", w)
-                    self._com_w = w
-                # CoM target shifted by the capture point's excess (zero-velocity target: the
-                # task's damping brakes the CoM while its stiffness pulls it back in).
-                self.com.target_world = np.array([cx + px - xi_x, cy + py - xi_y, cz])
-            # Trunk bounds: the trunk may move freely within trunk_free_pos / trunk_free_rot of
-            # its reference; beyond, its weights ramp up to trunk_bound_weight (> the EE's), so
-            # an EE target the trunk cannot safely help with is given up instead of the stance.
-            T_b = self.model.T_base
-            # Python floats: numpy scalar indexing and arithmetic cost ~0.1 us an operation.
-            bx, by, bz = T_b[:3, 3].tolist()
-            rx, ry, rz = self.trunk_ref.tolist()
-            dx, dy, dz = bx - rx, by - ry, bz - rz
-            dev = math.sqrt(dx * dx + dy * dy + dz * dz)
-            wp = cfg.trunk_pos_weight
-            if dev > cfg.trunk_free_pos:
-                wp += cfg.trunk_bound_weight * min(
-                    (dev - cfg.trunk_free_pos) / cfg.trunk_bound_ramp, 1.0
-                )
-            tilt = math.acos(min(1.0, max(-1.0, float(T_b[2, 2]))))
-            wr = cfg.trunk_rot_weight
-            if tilt > cfg.trunk_free_rot:
-                wr += cfg.trunk_bound_weight * min(
-                    (tilt - cfg.trunk_free_rot) / cfg.trunk_bound_ramp_rot, 1.0
-                )
-            if wp != self._wp:
-                self.trunk_pos.configure("trunk_pos", "soft", wp)
-                self._wp = wp
-            if wr != self._wr:
-                self.trunk_rot.configure("trunk_rot", "soft", wr)
-                self._wr = wr
-            # Balance over the EE: while the capture point is outside the shrunk polygon the
-            # EE task's weights fall (to ee_yield_min of theirs over ee_yield_dist), so a far
-            # or jumping target cannot outweigh the CoM / trunk tasks with a stiff EE gain.
-            # Likewise once the trunk is past its bound ramp (the bound weights are full and the
-            # trunk still goes: legs straightening, tipping), over one more ramp.
-            excess = 0.0
-            if cfg.ee_yield_dist > 0.0:
-                excess = max(
-                    out / cfg.ee_yield_dist,
-                    (dev - cfg.trunk_free_pos - cfg.trunk_bound_ramp) / cfg.trunk_bound_ramp,
-                    (tilt - cfg.trunk_free_rot) / cfg.trunk_bound_ramp_rot,
-                    self.stance_excess,
-                )
-            f = max(cfg.ee_yield_min, 1.0 - excess) if excess > 0.0 else 1.0
-            if f < 1.0:
-                self.yield_ticks += 1
-            if f != self._ee_f:
-                self.ee.configure("ee", "soft", cfg.ee_pos_weight * f, cfg.ee_rot_weight * f)
-                self._ee_f = f
-        r = s.solve(False)
-        if not r.success:
-            # Joint-position and velocity limits are imposed as bounds on the next velocity;
-            # after a fast motion they can conflict with the torque limits. Retry once with
-            # the torque limits alone (the command is clipped anyway), counted as relaxed.
-            s.enable_joint_limits(False)
-            s.enable_velocity_limits(False)
-            try:
-                r = s.solve(False)
-            finally:
-                s.enable_joint_limits(True)
-                s.enable_velocity_limits(True)
-            self.relaxed += 1
-        return QPResult(success=bool(r.success), tau=np.asarray(r.tau)[6:], qdd=np.asarray(r.qdd))
+            self._balance()
+        return self._solve_backend()
