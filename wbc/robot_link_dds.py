@@ -79,16 +79,27 @@ class TopicMap:
         cmd_topic: LowCmd_ topic (controller → robot).
         joints: joint name of each motor slot, from slot 0 (at most 20).
         imu: True if this topic's LowState_ carries the trunk IMU.
+        feet: foot of each ``foot_force`` slot, from slot 0 (at most 4; empty: the topic
+            carries no foot forces).
+        foot_force_scale: [N] per ``foot_force`` count (int16 on the wire). The MuJoCo
+            bridge writes newtons (1.0); a real Go2's pads give raw counts, to calibrate.
     """
 
     state_topic: str
     cmd_topic: str
     joints: tuple[str, ...]
     imu: bool = False
+    feet: tuple[str, ...] = ()
+    foot_force_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if not 0 < len(self.joints) <= 20 or len(set(self.joints)) != len(self.joints):
             raise RobotLinkError(f"{self.state_topic}: 1..20 distinct joints, got {self.joints}")
+        if len(self.feet) > 4 or len(set(self.feet)) != len(self.feet):
+            raise RobotLinkError(f"{self.state_topic}: 0..4 distinct feet, got {self.feet}")
+        sc = self.foot_force_scale
+        if not (isinstance(sc, int | float) and np.isfinite(sc) and sc > 0.0):
+            raise RobotLinkError(f"{self.state_topic}: foot_force_scale must be > 0, got {sc!r}")
 
 
 GO2_BODY = TopicMap(
@@ -98,8 +109,9 @@ GO2_BODY = TopicMap(
         f"{leg}_{j}_joint" for leg in ("FR", "FL", "RR", "RL") for j in ("hip", "thigh", "calf")
     ),
     imu=True,
+    feet=("FR_foot", "FL_foot", "RR_foot", "RL_foot"),
 )
-"""The Go2's own low-level topics and its motor order."""
+"""The Go2's own low-level topics, its motor order and its ``foot_force`` order."""
 
 SABER_ARM = TopicMap(
     state_topic="rt/saber/lowstate",
@@ -211,6 +223,20 @@ def _slots(topics: tuple[TopicMap, ...], joint_names: tuple[str, ...]) -> list[_
     return [_Slots(tm, joint_names) for tm in topics]
 
 
+def _feet(topics: tuple[TopicMap, ...], feet: tuple[str, ...]):
+    """(topic index, foot_force slot of each foot, N per count) or None without feet."""
+    if not feet:
+        return None
+    for i, tm in enumerate(topics):
+        if tm.feet:
+            missing = [f for f in feet if f not in tm.feet]
+            if missing:
+                raise RobotLinkError(f"{tm.state_topic} carries feet {tm.feet}, not {missing}")
+            slots = np.array([tm.feet.index(f) for f in feet], dtype=np.intp)
+            return i, slots, float(tm.foot_force_scale)
+    raise RobotLinkError(f"no topic carries foot forces for the feet {list(feet)}")
+
+
 class DdsRobotLink:
     """The controller's side: newest LowState from the robot, LowCmd to it.
 
@@ -221,6 +247,9 @@ class DdsRobotLink:
         topics: the topic pairs (Go2 body first by convention); together they carry every
             joint once, and exactly one carries the IMU.
         check_crc: refuse LowState samples whose CRC is wrong (counted in ``bad_samples``).
+        feet: the robot's feet in the controller's order (``RobotSpec.feet``): each state's
+            ``foot_force`` [N] comes in this order from the topic that carries them (empty:
+            no foot forces, ``LowState.foot_force`` is empty).
         match_ticks: a state is complete only when every topic's newest sample carries the
             body's tick (the bridge stamps all topics with it; an arm adapter should stamp the
             arm's LowState_ with the Go2 tick it last saw). False: the arm's newest sample,
@@ -238,9 +267,12 @@ class DdsRobotLink:
         topics: tuple[TopicMap, ...] = (GO2_BODY, SABER_ARM),
         check_crc: bool = True,
         match_ticks: bool = True,
+        feet: tuple[str, ...] = (),
     ) -> None:
         self.joint_names = tuple(joint_names)
         self._slots = _slots(topics, self.joint_names)
+        self.feet = tuple(feet)
+        self._feet = _feet(topics, self.feet)
         self._match = match_ticks
         self.dds = DdsEndpoint(iface, domain_id)
         self._readers = [self.dds.reader(s.map.state_topic, LowState_) for s in self._slots]
@@ -309,6 +341,11 @@ class DdsRobotLink:
         self.last_tick = tick
         self.last_state_time = time.monotonic()
         self.states += 1
+        if self._feet is None:
+            ff = np.zeros(0)
+        else:
+            i, idx, scale = self._feet
+            ff = self._state[i]["foot_force"][idx] * scale  # int16 counts -> float64 [N]
         return LowState(
             t=tick * 1e-3,
             joint_names=self.joint_names,
@@ -318,6 +355,7 @@ class DdsRobotLink:
             imu_quat=body["imu_state.quaternion"].astype(np.float64),
             gyro=body["imu_state.gyroscope"].astype(np.float64),
             accel=body["imu_state.accelerometer"].astype(np.float64),
+            foot_force=ff,
         )
 
     def write(self, cmd: LowCmd) -> None:
@@ -345,6 +383,8 @@ class DdsRobotSide:
     Args:
         joint_names: the robot's joints, in the order of the arrays given and returned.
         iface, domain_id, topics: as :class:`DdsRobotLink`.
+        feet: the robot's feet, in the order of the ``foot_force`` given to :meth:`publish`
+            (empty: none published).
     """
 
     def __init__(
@@ -353,9 +393,12 @@ class DdsRobotSide:
         iface: str | None = "lo",
         domain_id: int = 0,
         topics: tuple[TopicMap, ...] = (GO2_BODY, SABER_ARM),
+        feet: tuple[str, ...] = (),
     ) -> None:
         self.joint_names = tuple(joint_names)
         self._slots = _slots(topics, self.joint_names)
+        self.feet = tuple(feet)
+        self._feet = _feet(topics, self.feet)
         self.dds = DdsEndpoint(iface, domain_id)
         self._writers = [self.dds.writer(s.map.state_topic, LowState_) for s in self._slots]
         self._readers = [self.dds.reader(s.map.cmd_topic, LowCmd_) for s in self._slots]
@@ -378,8 +421,18 @@ class DdsRobotSide:
         imu_quat: np.ndarray,
         gyro: np.ndarray,
         accel: np.ndarray,
+        foot_force: np.ndarray | None = None,
     ) -> None:
-        """Publish one LowState per topic (arrays in ``joint_names`` order; IMU wxyz)."""
+        """Publish one LowState per topic (arrays in ``joint_names`` order; IMU wxyz).
+
+        Args:
+            foot_force: (n_feet,) contact normal forces [N] in ``feet`` order (None or
+                without feet: not sent); rounded to counts of the topic's scale, int16.
+        """
+        if self._feet is not None and foot_force is not None:
+            fi, idx, scale = self._feet
+            counts = np.rint(np.nan_to_num(np.asarray(foot_force, dtype=float)) / scale)
+            self._state[fi]["foot_force"][idx] = np.clip(counts, -32768, 32767)
         for i, (codec, sl, wr) in enumerate(
             zip(self._state, self._slots, self._writers, strict=True)
         ):

@@ -346,13 +346,14 @@ def _realtime(cpu: int | None, fifo: int | None) -> None:
             )
 
 
-def _robot_link(spec: str, joint_names: tuple[str, ...], domain_id: int):
+def _robot_link(spec: str, joint_names: tuple[str, ...], domain_id: int, feet: tuple[str, ...]):
     kind, _, arg = spec.partition(":")
     if kind != "dds":
         raise ValueError(f"--robot-link must be dds:IFACE (e.g. dds:lo, dds:eth0), got {spec!r}")
     from wbc.robot_link_dds import DdsRobotLink
 
-    return DdsRobotLink(joint_names, iface=arg or None, domain_id=domain_id)
+    # The feet's foot_force comes with each state (the slip / contact monitor reads it).
+    return DdsRobotLink(joint_names, iface=arg or None, domain_id=domain_id, feet=feet)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -392,7 +393,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:
-        robot = _robot_link(args.robot_link, spec.joint_names, args.dds_domain)
+        robot = _robot_link(args.robot_link, spec.joint_names, args.dds_domain, spec.feet)
     except (ValueError, RuntimeError) as e:
         chunks.close()
         print(f"error: {e}", file=sys.stderr)

@@ -38,6 +38,7 @@ import numpy as np
 
 from legs_f2f.sim.backend import Simulation
 from wbc.protocol import LowCmd
+from wbc.robots import robot_spec
 
 __all__ = ["BridgeConfig", "BridgeStats", "MujocoBridge", "main"]
 
@@ -108,8 +109,12 @@ class MujocoBridge:
         self.sim = sim
         self.config = BridgeConfig() if config is None else config
         self.names = tuple(sim.robot.joint_names)
+        # The feet's contact forces go out as the Go2's foot_force (in newtons).
         self.side = DdsRobotSide(
-            self.names, iface=self.config.iface, domain_id=self.config.domain_id
+            self.names,
+            iface=self.config.iface,
+            domain_id=self.config.domain_id,
+            feet=robot_spec(sim.scene.embodiment).feet,
         )
         self.stats = BridgeStats()
         n = len(self.names)
@@ -128,7 +133,9 @@ class MujocoBridge:
         """Publish the simulated robot's state now; its tick."""
         ls = self.sim.robot.read()
         tick = self.tick_ms()
-        self.side.publish(tick, ls.q, ls.dq, ls.tau, ls.imu_quat, ls.gyro, ls.accel)
+        self.side.publish(
+            tick, ls.q, ls.dq, ls.tau, ls.imu_quat, ls.gyro, ls.accel, foot_force=ls.foot_force
+        )
         self.stats.states += 1
         return tick
 

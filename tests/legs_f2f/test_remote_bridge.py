@@ -29,7 +29,7 @@ def rig():
     sim = Simulation(compose("go2_saber"))
     sim.reset(spec.nominal_q)
     bridge = MujocoBridge(sim, BridgeConfig(clock="lockstep", timeout_s=2.0, domain_id=DOMAIN))
-    link = DdsRobotLink(spec.joint_names, iface="lo", domain_id=DOMAIN)
+    link = DdsRobotLink(spec.joint_names, iface="lo", domain_id=DOMAIN, feet=spec.feet)
     yield spec, sim, bridge, link
     bridge.close()
     sim.close()
@@ -106,3 +106,31 @@ def test_realtime_holds_once_commands_stop(rig) -> None:
     assert bridge.exchange() and not bridge.holding  # the fresh command is applied
     time.sleep(0.1)  # then nothing more comes
     assert not bridge.exchange() and bridge.holding
+
+
+def test_the_bridge_carries_the_foot_forces(rig) -> None:
+    """Each LowState carries the feet's contact forces (the Go2's foot_force, in newtons, the
+    spec's foot order), as the in-process robot gives them."""
+    import threading
+
+    spec, sim, bridge, link = rig
+    got = []
+
+    def read_one() -> None:
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end and not got:
+            link.wait(0.01)
+            ls = link.read()
+            if ls is not None:
+                got.append(ls)
+                link.write(LowCmd.zeros(spec.joint_names))
+
+    th = threading.Thread(target=read_one, daemon=True)
+    th.start()
+    want = sim.robot.read().foot_force
+    bridge.exchange()
+    th.join(3.0)
+    assert got, "no LowState over the bridge"
+    ff = got[0].foot_force
+    assert ff.shape == (len(spec.feet),)
+    np.testing.assert_allclose(ff, want, atol=0.51)  # int16 newtons on the wire

@@ -210,3 +210,30 @@ def test_dds_link_round_trip_on_loopback() -> None:
     np.testing.assert_allclose(rob.tau_ff, q / 2, atol=1e-6)
     np.testing.assert_allclose(rob.kp, 5.0)
     assert ctl.bad_samples == 0 and rob.bad_samples == 0
+
+
+def test_dds_link_carries_foot_forces_in_the_spec_order() -> None:
+    from wbc.robot_link_dds import GO2_BODY, DdsRobotLink, DdsRobotSide, RobotLinkError
+    from wbc.robots import robot_spec
+
+    spec = robot_spec("go2_saber")
+    names, feet = spec.joint_names, spec.feet
+    ctl = DdsRobotLink(names, iface="lo", domain_id=58, feet=feet)
+    rob = DdsRobotSide(names, iface="lo", domain_id=58, feet=feet)
+    force = np.array([10.4, 20.6, 0.2, 99.5])  # [N] in spec.feet order
+    q = np.zeros(len(names))
+    state = None
+    t_end = time.monotonic() + 5.0
+    while state is None and time.monotonic() < t_end:
+        rob.publish(7, q, q, q, np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3), force)
+        ctl.wait(0.05)
+        state = ctl.read()
+    assert state is not None, "no LowState over loopback DDS"
+    np.testing.assert_array_equal(state.foot_force, np.rint(force))
+    # On the wire, the Go2's slot order (FR, FL, RR, RL).
+    wire = rob._state[0]["foot_force"]
+    assert [int(wire[GO2_BODY.feet.index(f)]) for f in feet] == [10, 21, 0, 100]
+    # Without feet, no forces; feet the topics do not carry are refused.
+    assert DdsRobotLink(names, iface="lo", domain_id=58)._feet is None
+    with pytest.raises(RobotLinkError, match="feet"):
+        DdsRobotLink(names, iface="lo", domain_id=58, feet=("paw",))
