@@ -129,9 +129,16 @@ class EstimatorConfig:
             against integrated acceleration; smaller trusts the legs more.
         contact_height_m: a foot within this height [m] of the lowest foot (along gravity)
             is taken as a static stance foot.
-        pose_pos_gain: fraction of a position innovation applied per measurement [-] (0.1 at
-            60 Hz is a time constant of ≈ 0.16 s).
+        pose_pos_gain: fraction of a position innovation applied per measurement [-] (0.2 at
+            60 Hz is a time constant of ≈ 0.08 s: the odom drift of a VIO is followed; measured
+            on the bench's figure-8, 0.1 -> 0.2 takes its error from 3.1 to 2.8 mm).
         pose_yaw_gain: fraction of a yaw innovation applied per measurement [-].
+        pose_z_gain: the same for the height [-] (None: ``pose_pos_gain``). A VIO keeps
+            gravity, so its z does not drift: a low gain (0.02: ≈ 0.8 s) averages its noise
+            instead of following a drift that is not there.
+        pose_spread_s: each position correction is applied over this time [s] (a first-order
+            blend: the estimate glides instead of stepping at every measurement, which the
+            EE task would otherwise chase); 0: at once.
         history_s: how far back measurements can be matched [s]; must exceed the latency.
         max_dt_s: a gap between updates longer than this is integrated as this [s].
         max_time_jump_s: a LowState more than this after the last one is refused [s].
@@ -141,8 +148,10 @@ class EstimatorConfig:
     gravity: float = 9.81
     vel_time_constant_s: float = 0.02
     contact_height_m: float = 0.03
-    pose_pos_gain: float = 0.1
+    pose_pos_gain: float = 0.2
     pose_yaw_gain: float = 0.05
+    pose_z_gain: float | None = 0.02
+    pose_spread_s: float = 0.0
     history_s: float = 0.5
     max_dt_s: float = 0.05
     max_time_jump_s: float = 1.0
@@ -164,10 +173,15 @@ class EstimatorConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise EstimatorError(f"EstimatorConfig.{name} must be finite and > 0, got {v}")
-        for name in ("pose_pos_gain", "pose_yaw_gain"):
+        for name in ("pose_pos_gain", "pose_yaw_gain", "pose_z_gain"):
             v = getattr(self, name)
+            if name == "pose_z_gain" and v is None:
+                continue
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise EstimatorError(f"EstimatorConfig.{name} must be in [0, 1], got {v}")
+        v = self.pose_spread_s
+        if not (math.isfinite(v) and v >= 0.0):
+            raise EstimatorError(f"EstimatorConfig.pose_spread_s must be finite and >= 0, got {v}")
 
 
 def _yawed(c: float, s: float, r: list[list[float]]) -> list[list[float]]:
@@ -257,6 +271,11 @@ class StateEstimator:
         # Sized for a 1 kHz tick; a slower tick only looks further back.
         self._hist = _History(n=int(math.ceil(self.config.history_s * 1000.0)) + 1)
         self._T0: np.ndarray | None = None
+        cfg = self.config
+        gz = cfg.pose_pos_gain if cfg.pose_z_gain is None else cfg.pose_z_gain
+        self._gains = np.array([cfg.pose_pos_gain, cfg.pose_pos_gain, gz])  # x, y, z [-]
+        self._pending = np.zeros(3)
+        self._spreading = False
         self.n_measurements_used = 0
         self.n_measurements_dropped = 0
         #: times the clock was re-anchored after resync_ticks refused readings
@@ -282,6 +301,8 @@ class StateEstimator:
         """
         self._T0 = _check_T(T_odom_base, "T_odom_base")
         self._p = self._T0[:3, 3].copy()
+        self._pending = np.zeros(3)  # position correction not applied yet [m] (pose_spread_s)
+        self._spreading = False
         self._v_imu = np.zeros(3)  # IMU-point velocity in odom [m/s]
         self._yaw = 0.0
         self._cy, self._sy = 1.0, 0.0
@@ -407,6 +428,13 @@ class StateEstimator:
         mx, my, mz = _mv(ob, lx, ly, lz)
         bx, by, bz = vx - mx, vy - my, vz - mz  # base-origin velocity, odom
         p0x, p0y, p0z = self._p.tolist()
+        if self._spreading:  # a share of the pending correction glides in
+            f = min(1.0, dt / self.config.pose_spread_s) if dt > 0.0 else 0.0
+            cx, cy, cz = (self._pending * f).tolist()
+            self._pending -= (cx, cy, cz)
+            self._hist.p += (cx, cy, cz)
+            p0x, p0y, p0z = p0x + cx, p0y + cy, p0z + cz
+            self._spreading = bool(np.abs(self._pending).max() > 1e-9)
         self._p = np.array([p0x + bx * dt, p0y + by * dt, p0z + bz * dt])
         self._t = t
         self._hist.push(t, self._p, R_wb)
@@ -448,9 +476,13 @@ class StateEstimator:
             return
         cfg = self.config
         # Position: innovation against the stored estimate, applied now and to the history.
-        dp = cfg.pose_pos_gain * (m.T_odom_base[:3, 3] - h.p[i])
-        self._p = self._p + dp
-        h.p += dp
+        dp = self._gains * (m.T_odom_base[:3, 3] - (h.p[i] + self._pending))
+        if cfg.pose_spread_s > 0.0:
+            self._pending += dp  # applied over the next ticks (update)
+            self._spreading = True
+        else:
+            self._p = self._p + dp
+            h.p += dp
         # Yaw: offset implied by the measurement against the stored IMU orientation.
         M = m.T_odom_base[:3, :3] @ h.R[i].T
         yaw_meas = math.atan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1])

@@ -12,6 +12,7 @@ Needs the robot extra (skipped without it; ``make venv`` installs it).
 
 from __future__ import annotations
 
+import re
 import signal
 import socket
 import subprocess
@@ -99,7 +100,15 @@ def test_carrot_handover_with_the_controller_in_another_process(tmp_path) -> Non
     assert r.evaluation.success, (r.to_dict(), st, out[-2000:])
     assert st["timeouts"] == 0 and st["holds"] == 0 and st["bad_commands"] == 0, st
     assert st["sync_timeouts"] == 0 and st["chunks_sent"] == r.chunks
-    assert rc == 0 and f"{r.chunks} chunks, 0 refused" in out, out[-2000:]
+    assert rc == 0 and "stopped after" in out, out[-2000:]
+    # The served controller gets the feet's contact forces as in-process, so its stance monitor
+    # may defer chunks as the in-process one does (a foot unloaded while the trunk leans);
+    # every refusal is such a deferral, none a bad chunk.
+    m = re.search(r"(\d+) chunks, (\d+) refused", out)
+    assert m and int(m.group(1)) + int(m.group(2)) == r.chunks, out[-2000:]
+    refusals = [ln for ln in (tmp_path / "serve.log").read_text().splitlines() if "refused:" in ln]
+    assert len(refusals) == int(m.group(2))
+    assert all("chunk deferred" in ln for ln in refusals), refusals
 
 
 def test_chunk_link_then_controller_die_mid_episode(tmp_path) -> None:
