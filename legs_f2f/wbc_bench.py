@@ -31,7 +31,9 @@ the way a policy sends them:
 - ``figure8_1hz``: a figure-8 at 1 Hz, ±8 cm lateral, ±4 cm vertical (scored after its
   0.5 s amplitude ramp).
 
-Each segment also reports (``segments`` in the JSON) its max foot slip [mm] (ground truth:
+Each segment also reports (``segments`` in the JSON; a segment that starts with a jump, the
+step, from ``JUMP_LEAD`` before its start: its chunks' spline moves ahead of the jump) its max
+foot slip [mm] (ground truth:
 horizontal motion of each foot from where it stood at the segment's start), contact-loss
 ticks (a foot's contact force under 1 N, once the feet have borne load), torque saturation
 ticks (a leg or arm joint at its limit), whether the robot fell, and the controller's counters
@@ -64,6 +66,11 @@ SEGMENTS = ("hold", "step", "figure8", "approach")
 HOSTILE = ("lateral_reversal", "vertical_reversal", "seams", "figure8_1hz")
 HOSTILE_LEAD = 1.0  # [s] back to the start pose and still, not scored
 HOSTILE_POINTS = 16  # points per chunk in the hostile segments (a policy's chunk)
+JUMP_SEGMENTS = ("step",)  # segments whose reference starts with a jump
+# [s] a jump's record starts this early: the chunk spline between the last point before the
+# jump and the first after it moves within that 20 ms, and rings ahead of it over a few more
+# points (decaying by 2 - sqrt(3) a point: 0.1 m -> 0.14 mm five points, 0.1 s, before).
+JUMP_LEAD = 0.1
 COUNTERS = (
     "qp_failures",
     "holds",
@@ -160,6 +167,16 @@ class ReferenceGenerator:
             self.starts[seg.name] = t
             t += seg.duration
         self.duration = t
+
+    def record_segment_at(self, t: float) -> Segment:
+        """The segment whose record (counters, slip, saturation) the tick at ``t`` goes to:
+        :meth:`segment_at`, except that a segment that starts with a jump (the step) takes the
+        ticks from JUMP_LEAD before it: its chunks reach back over the jump, and the spline
+        through their points moves (and rings) ahead of it, which the shaping rightly holds
+        back; that limit is the step's, not the hold's."""
+        seg = self.segment_at(t)
+        nxt = self.segment_at(t + JUMP_LEAD)
+        return nxt if nxt.name in JUMP_SEGMENTS and nxt.name != seg.name else seg
 
     def segment_at(self, t: float) -> Segment:
         for seg in self.segments:
@@ -417,7 +434,7 @@ def run_bench(
         log.terms.append(dict(ctrl.timing, state_copy=c1 - c0))
         tau = cmd.torque(ls.q, ls.dq)
         log.tau_frac.append(float(np.max(np.abs(tau) / lim)))
-        name = log.seg[-1]
+        name = ref.record_segment_at(t).name
         if cur is None or cur["name"] != name:
             if cur is not None:
                 cur["counters_end"] = dict(vars(ctrl.stats))

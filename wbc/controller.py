@@ -4,7 +4,7 @@ One class for both robots (Go2 + Saber on four feet, UR5e on a fixed base), conf
 frozen :class:`ControllerConfig`. Each tick (500 Hz)::
 
     low_state ─▶ StateEstimator.update ─▶ T_odom_base, v, w (base frame)
-              ─▶ quadruped, dynamic: SlipMonitor (wbc.slip): slip, contact loss,
+              ─▶ quadruped (either mode): SlipMonitor (wbc.slip): slip, contact loss,
                  re-latch, EE yield request, safe reaction
               ─▶ TrajectoryBuffer.sample(t) ─▶ EE target in odom (speed / acceleration / jerk
                  shaped per robot, clamped to the workspace)
@@ -239,7 +239,7 @@ class WholeBodyController:
         self.last_estimate = None
         self.last_qp: QPResult | None = None  # the last QP solve (dynamic mode)
         self.slip = SlipMonitor(cfg.slip, sp.feet) if sp.floating else None
-        self.last_slip = None  # the last SlipReport (quadruped, dynamic mode)
+        self.last_slip = None  # the last SlipReport (quadruped)
         self._react_until = -math.inf
 
     # -- public API ----------------------------------------------------------------------
@@ -338,11 +338,12 @@ class WholeBodyController:
             else:
                 self.qp.latch()
             ref = self.qp
-            if self.slip is not None:
-                self.slip.latch(self.qp.feet_odom())
         else:
             self.ik.reset(est.T_odom_base, q)
             ref = self.ik
+            # The IK's reset wrote its own model; the controller's holds the measured state.
+        if self.slip is not None:
+            self.slip.latch(self._feet_odom())
         # Reach sphere centre: the shoulder at the nominal trunk pose (quadruped) or as is.
         T_s = self.model.frame(self._shoulder_frame())
         if self.spec.floating:
@@ -382,12 +383,20 @@ class WholeBodyController:
             T[:3, 3] = p
         return T
 
+    def _feet_odom(self) -> np.ndarray:
+        """(n_feet, 3) the feet's contact points in odom at the measured state [m] (the
+        controller's model: leg kinematics on the base estimate, in either mode)."""
+        m = self.model
+        return np.array([m.frame(m.contact_frames[f])[:3, 3] for f in self.spec.feet])
+
     def _slip_tick(self, t: float, low_state: LowState, est) -> None:
         """Slip / contact detection, re-latching, the EE yield request and the safe reaction
         (wbc.slip); the model holds this tick's state."""
-        qp, st = self.qp, self.stats
+        st = self.stats
+        solver = self.qp if self.qp is not None else self.ik
+        feet = self._feet_odom()
         rep = self.slip.update(
-            t, qp.feet_odom(), low_state.foot_force, getattr(self.estimator, "contacts", None)
+            t, feet, low_state.foot_force, getattr(self.estimator, "contacts", None)
         )
         self.last_slip = rep
         if not rep.contact.all():
@@ -396,10 +405,13 @@ class WholeBodyController:
         if rep.warn:
             st.slip_warnings += 1
         if rep.relatch.any():
-            qp.relatch_feet(rep.relatch)
-            self.slip.latch(qp.feet_odom(), rep.relatch)
+            if self.qp is not None:
+                self.qp.relatch_feet(rep.relatch)
+            else:
+                self.ik.relatch_feet(rep.relatch, feet)
+            self.slip.latch(feet, rep.relatch)
             st.relatches += 1
-        qp.stance_excess = rep.yield_excess
+        solver.stance_excess = rep.yield_excess
         if rep.react:
             st.slip_reactions += 1
             self._react_until = t + self.config.slip.react_hold_s
@@ -457,7 +469,7 @@ class WholeBodyController:
             self.stats.watchdog_timeouts += 1
             T_hold = self.last_target if self.last_target is not None else self.model.frame("tcp")
             self._begin_hold(T_hold, "watchdog: no chunk, holding the last pose")
-        if self.qp is not None and self.slip is not None:
+        if self.slip is not None:
             self._slip_tick(t, low_state, est)
         s = traj.sample(t)
         if s.rate_limited:
@@ -513,6 +525,7 @@ class WholeBodyController:
         else:
             ik = self.ik
             q_ref, dq_ref = ik.step(T, est.T_odom_base)
+            self.stats.ee_yield_ticks = ik.yield_ticks
             ff = ik.feedforward()
             t4 = time.perf_counter()
             q_des[mi] = q_ref

@@ -21,6 +21,7 @@ import numpy as np
 import placo
 
 from wbc.placo_model import PlacoModel
+from wbc.polygon import convex_hull, shrink_polygon
 from wbc.se3 import inv_T, so3_exp, so3_log
 from wbc.stance import latch_stance
 
@@ -43,6 +44,8 @@ class IKConfig:
             [m/s], [rad/s].
         ff_acc_tau: low-pass time constant of the reference acceleration in the
             inverse-dynamics feed-forward [s] (0: gravity and stance forces only).
+        ee_yield_min: while the stance asks the EE task to yield (``stance_excess``, a foot
+            sliding or without contact: wbc.slip), its weights fall to this fraction [-].
     """
 
     ee_pos_weight: float = 1.0
@@ -58,6 +61,7 @@ class IKConfig:
     correction_max_rot: float = 0.05
     max_speed: float = 0.8
     max_rot_speed: float = 3.0
+    ee_yield_min: float = 0.02
     ff_acc_tau: float = 0.02
 
 
@@ -77,6 +81,11 @@ class KinematicIK:
         self.floating = model.spec.floating
         self.feet = model.spec.feet
         self._built = False
+        #: the stance's request to yield (wbc.slip yield_excess), set before each step
+        self.stance_excess = 0.0
+        #: steps in which the EE task yielded to the stance
+        self.yield_ticks = 0
+        self._ee_f = 1.0
 
     def reset(self, T_odom_base: np.ndarray, q: np.ndarray) -> None:
         """Start the reference at the measured state (spec-order joints ``q``), at rest."""
@@ -142,6 +151,31 @@ class KinematicIK:
         self.trunk_pos.target_world = st.trunk_ref
         self.trunk_ref = st.trunk_ref
         self.ground_z = st.ground_z
+        self.feet_xy = [(float(p[0]), float(p[1])) for p in st.feet]
+
+    def relatch_feet(self, which: np.ndarray, feet_odom: np.ndarray) -> None:
+        """Re-latch the feet of the ``which`` mask (n_feet,) at ``feet_odom`` (n_feet, 3), the
+        measured feet in odom: the reference's stance targets and the CoM polygon follow them,
+        and the trunk reference the mean horizontal displacement (as the dynamic QP's)."""
+        if not self.floating:
+            return
+        pts = list(self.feet_xy)
+        shift = np.zeros(2)
+        k = 0
+        for i, t in enumerate(self.foot_tasks):
+            if which[i]:
+                t.target_world = np.array(feet_odom[i], dtype=float)
+                shift += feet_odom[i][:2] - np.array(pts[i])
+                pts[i] = (float(feet_odom[i][0]), float(feet_odom[i][1]))
+                k += 1
+        if k == 0:
+            return
+        self.feet_xy = pts
+        hull = convex_hull(pts)
+        self.com_poly.polygon = [np.array(p) for p in reversed(hull)]
+        self.support = shrink_polygon(hull, self.config.com_margin)
+        self.trunk_ref = self.trunk_ref + np.array([*(shift / len(self.feet)), 0.0])
+        self.trunk_pos.target_world = self.trunk_ref
 
     def step(
         self, T_target: np.ndarray, T_meas_base: np.ndarray | None = None
@@ -191,6 +225,13 @@ class KinematicIK:
                 T[:3, :3] = so3_exp(w * (dr / wn)) @ T_tcp[:3, :3]
             T_target = T
         self.ee.T_world_frame = T_target
+        # The stance before tracking: a sliding or unloaded foot lowers the EE weights.
+        f = max(cfg.ee_yield_min, 1.0 - self.stance_excess) if self.stance_excess > 0.0 else 1.0
+        if f < 1.0:
+            self.yield_ticks += 1
+        if f != self._ee_f:
+            self.ee.configure("ee", "soft", cfg.ee_pos_weight * f, cfg.ee_rot_weight * f)
+            self._ee_f = f
         self.solver.solve(True)
         robot.update_kinematics()
         q = np.asarray(robot.state.q[7:])

@@ -14,7 +14,7 @@ import pytest
 from legs_f2f.sim.backend import Simulation
 from legs_f2f.sim.composer import compose
 from legs_f2f.wbc_bench import COUNTERS, ReferenceGenerator, run_bench
-from wbc.controller import ChunkDeferred, WholeBodyController
+from wbc.controller import ChunkDeferred, ControllerConfig, WholeBodyController
 from wbc.messages import EEChunk
 from wbc.robots import robot_spec
 from wbc.se3 import mat_to_quat_batch
@@ -33,12 +33,13 @@ def _quiet_stance_log():
 class Rig:
     """Simulation + controller, odom = world at start (no pose sensor)."""
 
-    def __init__(self) -> None:
+    def __init__(self, mode: str = "dynamic") -> None:
         self.spec = robot_spec("go2_saber")
         self.sim = Simulation(compose("go2_saber"))
         self.sim.reset(self.spec.nominal_q)
         tr = self.sim.truth()
-        self.ctrl = WholeBodyController(self.spec, T_odom_base0=tr.T_world_base)
+        cfg = ControllerConfig(mode=mode)
+        self.ctrl = WholeBodyController(self.spec, cfg, T_odom_base0=tr.T_world_base)
         self.T_home = tr.T_world_tcp.copy()
         self.sites = [self.sim.model.site(f).id for f in self.spec.feet]
         self.force: tuple[int, np.ndarray, float, float] | None = None  # body, f, t0, t1
@@ -129,6 +130,19 @@ def test_lifted_foot_is_a_contact_loss_and_the_ee_yields():
     assert rig.standing()
 
 
+def test_the_slip_monitor_runs_in_the_kinematic_mode_too():
+    rig = Rig(mode="kinematic")
+    rig.run(0.5)
+    st = rig.ctrl.stats
+    assert st.slip_warnings == 0 and st.slip_reactions == 0 and st.contact_loss_ticks == 0
+    assert rig.ctrl.last_slip is not None and rig.ctrl.last_slip.contact.all()
+    rig.push_foot("FL_calf", [0.0, 60.0, 0.0], t0=rig.sim.time, dur=0.2)  # drag FL sideways
+    rig.run(1.5)
+    st = rig.ctrl.stats
+    assert st.slip_warnings >= 1 and st.max_slip_mm > 6.0
+    assert rig.standing() and st.errors == 0
+
+
 def test_a_far_target_is_clamped_and_a_jump_is_shaped():
     rig = Rig()
     far = rig.T_home.copy()
@@ -176,12 +190,11 @@ def test_bench_counters_are_zero_on_smooth_segments_and_fire_on_hostile_ones():
     segs = res["segments"]
     for name in ("hold", "figure8", "approach"):
         fired = {c: v for c, v in segs[name]["counters"].items() if c in LIMIT_COUNTERS and v}
-        if name == "hold":
-            # The chunks of the hold's last second reach into the step: their spline rings
-            # ahead of the 10 cm jump, and shaping rightly holds that back.
-            fired.pop("shaped", None)
         assert fired == {}, (name, fired)
         assert segs[name]["torque_saturation_ticks"] == 0
+    # The step's jump is shaped, and counted in the step (from JUMP_LEAD before it), not in
+    # the hold whose last chunks reach into it.
+    assert segs["step"]["counters"]["shaped"] > 0
     assert segs["lateral_reversal"]["counters"]["shaped"] > 0
     assert segs["seams"]["counters"]["shaped"] > 0
     for name, seg in segs.items():
