@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
+import resource
 import socket
 import subprocess
 import sys
@@ -184,7 +186,10 @@ def rtt_client(endpoint: str, n: int) -> int:
         st = cli.latest or st
         time.sleep(0.05)
     cli.close()
-    print(json.dumps(out))
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    # The client's own context switches: involuntary ones are the scheduler taking the CPU
+    # away (a loaded machine), voluntary ones its waits on the socket.
+    print(json.dumps({"rtt": out, "nivcsw": ru.ru_nivcsw, "nvcsw": ru.ru_nvcsw}))
     return 0
 
 
@@ -243,6 +248,8 @@ def serve_figures(rate: float, seconds: float, fuzz: int, out_dir: Path) -> dict
         res["state_to_command_us"] = _pct(robot.latency)
         res["answered_per_s"] = round(len(robot.latency) / seconds, 1)
         # The chunk link's round trip, from another process, while the loop runs.
+        n_rtt = len(_status(log))
+        load0 = os.getloadavg()[0]
         rtt = subprocess.Popen(
             [sys.executable, __file__, "--rtt-client", ep, "--rtt-n", "60"],
             stdout=subprocess.PIPE,
@@ -251,9 +258,23 @@ def serve_figures(rate: float, seconds: float, fuzz: int, out_dir: Path) -> dict
         t0 = time.monotonic()
         while rtt.poll() is None and time.monotonic() - t0 < 60:
             robot.run(0.5)
-        rt = json.loads(rtt.communicate()[0] or "[]")
+        got = json.loads(rtt.communicate()[0] or "{}")
+        rt = got.get("rtt", [])
         res["chunk_rtt_us"] = _pct(rt) if rt else None
         res["chunk_rtt_n"] = len(rt)
+        if rt:
+            # What the tail is made of: how many round trips are slow, the machine's load
+            # (runnable processes per core), the client's involuntary context switches, and
+            # serve's own loop over the same seconds (a loop that stalls too: the scheduler).
+            a = np.asarray(rt)
+            res["chunk_rtt_diag"] = {
+                "max_us": round(float(a.max()) * 1e6, 1),
+                "over_10ms": int((a > 0.010).sum()),
+                "loadavg_1min_per_core": round(max(load0, os.getloadavg()[0]) / os.cpu_count(), 2),
+                "client_involuntary_switches": got.get("nivcsw"),
+                "serve_during": _median_status(_status(log)[n_rtt:]),
+                "serve_worst_tick_p99_us": max((x[2] for x in _status(log)[n_rtt:]), default=None),
+            }
         if fuzz:
             n1 = len(_status(log))
             flood = subprocess.Popen(

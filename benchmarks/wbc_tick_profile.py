@@ -1,12 +1,16 @@
 """Per-term breakdown of the whole-body controller's tick (Go2 + Saber by default).
 
     python benchmarks/wbc_tick_profile.py [--robot go2_saber] [--scale 1.0] [--repeats 3]
+        [--qp-backend placo|osqp|both]
 
 Runs the closed-loop benchmark (:func:`legs_f2f.wbc_bench.run_bench`) ``--repeats`` times and
 prints, per run and as the median over runs, the tick p50 / p99 and the p50 / p99 of each term the
 controller times (``estimator``, ``state``, ``trajectory``, ``qp``, ``command``) plus
-``state_copy`` (reading the simulator's state). Then, at the final state of a run, the PlaCo
-``DynamicsSolver.solve`` call alone, repeated ``--solve-reps`` times (its warm-cache floor).
+``state_copy`` (reading the simulator's state), per QP backend (``both``: PlaCo and OSQP
+alternating, run by run, in the same invocation). Then, at a standing state, each backend's
+solve alone, repeated ``--solve-reps`` times (its warm-cache floor), and for OSQP its parts:
+the problem's values written in Python (``fill``, ``cost``), OSQP's ``update`` (the KKT
+refactorisation) and its ``solve`` (ADMM iterations).
 
 The machine is shared: compare figures only from the same invocation, and prefer medians.
 """
@@ -26,28 +30,46 @@ from wbc.robots import robot_spec
 TERMS = ("estimator", "state", "trajectory", "qp", "command", "state_copy")
 
 
-def _solve_alone(robot: str, reps: int) -> float | None:
-    """Median time [us] of PlaCo's solve repeated at one standing state (None: no QP)."""
+def _solve_alone(robot: str, reps: int, backend: str) -> dict | None:
+    """Median times [us] of the QP solve repeated at one standing state (None: no QP)."""
     from legs_f2f.sim.backend import Simulation
     from legs_f2f.sim.composer import compose
 
     spec = robot_spec(robot)
     sim = Simulation(compose(robot))
     sim.reset(spec.nominal_q)
-    ctrl = WholeBodyController(spec, ControllerConfig(), T_odom_base0=sim.truth().T_world_base)
+    cfg = ControllerConfig(qp_backend=backend)
+    ctrl = WholeBodyController(spec, cfg, T_odom_base0=sim.truth().T_world_base)
     for _ in range(200):  # settle (empty trajectory: the controller holds the start pose)
         sim.robot.write(ctrl.step(sim.robot.read(), ()))
         sim.step()
     sim.close()
-    if ctrl.qp is None:
+    qp = ctrl.qp
+    if qp is None:
         return None
-    solver = ctrl.qp.solver
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        solver.solve(False)
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts) * 1e6)
+
+    def med(fn) -> float:
+        fn()
+        ts = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        return round(float(np.median(ts) * 1e6), 1)
+
+    out = {"solve (balance + backend)": med(qp.solve)}
+    if backend == "placo":
+        out["PlaCo DynamicsSolver.solve"] = med(lambda: qp.solver.solve(False))
+    else:
+        Px, q = qp._cost()
+        Ax = qp._A[qp._Ar, qp._Ac]
+        out["fill (values in Python)"] = med(qp._fill)
+        out["cost (P, q)"] = med(qp._cost)
+        out["OSQP update (refactorisation)"] = med(
+            lambda: qp._prob.update(Px=Px, Ax=Ax, q=q, l=qp._l, u=qp._u)
+        )
+        out["OSQP solve (warm)"] = med(lambda: qp._prob.solve(raise_error=False))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,10 +78,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scale", type=float, default=1.0, help="segment duration scale")
     p.add_argument("--repeats", type=int, default=3, help="closed-loop runs")
     p.add_argument("--solve-reps", type=int, default=2000, help="repeats of the solve alone")
+    p.add_argument("--qp-backend", default="placo", choices=("placo", "osqp", "both"))
     a = p.parse_args(argv)
+    backends = ("placo", "osqp") if a.qp_backend == "both" else (a.qp_backend,)
+    for be in backends:
+        print(f"-- QP backend {be}")
+        _profile(a, be)
+    for be in backends:
+        alone = _solve_alone(a.robot, a.solve_reps, be)
+        for k, v in (alone or {}).items():
+            print(f"  {be} at one standing state, warm: {k} {v:.1f} us")
+    return 0
+
+
+def _profile(a, backend: str) -> None:
     runs = []
     for i in range(a.repeats):
-        res = run_bench(a.robot, scale=a.scale)
+        res = run_bench(a.robot, ControllerConfig(qp_backend=backend), scale=a.scale)
         terms = res["details"]["tick_terms_us"]
         row = {"tick": res["tick_us"], **{k: terms[k] for k in TERMS if k in terms}}
         runs.append(row)
@@ -75,10 +110,6 @@ def main(argv: list[str] | None = None) -> int:
             p50 = statistics.median(r[k]["p50"] for r in runs)
             p99 = statistics.median(r[k]["p99"] for r in runs)
             print(f"  {k:12s}             {p50:8.1f} {p99:8.1f}")
-    alone = _solve_alone(a.robot, a.solve_reps)
-    if alone is not None:
-        print(f"  PlaCo solve alone (one state, warm): {alone:.1f} us")
-    return 0
 
 
 if __name__ == "__main__":

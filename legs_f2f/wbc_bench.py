@@ -2,6 +2,13 @@
 
     python -m legs_f2f.wbc_bench --robot go2_saber --json out.json            # classic + hostile
     python -m legs_f2f.wbc_bench --robot ur5e --json out.json --suite classic
+    python -m legs_f2f.wbc_bench --robot go2_saber --qp-compare --json out.json  # PlaCo vs OSQP
+
+``--qp-compare`` adds ``qp_backends`` to the JSON: the suite once per QP backend (tick p50 / p99,
+the qp term, tracking, failures), the tick ratio PlaCo / OSQP from the same invocation, and a
+third run in which every tick's QP is solved by both backends at the same state, targets and
+weights (``torque_agreement``: |tau_osqp - tau_placo| p50 / p99 / max [N·m] and as a fraction of
+the joint's effort limit).
 
 Importing this module pulls neither mujoco nor legs_f2f: the simulator is imported inside
 :func:`run_bench` (the documented exception to the one-way import rule), so the reference

@@ -69,6 +69,8 @@ class ServeConfig:
         damping_kd: e-stop / shutdown damping per N·m of effort limit [N·m·s/rad per N·m].
         shutdown_cmds: damping commands sent on the way out.
         ee_kp, ee_rot_kp: EE gains of the controller (None: the controller's defaults).
+        qp_backend: the controller's QP backend (None: the controller's default;
+            :attr:`wbc.controller.ControllerConfig.qp_backend`).
     """
 
     robot: str = "go2_saber"
@@ -79,8 +81,11 @@ class ServeConfig:
     shutdown_cmds: int = 10
     ee_kp: float | None = None
     ee_rot_kp: float | None = None
+    qp_backend: str | None = None
 
     def __post_init__(self) -> None:
+        if self.qp_backend not in (None, "osqp", "placo"):
+            raise ValueError(f"qp_backend must be 'osqp' or 'placo', got {self.qp_backend!r}")
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 5000.0):
             raise ValueError(f"rate_hz must be in [1, 5000], got {self.rate_hz!r}")
         for name in ("robot_timeout_s", "status_period_s", "damping_kd"):
@@ -94,7 +99,8 @@ class ServeConfig:
             qp["ee_kp"] = self.ee_kp
         if self.ee_rot_kp is not None:
             qp["ee_rot_kp"] = self.ee_rot_kp
-        return ControllerConfig(control_dt=1.0 / self.rate_hz, qp=QPConfig(**qp))
+        kw = {} if self.qp_backend is None else {"qp_backend": self.qp_backend}
+        return ControllerConfig(control_dt=1.0 / self.rate_hz, qp=QPConfig(**qp), **kw)
 
 
 @dataclass
@@ -371,6 +377,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--robot-timeout", type=float, default=0.1, help="[s] robot link loss")
     ap.add_argument("--ee-kp", type=float, default=None, help="[1/s²] EE position gain")
     ap.add_argument("--ee-rot-kp", type=float, default=None, help="[1/s²] EE orientation gain")
+    ap.add_argument(
+        "--qp-backend", default=None, choices=("osqp", "placo"), help="the controller's QP"
+    )
     ap.add_argument("--log", type=Path, default=Path("wbc_serve.log"), help="log file")
     ap.add_argument("--cpu", type=int, default=None, help="pin to this CPU")
     ap.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority (1-99)")
@@ -386,6 +395,7 @@ def main(argv: list[str] | None = None) -> int:
             robot_timeout_s=args.robot_timeout,
             ee_kp=args.ee_kp,
             ee_rot_kp=args.ee_rot_kp,
+            qp_backend=args.qp_backend,
         )
         spec = robot_spec(cfg.robot)
         chunks = ChunkLinkServer(ChunkLinkConfig(endpoint=args.chunk_link, keys_dir=args.keys))

@@ -188,3 +188,12 @@ def test_serve_pins_and_asks_for_fifo_where_permitted(tmp_path) -> None:
     assert "pinned to CPU 0" in text
     assert "SCHED_FIFO priority 1" in text or "SCHED_FIFO not permitted" in r.stdout
     assert "waiting for LowState" in r.stdout  # the status line comes without a robot too
+
+
+def test_serve_config_selects_the_qp_backend() -> None:
+    from wbc.serve import ServeConfig
+
+    assert ServeConfig(qp_backend="osqp").controller_config().qp_backend == "osqp"
+    assert ServeConfig().controller_config().qp_backend == "placo"
+    with pytest.raises(ValueError, match="qp_backend"):
+        ServeConfig(qp_backend="qpoases")
