@@ -12,7 +12,11 @@ Prints (and with ``--json FILE`` writes):
    (publish of a state to the arrival of the command answering it, controller included),
    and the chunk-link round trip p50/p99 (EEChunk + sync -> the sync's answer);
 4. ``--fuzz N`` hostile messages (wbc.wire_fuzz) at serve's chunk link at the first rate:
-   the loop rate during the flood, the link's counters, and whether serve survived.
+   the loop rate during the flood, the link's counters, and whether serve survived;
+5. ``--hygiene``: the first rate again with the garbage collector left running
+   (``--gc-live``) and pinned to one CPU (``--cpu 1``), against 3. (GC frozen, unpinned).
+   SCHED_FIFO (``--fifo``) is not measured here: on a shared machine it would take the
+   CPU from everyone else's processes.
 """
 
 from __future__ import annotations
@@ -208,7 +212,9 @@ def _median_status(lines) -> dict:
     }
 
 
-def serve_figures(rate: float, seconds: float, fuzz: int, out_dir: Path) -> dict:
+def serve_figures(
+    rate: float, seconds: float, fuzz: int, out_dir: Path, serve_args: tuple[str, ...] = ()
+) -> dict:
     port = _free_port()
     log = out_dir / f"serve_{int(rate)}.log"
     proc = subprocess.Popen(
@@ -228,6 +234,7 @@ def serve_figures(rate: float, seconds: float, fuzz: int, out_dir: Path) -> dict
             str(log),
             "--robot-timeout",
             "0.5",
+            *serve_args,
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -316,6 +323,12 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=2000, help="samples of the micro-benchmarks")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=Path("out/onboard_link"))
+    ap.add_argument(
+        "--hygiene",
+        action="store_true",
+        help="also serve at the first rate with the garbage collector live (--gc-live) and "
+        "pinned to one CPU (--cpu 1): what the served process's realtime settings change",
+    )
     ap.add_argument("--rtt-client", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--rtt-n", type=int, default=60, help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -331,6 +344,12 @@ def main() -> int:
         r = serve_figures(rate, a.seconds, a.fuzz if i == 0 else 0, a.out)
         res["serve"].append(r)
         print(f"serve at {rate:g} Hz:", json.dumps(r), flush=True)
+    if a.hygiene:
+        res["hygiene"] = {}
+        for name, extra in (("gc_live", ("--gc-live",)), ("cpu_pinned", ("--cpu", "1"))):
+            r = serve_figures(a.rates[0], a.seconds, 0, a.out, extra)
+            res["hygiene"][name] = r
+            print(f"serve at {a.rates[0]:g} Hz, {name}:", json.dumps(r), flush=True)
     if a.json:
         a.json.write_text(json.dumps(res, indent=2) + "\n")
         print(f"wrote {a.json}")

@@ -71,6 +71,8 @@ class ServeConfig:
         ee_kp, ee_rot_kp: EE gains of the controller (None: the controller's defaults).
         qp_backend: the controller's QP backend (None: the controller's default;
             :attr:`wbc.controller.ControllerConfig.qp_backend`).
+        gc_freeze: freeze the start-up objects and keep the garbage collector off between
+            the once-a-second status reports (False: leave it running, to measure its cost).
     """
 
     robot: str = "go2_saber"
@@ -82,6 +84,7 @@ class ServeConfig:
     ee_kp: float | None = None
     ee_rot_kp: float | None = None
     qp_backend: str | None = None
+    gc_freeze: bool = True
 
     def __post_init__(self) -> None:
         if self.qp_backend not in (None, "osqp", "placo"):
@@ -250,9 +253,10 @@ class Server:
         cfg = self.config
         period = 1.0 / cfg.rate_hz
         slice_s = min(period / 4, 0.0005)
-        gc.collect()
-        gc.freeze()  # start-up objects leave the collector's sight
-        gc.disable()
+        if cfg.gc_freeze:
+            gc.collect()
+            gc.freeze()  # start-up objects leave the collector's sight
+            gc.disable()
         t_start = time.monotonic()
         t_stop = math.inf if duration_s is None else t_start + duration_s
         self._t_status, self._ticks_status = t_start, 0
@@ -380,6 +384,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--qp-backend", default=None, choices=("osqp", "placo"), help="the controller's QP"
     )
+    ap.add_argument(
+        "--gc-live",
+        action="store_true",
+        help="leave the garbage collector running in the loop (to measure what freezing saves)",
+    )
     ap.add_argument("--log", type=Path, default=Path("wbc_serve.log"), help="log file")
     ap.add_argument("--cpu", type=int, default=None, help="pin to this CPU")
     ap.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority (1-99)")
@@ -396,6 +405,7 @@ def main(argv: list[str] | None = None) -> int:
             ee_kp=args.ee_kp,
             ee_rot_kp=args.ee_rot_kp,
             qp_backend=args.qp_backend,
+            gc_freeze=not args.gc_live,
         )
         spec = robot_spec(cfg.robot)
         chunks = ChunkLinkServer(ChunkLinkConfig(endpoint=args.chunk_link, keys_dir=args.keys))

@@ -197,3 +197,4 @@ def test_serve_config_selects_the_qp_backend() -> None:
     assert ServeConfig().controller_config().qp_backend == "placo"
     with pytest.raises(ValueError, match="qp_backend"):
         ServeConfig(qp_backend="qpoases")
+    assert ServeConfig().gc_freeze and not ServeConfig(gc_freeze=False).gc_freeze
