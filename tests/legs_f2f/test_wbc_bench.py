@@ -42,3 +42,24 @@ def test_bench_go2_push_smoke():
     assert res["push"]["impulse_Ns"] == 10.0
     assert res["push"]["fell"] is False
     assert res["tracking"]["figure8"]["pos_err_mm_mean"] < 10.0
+
+
+def test_bench_compares_the_qp_backends(tmp_path):
+    """``--qp-compare``: both backends' tick and tracking from the same invocation, and every
+    tick solved by both: the torques agree within 2 % of each joint's effort limit."""
+    out = tmp_path / "out.json"
+    from legs_f2f.wbc_bench import main
+
+    args = ["--robot", "ur5e", "--scale", "0.1", "--suite", "classic", "--qp-compare"]
+    assert main([*args, "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    cmp = res["qp_backends"]
+    assert set(cmp) == {"placo", "osqp", "tick_ratio_placo_over_osqp", "torque_agreement"}
+    for be in ("placo", "osqp"):
+        assert cmp[be]["qp_failures"] == 0 and set(cmp[be]["tick_us"]) == {"p50", "p99"}
+        assert cmp[be]["tracking"].keys() == res["tracking"].keys()
+    for seg, v in cmp["osqp"]["tracking"].items():  # tracking unchanged (same QP)
+        assert abs(v["pos_err_mm_mean"] - cmp["placo"]["tracking"][seg]["pos_err_mm_mean"]) < 0.1
+    ta = cmp["torque_agreement"]
+    assert ta["ticks"] > 100 and ta["both_failed_or_one_failed"] == 0
+    assert ta["tau_diff_frac_max"] <= 0.02
