@@ -305,7 +305,12 @@ def serve_figures(
     finally:
         if proc.poll() is None:
             proc.terminate()
-        out = proc.communicate(timeout=20)[0]
+        try:
+            out = proc.communicate(timeout=20)[0]
+        except subprocess.TimeoutExpired:  # reported, not hidden: serve did not exit
+            proc.kill()
+            out = proc.communicate()[0]
+            res["serve_hung_at_exit"] = True
     counters = re.findall(r"\((\d+) malformed, (\d+) over rate, (\d+) auth\)", out)
     if counters:
         res["link_dropped"] = dict(

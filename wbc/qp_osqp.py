@@ -210,7 +210,8 @@ class OsqpDynamicsQP(DynamicsQP):
         As = sparse.csc_matrix((self._A[ar, ac], ar, _indptr(ac, n)), shape=A.shape)
         self._prob = osqp.OSQP()
         self._prob.setup(Ps, qv, As, self._l.copy(), self._u.copy(), **self._settings)
-        self._x = np.zeros(n)
+        #: (n_feet, 3) contact forces of the last successful solve, world axes [N]
+        self.forces = np.zeros((nf, 3))
         self.n_variables, self.n_constraints = n, mrows
         self.nnz_P, self.nnz_A = int(pr.size), int(ar.size)
 

@@ -49,6 +49,10 @@ def test_same_minimiser_as_placo_at_random_states(robot):
         osqp_qp.set_ee_target(*ee)
         a, b = placo_qp.solve(), osqp_qp.solve()
         assert a.success and b.success
+        # The fixed sparsity holds every nonzero of this state's constraint matrix.
+        pattern = np.zeros(osqp_qp._A.shape, dtype=bool)
+        pattern[osqp_qp._Ar, osqp_qp._Ac] = True
+        assert not osqp_qp._A[~pattern].any()
         assert np.abs(a.tau - b.tau).max() <= 1e-3 * lim.max()
         assert np.abs(a.qdd - b.qdd).max() <= 1e-3 * max(1.0, np.abs(a.qdd).max())
 
