@@ -12,14 +12,20 @@ Prints (and with ``--json FILE`` writes):
    (publish of a state to the arrival of the command answering it, controller included),
    and the chunk-link round trip p50/p99 (EEChunk + sync -> the sync's answer);
 4. ``--fuzz N`` hostile messages (wbc.wire_fuzz) at serve's chunk link at the first rate:
-   the loop rate during the flood, the link's counters, and whether serve survived.
+   the loop rate during the flood, the link's counters, and whether serve survived;
+5. ``--hygiene``: the first rate again with the garbage collector left running
+   (``--gc-live``) and pinned to one CPU (``--cpu 1``), against 3. (GC frozen, unpinned).
+   SCHED_FIFO (``--fifo``) is not measured here: on a shared machine it would take the
+   CPU from everyone else's processes.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
+import resource
 import socket
 import subprocess
 import sys
@@ -184,7 +190,10 @@ def rtt_client(endpoint: str, n: int) -> int:
         st = cli.latest or st
         time.sleep(0.05)
     cli.close()
-    print(json.dumps(out))
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    # The client's own context switches: involuntary ones are the scheduler taking the CPU
+    # away (a loaded machine), voluntary ones its waits on the socket.
+    print(json.dumps({"rtt": out, "nivcsw": ru.ru_nivcsw, "nvcsw": ru.ru_nvcsw}))
     return 0
 
 
@@ -203,7 +212,9 @@ def _median_status(lines) -> dict:
     }
 
 
-def serve_figures(rate: float, seconds: float, fuzz: int, out_dir: Path) -> dict:
+def serve_figures(
+    rate: float, seconds: float, fuzz: int, out_dir: Path, serve_args: tuple[str, ...] = ()
+) -> dict:
     port = _free_port()
     log = out_dir / f"serve_{int(rate)}.log"
     proc = subprocess.Popen(
@@ -223,6 +234,7 @@ def serve_figures(rate: float, seconds: float, fuzz: int, out_dir: Path) -> dict
             str(log),
             "--robot-timeout",
             "0.5",
+            *serve_args,
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -243,6 +255,8 @@ def serve_figures(rate: float, seconds: float, fuzz: int, out_dir: Path) -> dict
         res["state_to_command_us"] = _pct(robot.latency)
         res["answered_per_s"] = round(len(robot.latency) / seconds, 1)
         # The chunk link's round trip, from another process, while the loop runs.
+        n_rtt = len(_status(log))
+        load0 = os.getloadavg()[0]
         rtt = subprocess.Popen(
             [sys.executable, __file__, "--rtt-client", ep, "--rtt-n", "60"],
             stdout=subprocess.PIPE,
@@ -251,9 +265,23 @@ def serve_figures(rate: float, seconds: float, fuzz: int, out_dir: Path) -> dict
         t0 = time.monotonic()
         while rtt.poll() is None and time.monotonic() - t0 < 60:
             robot.run(0.5)
-        rt = json.loads(rtt.communicate()[0] or "[]")
+        got = json.loads(rtt.communicate()[0] or "{}")
+        rt = got.get("rtt", [])
         res["chunk_rtt_us"] = _pct(rt) if rt else None
         res["chunk_rtt_n"] = len(rt)
+        if rt:
+            # What the tail is made of: how many round trips are slow, the machine's load
+            # (runnable processes per core), the client's involuntary context switches, and
+            # serve's own loop over the same seconds (a loop that stalls too: the scheduler).
+            a = np.asarray(rt)
+            res["chunk_rtt_diag"] = {
+                "max_us": round(float(a.max()) * 1e6, 1),
+                "over_10ms": int((a > 0.010).sum()),
+                "loadavg_1min_per_core": round(max(load0, os.getloadavg()[0]) / os.cpu_count(), 2),
+                "client_involuntary_switches": got.get("nivcsw"),
+                "serve_during": _median_status(_status(log)[n_rtt:]),
+                "serve_worst_tick_p99_us": max((x[2] for x in _status(log)[n_rtt:]), default=None),
+            }
         if fuzz:
             n1 = len(_status(log))
             flood = subprocess.Popen(
@@ -277,7 +305,12 @@ def serve_figures(rate: float, seconds: float, fuzz: int, out_dir: Path) -> dict
     finally:
         if proc.poll() is None:
             proc.terminate()
-        out = proc.communicate(timeout=20)[0]
+        try:
+            out = proc.communicate(timeout=20)[0]
+        except subprocess.TimeoutExpired:  # reported, not hidden: serve did not exit
+            proc.kill()
+            out = proc.communicate()[0]
+            res["serve_hung_at_exit"] = True
     counters = re.findall(r"\((\d+) malformed, (\d+) over rate, (\d+) auth\)", out)
     if counters:
         res["link_dropped"] = dict(
@@ -295,6 +328,12 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=2000, help="samples of the micro-benchmarks")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=Path("out/onboard_link"))
+    ap.add_argument(
+        "--hygiene",
+        action="store_true",
+        help="also serve at the first rate with the garbage collector live (--gc-live) and "
+        "pinned to one CPU (--cpu 1): what the served process's realtime settings change",
+    )
     ap.add_argument("--rtt-client", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--rtt-n", type=int, default=60, help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -310,6 +349,12 @@ def main() -> int:
         r = serve_figures(rate, a.seconds, a.fuzz if i == 0 else 0, a.out)
         res["serve"].append(r)
         print(f"serve at {rate:g} Hz:", json.dumps(r), flush=True)
+    if a.hygiene:
+        res["hygiene"] = {}
+        for name, extra in (("gc_live", ("--gc-live",)), ("cpu_pinned", ("--cpu", "1"))):
+            r = serve_figures(a.rates[0], a.seconds, 0, a.out, extra)
+            res["hygiene"][name] = r
+            print(f"serve at {a.rates[0]:g} Hz, {name}:", json.dumps(r), flush=True)
     if a.json:
         a.json.write_text(json.dumps(res, indent=2) + "\n")
         print(f"wrote {a.json}")

@@ -4,7 +4,7 @@ One class for both robots (Go2 + Saber on four feet, UR5e on a fixed base), conf
 frozen :class:`ControllerConfig`. Each tick (500 Hz)::
 
     low_state ─▶ StateEstimator.update ─▶ T_odom_base, v, w (base frame)
-              ─▶ quadruped, dynamic: SlipMonitor (wbc.slip): slip, contact loss,
+              ─▶ quadruped (either mode): SlipMonitor (wbc.slip): slip, contact loss,
                  re-latch, EE yield request, safe reaction
               ─▶ TrajectoryBuffer.sample(t) ─▶ EE target in odom (speed / acceleration / jerk
                  shaped per robot, clamped to the workspace)
@@ -58,6 +58,9 @@ class ControllerConfig:
 
     Attributes:
         mode: ``"dynamic"`` (torque QP) or ``"kinematic"`` (IK + joint PD).
+        qp_backend: the dynamic mode's QP solver: ``"osqp"`` (the same QP as one persistent
+            OSQP problem, :mod:`wbc.qp_osqp`) or ``"placo"`` (PlaCo's DynamicsSolver, which
+            rebuilds it each tick).
         control_dt: tick period [s].
         damping_kd: low-gain joint damping in dynamic mode, per N·m of effort limit
             [N·m·s/rad per N·m].
@@ -84,6 +87,7 @@ class ControllerConfig:
     """
 
     mode: Literal["dynamic", "kinematic"] = "dynamic"
+    qp_backend: Literal["osqp", "placo"] = "placo"
     control_dt: float = 0.002
     damping_kd: float = 0.01
     kin_kp: float = 8.0
@@ -109,6 +113,10 @@ class ControllerConfig:
         if self.mode not in ("dynamic", "kinematic"):
             raise ValueError(
                 f"ControllerConfig.mode must be 'dynamic' or 'kinematic', got {self.mode!r}"
+            )
+        if self.qp_backend not in ("osqp", "placo"):
+            raise ValueError(
+                f"ControllerConfig.qp_backend must be 'osqp' or 'placo', got {self.qp_backend!r}"
             )
         for name in ("control_dt", "watchdog_s"):
             v = getattr(self, name)
@@ -229,8 +237,9 @@ class WholeBodyController:
         self._reach_radius = self._arm_reach() - cfg.reach_margin
         self.last_target: np.ndarray | None = None
         self.last_estimate = None
+        self.last_qp: QPResult | None = None  # the last QP solve (dynamic mode)
         self.slip = SlipMonitor(cfg.slip, sp.feet) if sp.floating else None
-        self.last_slip = None  # the last SlipReport (quadruped, dynamic mode)
+        self.last_slip = None  # the last SlipReport (quadruped)
         self._react_until = -math.inf
 
     # -- public API ----------------------------------------------------------------------
@@ -321,23 +330,26 @@ class WholeBodyController:
         self.model.write(est.T_odom_base, est.v_base, est.w_base, q, dq)
         if self.config.mode == "dynamic":
             if self.qp is None:
-                self.qp = DynamicsQP(
-                    self.model, self.config.qp, self.config.control_dt, self._lim_m
-                )
+                if self.config.qp_backend == "osqp":
+                    from wbc.qp_osqp import OsqpDynamicsQP as qp_class
+                else:
+                    qp_class = DynamicsQP
+                self.qp = qp_class(self.model, self.config.qp, self.config.control_dt, self._lim_m)
             else:
                 self.qp.latch()
             ref = self.qp
-            if self.slip is not None:
-                self.slip.latch(self.qp.feet_odom())
         else:
             self.ik.reset(est.T_odom_base, q)
             ref = self.ik
+            # The IK's reset wrote its own model; the controller's holds the measured state.
+        if self.slip is not None:
+            self.slip.latch(self._feet_odom())
         # Reach sphere centre: the shoulder at the nominal trunk pose (quadruped) or as is.
         T_s = self.model.frame(self._shoulder_frame())
         if self.spec.floating:
             T_b = self.model.frame("base")
             local = np.linalg.solve(T_b, np.append(T_s[:3, 3], 1.0))[:3]
-            c = ref.trunk_ref + ref.trunk_rot.R_world_frame @ local
+            c = ref.trunk_ref + ref.R_trunk @ local
             self._reach = (c, self._reach_radius + self.config.trunk_reach)
             self._floor_z = ref.ground_z + self.config.min_tcp_height
         else:
@@ -371,12 +383,20 @@ class WholeBodyController:
             T[:3, 3] = p
         return T
 
+    def _feet_odom(self) -> np.ndarray:
+        """(n_feet, 3) the feet's contact points in odom at the measured state [m] (the
+        controller's model: leg kinematics on the base estimate, in either mode)."""
+        m = self.model
+        return np.array([m.frame(m.contact_frames[f])[:3, 3] for f in self.spec.feet])
+
     def _slip_tick(self, t: float, low_state: LowState, est) -> None:
         """Slip / contact detection, re-latching, the EE yield request and the safe reaction
         (wbc.slip); the model holds this tick's state."""
-        qp, st = self.qp, self.stats
+        st = self.stats
+        solver = self.qp if self.qp is not None else self.ik
+        feet = self._feet_odom()
         rep = self.slip.update(
-            t, qp.feet_odom(), low_state.foot_force, getattr(self.estimator, "contacts", None)
+            t, feet, low_state.foot_force, getattr(self.estimator, "contacts", None)
         )
         self.last_slip = rep
         if not rep.contact.all():
@@ -385,10 +405,13 @@ class WholeBodyController:
         if rep.warn:
             st.slip_warnings += 1
         if rep.relatch.any():
-            qp.relatch_feet(rep.relatch)
-            self.slip.latch(qp.feet_odom(), rep.relatch)
+            if self.qp is not None:
+                self.qp.relatch_feet(rep.relatch)
+            else:
+                self.ik.relatch_feet(rep.relatch, feet)
+            self.slip.latch(feet, rep.relatch)
             st.relatches += 1
-        qp.stance_excess = rep.yield_excess
+        solver.stance_excess = rep.yield_excess
         if rep.react:
             st.slip_reactions += 1
             self._react_until = t + self.config.slip.react_hold_s
@@ -446,7 +469,7 @@ class WholeBodyController:
             self.stats.watchdog_timeouts += 1
             T_hold = self.last_target if self.last_target is not None else self.model.frame("tcp")
             self._begin_hold(T_hold, "watchdog: no chunk, holding the last pose")
-        if self.qp is not None and self.slip is not None:
+        if self.slip is not None:
             self._slip_tick(t, low_state, est)
         s = traj.sample(t)
         if s.rate_limited:
@@ -477,6 +500,7 @@ class WholeBodyController:
             qp.set_ee_target(T_qp, s.v, s.w, a)
             try:
                 res = qp.solve()
+                self.last_qp = res
                 self.stats.ee_yield_ticks = qp.yield_ticks
             except Exception as e:  # noqa: BLE001 - counted, held
                 res = QPResult(success=False, tau=self._last_tau, qdd=np.zeros(self.model.nv))
@@ -501,6 +525,7 @@ class WholeBodyController:
         else:
             ik = self.ik
             q_ref, dq_ref = ik.step(T, est.T_odom_base)
+            self.stats.ee_yield_ticks = ik.yield_ticks
             ff = ik.feedforward()
             t4 = time.perf_counter()
             q_des[mi] = q_ref

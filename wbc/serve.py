@@ -69,6 +69,10 @@ class ServeConfig:
         damping_kd: e-stop / shutdown damping per N·m of effort limit [N·m·s/rad per N·m].
         shutdown_cmds: damping commands sent on the way out.
         ee_kp, ee_rot_kp: EE gains of the controller (None: the controller's defaults).
+        qp_backend: the controller's QP backend (None: the controller's default;
+            :attr:`wbc.controller.ControllerConfig.qp_backend`).
+        gc_freeze: freeze the start-up objects and keep the garbage collector off between
+            the once-a-second status reports (False: leave it running, to measure its cost).
     """
 
     robot: str = "go2_saber"
@@ -79,8 +83,12 @@ class ServeConfig:
     shutdown_cmds: int = 10
     ee_kp: float | None = None
     ee_rot_kp: float | None = None
+    qp_backend: str | None = None
+    gc_freeze: bool = True
 
     def __post_init__(self) -> None:
+        if self.qp_backend not in (None, "osqp", "placo"):
+            raise ValueError(f"qp_backend must be 'osqp' or 'placo', got {self.qp_backend!r}")
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 5000.0):
             raise ValueError(f"rate_hz must be in [1, 5000], got {self.rate_hz!r}")
         for name in ("robot_timeout_s", "status_period_s", "damping_kd"):
@@ -94,7 +102,8 @@ class ServeConfig:
             qp["ee_kp"] = self.ee_kp
         if self.ee_rot_kp is not None:
             qp["ee_rot_kp"] = self.ee_rot_kp
-        return ControllerConfig(control_dt=1.0 / self.rate_hz, qp=QPConfig(**qp))
+        kw = {} if self.qp_backend is None else {"qp_backend": self.qp_backend}
+        return ControllerConfig(control_dt=1.0 / self.rate_hz, qp=QPConfig(**qp), **kw)
 
 
 @dataclass
@@ -244,9 +253,10 @@ class Server:
         cfg = self.config
         period = 1.0 / cfg.rate_hz
         slice_s = min(period / 4, 0.0005)
-        gc.collect()
-        gc.freeze()  # start-up objects leave the collector's sight
-        gc.disable()
+        if cfg.gc_freeze:
+            gc.collect()
+            gc.freeze()  # start-up objects leave the collector's sight
+            gc.disable()
         t_start = time.monotonic()
         t_stop = math.inf if duration_s is None else t_start + duration_s
         self._t_status, self._ticks_status = t_start, 0
@@ -346,13 +356,14 @@ def _realtime(cpu: int | None, fifo: int | None) -> None:
             )
 
 
-def _robot_link(spec: str, joint_names: tuple[str, ...], domain_id: int):
+def _robot_link(spec: str, joint_names: tuple[str, ...], domain_id: int, feet: tuple[str, ...]):
     kind, _, arg = spec.partition(":")
     if kind != "dds":
         raise ValueError(f"--robot-link must be dds:IFACE (e.g. dds:lo, dds:eth0), got {spec!r}")
     from wbc.robot_link_dds import DdsRobotLink
 
-    return DdsRobotLink(joint_names, iface=arg or None, domain_id=domain_id)
+    # The feet's foot_force comes with each state (the slip / contact monitor reads it).
+    return DdsRobotLink(joint_names, iface=arg or None, domain_id=domain_id, feet=feet)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -370,6 +381,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--robot-timeout", type=float, default=0.1, help="[s] robot link loss")
     ap.add_argument("--ee-kp", type=float, default=None, help="[1/s²] EE position gain")
     ap.add_argument("--ee-rot-kp", type=float, default=None, help="[1/s²] EE orientation gain")
+    ap.add_argument(
+        "--qp-backend", default=None, choices=("osqp", "placo"), help="the controller's QP"
+    )
+    ap.add_argument(
+        "--gc-live",
+        action="store_true",
+        help="leave the garbage collector running in the loop (to measure what freezing saves)",
+    )
     ap.add_argument("--log", type=Path, default=Path("wbc_serve.log"), help="log file")
     ap.add_argument("--cpu", type=int, default=None, help="pin to this CPU")
     ap.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority (1-99)")
@@ -385,6 +404,8 @@ def main(argv: list[str] | None = None) -> int:
             robot_timeout_s=args.robot_timeout,
             ee_kp=args.ee_kp,
             ee_rot_kp=args.ee_rot_kp,
+            qp_backend=args.qp_backend,
+            gc_freeze=not args.gc_live,
         )
         spec = robot_spec(cfg.robot)
         chunks = ChunkLinkServer(ChunkLinkConfig(endpoint=args.chunk_link, keys_dir=args.keys))
@@ -392,7 +413,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:
-        robot = _robot_link(args.robot_link, spec.joint_names, args.dds_domain)
+        robot = _robot_link(args.robot_link, spec.joint_names, args.dds_domain, spec.feet)
     except (ValueError, RuntimeError) as e:
         chunks.close()
         print(f"error: {e}", file=sys.stderr)
