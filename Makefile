@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --upgrade pip
 	# CPU build of torch (lies on this disk); an open range would pull a CUDA build of several GB.
 	$(BIN)/pip install torch==2.13.0
-	$(BIN)/pip install -e ".[all,dev,robot]"
+	$(BIN)/pip install -e ".[all,dev,robot,ray]"
 	# The robot extra drags in opencv-python (unused by the SDK), which overwrites the cv2/ of
 	# the policy's opencv-python-headless: remove it and reinstall the headless files.
 	$(BIN)/pip uninstall -y opencv-python

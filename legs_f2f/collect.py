@@ -7,8 +7,10 @@ episode before it is committed. Episode i uses seed S + i; every episode is kept
 ``meta/episode_seed``, ``meta/episode_success`` and ``meta/episode_execution_time_s`` (NaN
 unless successful) say how it went. ``--resume`` continues after the last complete episode
 of an existing buffer (its collection settings and scene version must match); a crash
-loses at most the episode that was being recorded. The store's root attributes hold
-``scene=<name>`` and ``scene_version=<N>`` (N from
+loses at most the episodes that were being recorded. ``--workers N`` records N episodes at
+a time on local Ray actors (``--ray-address ADDR``: on a cluster); the buffer is appended in
+seed order, the same buffer as a serial run's; without Ray installed the run is serial.
+The store's root attributes hold ``scene=<name>`` and ``scene_version=<N>`` (N from
 :data:`policy.data.store_version.SCENE_VERSIONS`, which training checks) and the settings
 under ``collect``. A summary is written to ``PATH/collect_summary.json``.
 """
@@ -48,6 +50,9 @@ class CollectConfig:
         flow_horizon: H of the flow labels [frames].
         resume: append to an existing buffer.
         overwrite: replace an existing buffer.
+        workers: episodes recorded in parallel on Ray actors (1: serial, no Ray); the buffer
+            is written in seed order by this process, so it is the serial run's.
+        ray_address: an existing Ray cluster, or None for a local instance.
     """
 
     scene: str
@@ -60,6 +65,8 @@ class CollectConfig:
     flow_horizon: int = 4
     resume: bool = False
     overwrite: bool = False
+    workers: int = 1
+    ray_address: str | None = None
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -74,6 +81,12 @@ class CollectConfig:
             raise CollectError(f"--horizon must be >= 1, got {self.flow_horizon}")
         if self.resume and self.overwrite:
             raise CollectError("--resume and --overwrite exclude each other")
+        from legs_f2f.ray_pool import RayPoolError, check_workers
+
+        try:
+            check_workers(self.workers, self.ray_address)
+        except RayPoolError as e:
+            raise CollectError(str(e)) from None
 
     def settings(self) -> dict:
         """The settings a resumed collection must share (JSON)."""
@@ -117,6 +130,68 @@ def _open_buffer(cfg: CollectConfig, version: int):  # noqa: ANN202
     return buf
 
 
+class CollectWorker:
+    """Records episodes of one scene: one in a serial run, one per Ray actor in a parallel one.
+
+    Args:
+        scene, fps, size, camera, flow_horizon: as :class:`CollectConfig`.
+    """
+
+    def __init__(self, *, scene: str, fps: float, size: int, camera: str, flow_horizon: int):
+        from legs_f2f.data.episode_runner import EpisodeRunner
+
+        self.runner = EpisodeRunner(
+            scene, fps=fps, size=size, camera=camera, flow_horizon=flow_horizon
+        )
+
+    def run(self, task: dict) -> dict:
+        """``task`` = {seed}; returns {episode: arrays by key, meta: the episode's meta}."""
+        seed = int(task["seed"])
+        episode, ev = self.runner.run(seed)
+        meta = {
+            "episode_seed": np.int64(seed),
+            "episode_success": np.bool_(ev.success),
+            "episode_execution_time_s": np.float64(
+                np.nan if ev.execution_time_s is None else ev.execution_time_s
+            ),
+        }
+        return {"episode": episode, "meta": meta}
+
+    def close(self) -> None:
+        self.runner.close()
+
+
+def _episodes(cfg: CollectConfig, seeds: list[int]):
+    """{episode, meta} of each seed, in seed order, serially or on Ray."""
+    from legs_f2f.ray_pool import parallel_request, run_pool
+
+    init = dict(
+        scene=cfg.scene,
+        fps=cfg.fps,
+        size=cfg.size,
+        camera=cfg.camera,
+        flow_horizon=cfg.flow_horizon,
+    )
+    if seeds and parallel_request(cfg.workers, cfg.ray_address):
+        print(f"recording on {cfg.workers} workers ({cfg.ray_address or 'a local Ray instance'})")
+        yield from run_pool(
+            CollectWorker,
+            init,
+            "run",
+            [{"seed": s} for s in seeds],
+            workers=cfg.workers,
+            ray_address=cfg.ray_address,
+            ordered=True,
+        )
+        return
+    worker = CollectWorker(**init)
+    try:
+        for s in seeds:
+            yield worker.run({"seed": s})
+    finally:
+        worker.close()
+
+
 def collect(cfg: CollectConfig, *, progress: bool = True) -> dict:
     """Record episodes into the buffer until it holds ``cfg.episodes``.
 
@@ -125,7 +200,6 @@ def collect(cfg: CollectConfig, *, progress: bool = True) -> dict:
     """
     from tqdm import tqdm
 
-    from legs_f2f.data.episode_runner import EpisodeRunner
     from legs_f2f.scenes import SCENES
 
     if cfg.scene not in SCENES:
@@ -137,36 +211,20 @@ def collect(cfg: CollectConfig, *, progress: bool = True) -> dict:
     if buf.repaired["steps"] or buf.repaired["episode_ends"]:
         print(f"removed {buf.repaired['steps']} uncommitted steps left by an interrupted run")
     start = buf.n_episodes
-    runner = EpisodeRunner(
-        cfg.scene, fps=cfg.fps, size=cfg.size, camera=cfg.camera, flow_horizon=cfg.flow_horizon
-    )
     results, t0 = [], time.perf_counter()
-    try:
-        bar = tqdm(
-            range(start, cfg.episodes),
-            desc=f"collect {cfg.scene}",
-            unit="ep",
-            disable=not progress,
-            initial=start,
-            total=cfg.episodes,
-        )
-        for i in bar:
-            seed = cfg.seed + i
-            episode, ev = runner.run(seed)
-            buf.add_episode(
-                episode,
-                {
-                    "episode_seed": np.int64(seed),
-                    "episode_success": np.bool_(ev.success),
-                    "episode_execution_time_s": np.float64(
-                        np.nan if ev.execution_time_s is None else ev.execution_time_s
-                    ),
-                },
-            )
-            results.append(ev.success)
-            bar.set_postfix(success=f"{np.mean(results):.0%}", frames=len(episode["timestamp"]))
-    finally:
-        runner.close()
+    bar = tqdm(
+        desc=f"collect {cfg.scene}",
+        unit="ep",
+        disable=not progress,
+        initial=start,
+        total=cfg.episodes,
+    )
+    for r in _episodes(cfg, [cfg.seed + i for i in range(start, cfg.episodes)]):
+        buf.add_episode(r["episode"], r["meta"])
+        results.append(bool(r["meta"]["episode_success"]))
+        bar.update(1)
+        bar.set_postfix(success=f"{np.mean(results):.0%}", frames=len(r["episode"]["timestamp"]))
+    bar.close()
     wall = time.perf_counter() - t0
     success = buf.get_meta("episode_success") if buf.n_episodes else np.zeros(0, bool)
     valid = buf.get("flow_valid") if buf.n_episodes else np.zeros((0, 4), bool)
@@ -201,6 +259,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--horizon", type=int, default=4, help="flow label horizon H [frames]")
     ap.add_argument("--resume", action="store_true", help="continue an existing buffer")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing buffer")
+    ap.add_argument(
+        "--workers", type=int, default=1, help="episodes in parallel on Ray (default 1: serial)"
+    )
+    ap.add_argument("--ray-address", default=None, help="join this Ray cluster (default: local)")
     args = ap.parse_args(argv)
     from legs_f2f.data import ReplayBufferError
     from legs_f2f.scenes import SceneConfigError
@@ -217,6 +279,8 @@ def main(argv: list[str] | None = None) -> int:
             flow_horizon=args.horizon,
             resume=args.resume,
             overwrite=args.overwrite,
+            workers=args.workers,
+            ray_address=args.ray_address,
         )
         s = collect(cfg)
     except (CollectError, ReplayBufferError, SceneConfigError, FileExistsError) as e:

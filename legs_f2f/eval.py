@@ -1,6 +1,8 @@
 """``python -m legs_f2f.eval``: scenes × modes × latencies × seeds through the async runtime.
 
-Example (the paper's latency, then a sweep of the total latency)::
+Example (the paper's latency, then a sweep of the total latency; ``--workers 4`` runs the
+episodes on 4 local Ray actors, ``--ray-address ADDR`` on a running cluster, with results
+identical to a serial run; without Ray installed, the run is serial)::
 
     python -m legs_f2f.eval --scene carrot_handover --modes sync,naive_async,vlash,f2f,oracle \\
         --policy expert --latency 0.125,0.2,0.05 --episodes 50 --seed 0 --out DIR
@@ -18,7 +20,8 @@ import argparse
 import json
 import os
 import sys
-from dataclasses import dataclass, field, replace
+import time
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +54,10 @@ class EvalConfig:
         timeout_s: episode time limit [s], or None for the scene's own.
         out: output directory.
         progress: show a progress bar.
+        image_size: side of the rendered wrist frames a learned policy sees [px] (the
+            side its stores were collected at; the model resizes to its own input).
+        workers: episodes run in parallel on Ray actors (1: serial, no Ray).
+        ray_address: an existing Ray cluster to run on, or None for a local instance.
         latencies: the latency models run (derived from ``latency`` and ``sweep_total``).
     """
 
@@ -89,10 +96,21 @@ class EvalConfig:
     )
     out: Path = field(default=Path("out/eval"), metadata=_h("output directory"))
     progress: bool = field(default=True, metadata=_h("progress bar"))
+    image_size: int = field(
+        default=96,
+        metadata=_h("side of the wrist frames rendered for a learned policy [px] (its stores')"),
+    )
+    workers: int = field(
+        default=1, metadata=_h("episodes in parallel on Ray (local instance unless --ray-address)")
+    )
+    ray_address: str | None = field(
+        default=None, metadata=_h("join this Ray cluster (e.g. ray://host:10001 or auto)")
+    )
     latencies: tuple = field(init=False)  # tuple[LatencyModel, ...]
 
     def __post_init__(self) -> None:
         from legs_f2f.policy_registry import check_policy_spec
+        from legs_f2f.ray_pool import check_workers
         from legs_f2f.runtime.latency import LatencyError, parse_latency
         from legs_f2f.runtime.modes import MODES
         from legs_f2f.scenes import SCENES
@@ -116,6 +134,9 @@ class EvalConfig:
             raise ValueError(f"chunk_len must be an int in [2, 64], got {self.chunk_len!r}")
         if self.timeout_s is not None and not 0.1 <= self.timeout_s <= 600.0:
             raise ValueError(f"timeout_s must be in [0.1, 600] s or None, got {self.timeout_s}")
+        if not (isinstance(self.image_size, int) and 16 <= self.image_size <= 1024):
+            raise ValueError(f"image_size must be an int in [16, 1024] px, got {self.image_size!r}")
+        check_workers(self.workers, self.ray_address)
         base = parse_latency(self.latency)
         lats = (base,)
         if self.sweep_total is not None:
@@ -269,80 +290,186 @@ def _make_scene(cfg: EvalConfig, name: str):
     return make_scene(name, robot=cfg.robot, config=config)
 
 
+class EvalWorker:
+    """Runs evaluation episodes: one in a serial run, one per Ray actor in a parallel one.
+
+    It keeps the scene it is on and a runner per (mode, latency) of that scene, so a
+    worker handed the tasks of one cell builds its policy once.
+
+    Args:
+        config: the :class:`EvalConfig`'s init fields as plain data (:func:`config_dict`).
+    """
+
+    def __init__(self, *, config: dict) -> None:
+        self.cfg = EvalConfig(**config)
+        self._scene_name: str | None = None
+        self._scene = None
+        self._runners: dict[tuple[str, int], object] = {}
+
+    def _runner(self, scene_name: str, m: str, li: int):
+        from legs_f2f.policy_registry import EXPERT, resolve_policy
+        from legs_f2f.runtime.modes import Mode, ModeConfig
+        from legs_f2f.runtime.planners import make_provider
+        from legs_f2f.runtime.runner import AsyncRunner, RunnerConfig
+
+        cfg = self.cfg
+        if scene_name != self._scene_name:
+            self.close()
+            self._scene = _make_scene(cfg, scene_name)
+            self._scene_name = scene_name
+        if (m, li) not in self._runners:
+            agg = cfg.aggregation if m in ("naive_async", "mf_umi") else "latest"
+            mode = Mode(
+                ModeConfig(name=m, dt=cfg.dt, chunk_len=cfg.chunk_len, aggregation=agg),
+                cfg.latencies[li],
+                make_provider(m),
+            )
+            pol = resolve_policy(
+                cfg.policy, scene=scene_name, mode=m, dt=cfg.dt, chunk_len=cfg.chunk_len
+            )
+            learned = cfg.policy != EXPERT  # learned policies see the rendered wrist camera
+            rc = RunnerConfig(
+                clock=cfg.clock,
+                render=learned,
+                image_size=(cfg.image_size, cfg.image_size) if learned else None,
+            )
+            self._runners[(m, li)] = AsyncRunner(self._scene, pol, mode, rc)
+        return self._runners[(m, li)]
+
+    def run(self, task: dict) -> dict:
+        """One episode: ``task`` = {scene, mode, latency (index into ``latencies``), seed};
+        returns its episodes.jsonl record."""
+        runner = self._runner(task["scene"], task["mode"], task["latency"])
+        rec = _record(self.cfg, task, self._scene.robot, runner.mode.H)
+        rec.update(runner.run(task["seed"]).to_dict())
+        return rec
+
+    def close(self) -> None:
+        self._runners.clear()
+        if self._scene is not None:
+            self._scene.close()
+        self._scene, self._scene_name = None, None
+
+
+def config_dict(cfg: EvalConfig) -> dict:
+    """``cfg``'s init fields as plain data (what a Ray actor is handed)."""
+    d = {f.name: getattr(cfg, f.name) for f in fields(cfg) if f.init}
+    d["out"] = str(d["out"])
+    return d
+
+
+def _robot(cfg: EvalConfig, scene_name: str) -> str:
+    from legs_f2f.scenes import SCENES
+
+    return cfg.robot if cfg.robot is not None else SCENES[scene_name].robots[0]
+
+
+def _record(cfg: EvalConfig, task: dict, robot: str, H: int | None) -> dict:
+    lat = cfg.latencies[task["latency"]]
+    rec = {
+        "scene": task["scene"],
+        "robot": robot,
+        "policy": cfg.policy,
+        "mode": task["mode"],
+        "latency_s": lat.as_dict(),
+        "latency_spec": str(lat),
+        "H": H,
+        "seed": task["seed"],
+    }
+    return rec
+
+
+def tasks_of(cfg: EvalConfig) -> list[dict]:
+    """Every episode of ``cfg`` in the serial order: scene, latency, mode, seed."""
+    return [
+        {"scene": s, "latency": li, "mode": m, "seed": cfg.seed + i}
+        for s in cfg.scenes
+        for li in range(len(cfg.latencies))
+        for m in cfg.modes
+        for i in range(cfg.episodes)
+    ]
+
+
 def run_eval(cfg: EvalConfig, out: Path, progress: bool = True) -> list[dict]:
-    """Run (or resume) every cell of ``cfg``; returns the results.json entries."""
+    """Run (or resume) every cell of ``cfg``, serially or on Ray (``cfg.workers``,
+    ``cfg.ray_address``); returns the results.json entries, in the serial order whichever
+    path ran them (episodes.jsonl is in the order episodes finished)."""
     from tqdm import tqdm
 
-    from legs_f2f.policy_registry import resolve_policy
-    from legs_f2f.runtime.modes import Mode, ModeConfig
-    from legs_f2f.runtime.planners import make_provider
-    from legs_f2f.runtime.runner import AsyncRunner, RunnerConfig
+    from legs_f2f.ray_pool import parallel_request, run_pool
 
     out.mkdir(parents=True, exist_ok=True)
     ep_path = out / "episodes.jsonl"
     done = _load(ep_path)
     if done:
         print(f"resuming: {len(done)} episodes already in {ep_path}")
-    total = len(cfg.scenes) * len(cfg.modes) * len(cfg.latencies) * cfg.episodes
-    bar = tqdm(total=total, desc="eval", unit="ep", disable=not progress)
-    records: list[dict] = []
+    tasks = tasks_of(cfg)
+    keys = [(*_key(_record(cfg, t, _robot(cfg, t["scene"]), None)), t["seed"]) for t in tasks]
+    have = {k: done[k] for k in keys if k in done}
+    todo = [t for t, k in zip(tasks, keys, strict=True) if k not in have]
+    cell_left: dict[tuple, int] = {}
+    for k in keys:
+        if k not in have:
+            cell_left[k[:-1]] = cell_left.get(k[:-1], 0) + 1
+    parallel = bool(todo) and parallel_request(cfg.workers, cfg.ray_address)
+    if parallel:
+        where = cfg.ray_address or "a local Ray instance"
+        print(f"running {len(todo)} episodes on {cfg.workers} workers ({where})")
+        recs = run_pool(
+            EvalWorker,
+            {"config": config_dict(cfg)},
+            "run",
+            todo,
+            workers=cfg.workers,
+            ray_address=cfg.ray_address,
+        )
+    else:
+        recs = _serial(cfg, todo)
+    bar = tqdm(total=len(tasks), initial=len(have), desc="eval", unit="ep", disable=not progress)
+
+    def ordered() -> list[dict]:
+        return [have[k] for k in keys if k in have]
+
+    t0 = time.perf_counter()
     with ep_path.open("a") as log:
-        for scene_name in cfg.scenes:
-            scene = _make_scene(cfg, scene_name)
-            try:
-                for lat in cfg.latencies:
-                    for m in cfg.modes:
-                        agg = cfg.aggregation if m in ("naive_async", "mf_umi") else "latest"
-                        mode = Mode(
-                            ModeConfig(name=m, dt=cfg.dt, chunk_len=cfg.chunk_len, aggregation=agg),
-                            lat,
-                            make_provider(m),
-                        )
-                        runner = None
-                        for i in range(cfg.episodes):
-                            seed = cfg.seed + i
-                            rec = {
-                                "scene": scene_name,
-                                "robot": scene.robot,
-                                "policy": cfg.policy,
-                                "mode": m,
-                                "latency_s": lat.as_dict(),
-                                "latency_spec": str(lat),
-                                "H": mode.H,
-                                "seed": seed,
-                            }
-                            k = (*_key(rec), seed)
-                            if k in done:
-                                records.append(done[k])
-                                bar.update(1)
-                                continue
-                            if runner is None:
-                                pol = resolve_policy(
-                                    cfg.policy,
-                                    scene=scene_name,
-                                    mode=m,
-                                    dt=cfg.dt,
-                                    chunk_len=cfg.chunk_len,
-                                )
-                                runner = AsyncRunner(
-                                    scene, pol, mode, RunnerConfig(clock=cfg.clock)
-                                )
-                            rec.update(runner.run(seed).to_dict())
-                            log.write(json.dumps(rec) + "\n")
-                            log.flush()
-                            records.append(rec)
-                            bar.update(1)
-                            bar.set_postfix_str(f"{scene_name} {m} Δ={lat.total:.3f}")
-                        results = summarise(records)
-                        _write_atomic(out / "results.json", json.dumps(results, indent=1) + "\n")
-                        _write_atomic(out / "results.md", markdown(results))
-            finally:
-                scene.close()
+        for rec in recs:
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            k = (*_key(rec), rec["seed"])
+            have[k] = rec
+            bar.update(1)
+            bar.set_postfix_str(
+                f"{rec['scene']} {rec['mode']} Δ={sum(rec['latency_s'].values()):.3f}"
+            )
+            cell_left[k[:-1]] -= 1
+            if cell_left[k[:-1]] == 0:  # a cell is complete: rewrite the tables
+                results = summarise(ordered())
+                _write_atomic(out / "results.json", json.dumps(results, indent=1) + "\n")
+                _write_atomic(out / "results.md", markdown(results))
     bar.close()
-    results = summarise(records)
+    wall = time.perf_counter() - t0
+    if todo:
+        rate = 60.0 * len(todo) / wall
+        n = cfg.workers if parallel else 1
+        print(
+            f"{len(todo)} episodes in {wall:.1f} s: {rate:.1f} episodes/min "
+            f"({rate / n:.1f} per worker, {n} worker{'s' if n > 1 else ''})"
+        )
+    results = summarise(ordered())
+    _write_atomic(out / "results.json", json.dumps(results, indent=1) + "\n")
+    _write_atomic(out / "results.md", markdown(results))
     if len(cfg.latencies) > 1:
         plot(results, out / "success_vs_latency.png")
     return results
+
+
+def _serial(cfg: EvalConfig, todo: list[dict]):
+    worker = EvalWorker(config=config_dict(cfg))
+    try:
+        for t in todo:
+            yield worker.run(t)
+    finally:
+        worker.close()
 
 
 def main(argv: list[str] | None = None) -> int:
