@@ -51,6 +51,8 @@ class EvalConfig:
         aggregation: chunk aggregation of the naive modes.
         dt: action interval [s].
         chunk_len: actions per chunk.
+        replan_steps: async modes: least action steps between two observations used (1:
+            an inference per action step; the low-frequency inference ablation uses more).
         timeout_s: episode time limit [s], or None for the scene's own.
         out: output directory.
         progress: show a progress bar.
@@ -91,6 +93,10 @@ class EvalConfig:
     )
     dt: float = field(default=0.1, metadata=_h("action interval [s]"))
     chunk_len: int = field(default=16, metadata=_h("actions per chunk"))
+    replan_steps: int = field(
+        default=1,
+        metadata=_h("async modes: least action steps between two inferences (more: lower rate)"),
+    )
     timeout_s: float | None = field(
         default=None, metadata=_h("episode time limit [s] (default: the scene's)")
     )
@@ -132,6 +138,10 @@ class EvalConfig:
             raise ValueError(f"dt must be in [0.01, 1] s, got {self.dt!r}")
         if not (isinstance(self.chunk_len, int) and 2 <= self.chunk_len <= 64):
             raise ValueError(f"chunk_len must be an int in [2, 64], got {self.chunk_len!r}")
+        if not (isinstance(self.replan_steps, int) and 1 <= self.replan_steps <= self.chunk_len):
+            raise ValueError(
+                f"replan_steps must be an int in [1, chunk_len], got {self.replan_steps!r}"
+            )
         if self.timeout_s is not None and not 0.1 <= self.timeout_s <= 600.0:
             raise ValueError(f"timeout_s must be in [0.1, 600] s or None, got {self.timeout_s}")
         if not (isinstance(self.image_size, int) and 16 <= self.image_size <= 1024):
@@ -225,8 +235,9 @@ def summarise(records: list[dict]) -> list[dict]:
     return out
 
 
-def markdown(results: list[dict]) -> str:
-    """A table: one row per scene / robot / latency / mode."""
+def markdown(results: list[dict], unavailable: list[dict] | None = None) -> str:
+    """A table: one row per scene / robot / latency / mode; then the cells the policy
+    could not serve, with the reason."""
     lines = [
         "| scene | robot | Δ total [s] | H | mode | success | exec. time [s] | failures |",
         "|---|---|---|---|---|---|---|---|",
@@ -239,6 +250,9 @@ def markdown(results: list[dict]) -> str:
             f"| {r['scene']} | {r['robot']} | {tot:.3f} | {r['H']} | {r['mode']} | "
             f"{r['success_rate']:.2f} ({r['episodes']}) | {exe} | {f} |"
         )
+    for u in unavailable or []:
+        tot = sum(u["latency_s"].values())
+        lines.append(f"\nnot run: {u['scene']} {u['mode']} at Δ {tot:.3f} s: {u['reason']}")
     return "\n".join(lines) + "\n"
 
 
@@ -305,6 +319,12 @@ class EvalWorker:
         self._scene_name: str | None = None
         self._scene = None
         self._runners: dict[tuple[str, int], object] = {}
+        # what a learned policy raises for an input it was not trained for (another H)
+        self._refusals: tuple[type[Exception], ...] = ()
+        if self.cfg.policy != "expert":
+            from legs_f2f.runtime.learned_policy import LearnedPolicyError
+
+            self._refusals = (LearnedPolicyError,)
 
     def _runner(self, scene_name: str, m: str, li: int):
         from legs_f2f.policy_registry import EXPERT, resolve_policy
@@ -320,7 +340,13 @@ class EvalWorker:
         if (m, li) not in self._runners:
             agg = cfg.aggregation if m in ("naive_async", "mf_umi") else "latest"
             mode = Mode(
-                ModeConfig(name=m, dt=cfg.dt, chunk_len=cfg.chunk_len, aggregation=agg),
+                ModeConfig(
+                    name=m,
+                    dt=cfg.dt,
+                    chunk_len=cfg.chunk_len,
+                    aggregation=agg,
+                    replan_steps=cfg.replan_steps,
+                ),
                 cfg.latencies[li],
                 make_provider(m),
             )
@@ -338,10 +364,14 @@ class EvalWorker:
 
     def run(self, task: dict) -> dict:
         """One episode: ``task`` = {scene, mode, latency (index into ``latencies``), seed};
-        returns its episodes.jsonl record."""
+        returns its episodes.jsonl record, or the record's key fields and ``unavailable``
+        (the reason) when the policy refuses the cell (e.g. trained for another H)."""
         runner = self._runner(task["scene"], task["mode"], task["latency"])
         rec = _record(self.cfg, task, self._scene.robot, runner.mode.H)
-        rec.update(runner.run(task["seed"]).to_dict())
+        try:
+            rec.update(runner.run(task["seed"]).to_dict())
+        except self._refusals as e:
+            rec["unavailable"] = str(e)
         return rec
 
     def close(self) -> None:
@@ -376,6 +406,8 @@ def _record(cfg: EvalConfig, task: dict, robot: str, H: int | None) -> dict:
         "H": H,
         "seed": task["seed"],
     }
+    if cfg.replan_steps != 1:
+        rec["replan_steps"] = cfg.replan_steps
     return rec
 
 
@@ -407,6 +439,7 @@ def run_eval(cfg: EvalConfig, out: Path, progress: bool = True) -> list[dict]:
     keys = [(*_key(_record(cfg, t, _robot(cfg, t["scene"]), None)), t["seed"]) for t in tasks]
     have = {k: done[k] for k in keys if k in done}
     todo = [t for t, k in zip(tasks, keys, strict=True) if k not in have]
+    refused: dict[tuple, str] = {}  # cell -> why the policy cannot serve it
     cell_left: dict[tuple, int] = {}
     for k in keys:
         if k not in have:
@@ -424,7 +457,7 @@ def run_eval(cfg: EvalConfig, out: Path, progress: bool = True) -> list[dict]:
             ray_address=cfg.ray_address,
         )
     else:
-        recs = _serial(cfg, todo)
+        recs = _serial(cfg, todo, refused)
     bar = tqdm(total=len(tasks), initial=len(have), desc="eval", unit="ep", disable=not progress)
 
     def ordered() -> list[dict]:
@@ -433,9 +466,16 @@ def run_eval(cfg: EvalConfig, out: Path, progress: bool = True) -> list[dict]:
     t0 = time.perf_counter()
     with ep_path.open("a") as log:
         for rec in recs:
+            k = (*_key(rec), rec["seed"])
+            if rec.get("skipped") or "unavailable" in rec:
+                if "unavailable" in rec and k[:-1] not in refused:
+                    refused[k[:-1]] = rec["unavailable"]
+                    tqdm.write(f"{rec['mode']} Δ={rec['latency_spec']}: {rec['unavailable']}")
+                bar.update(1)
+                cell_left[k[:-1]] -= 1
+                continue
             log.write(json.dumps(rec) + "\n")
             log.flush()
-            k = (*_key(rec), rec["seed"])
             have[k] = rec
             bar.update(1)
             bar.set_postfix_str(
@@ -457,16 +497,41 @@ def run_eval(cfg: EvalConfig, out: Path, progress: bool = True) -> list[dict]:
         )
     results = summarise(ordered())
     _write_atomic(out / "results.json", json.dumps(results, indent=1) + "\n")
-    _write_atomic(out / "results.md", markdown(results))
+    _write_atomic(out / "results.md", markdown(results, _unavailable(refused)))
+    _write_atomic(out / "unavailable.json", json.dumps(_unavailable(refused), indent=1) + "\n")
     if len(cfg.latencies) > 1:
         plot(results, out / "success_vs_latency.png")
     return results
 
 
-def _serial(cfg: EvalConfig, todo: list[dict]):
+def _unavailable(refused: dict[tuple, str]) -> list[dict]:
+    """The cells a policy refused, as results.json-like entries with the reason."""
+    out = []
+    for k, why in refused.items():
+        scene, robot, policy, mode, lo, li, lc, spec = k
+        out.append(
+            {
+                "scene": scene,
+                "robot": robot,
+                "policy": policy,
+                "mode": mode,
+                "latency_s": {"obs": lo, "inference": li, "controller": lc},
+                "latency_spec": spec,
+                "reason": why,
+            }
+        )
+    return out
+
+
+def _serial(cfg: EvalConfig, todo: list[dict], refused: dict[tuple, str]):
+    """The tasks one after the other; the rest of a cell the policy refused is skipped."""
     worker = EvalWorker(config=config_dict(cfg))
     try:
         for t in todo:
+            rec = _record(cfg, t, _robot(cfg, t["scene"]), None)
+            if _key(rec) in refused:
+                yield {**rec, "skipped": True}
+                continue
             yield worker.run(t)
     finally:
         worker.close()

@@ -4,6 +4,9 @@
                       mode (:func:`legs_f2f.runtime.planners.make_planner`)
     --policy DIR      a directory of learned checkpoints, one per variant, loaded with
                       ``legs_f2f.runtime.learned_policy.load_bundle(DIR).policy_for_mode(mode)``
+    --policy CKPT     one checkpoint directory (``CKPT/config.json`` + ``model.safetensors``):
+                      it serves the modes of its variant, and an ablation of F2F-AP
+                      (``no_contrastive``, ``two_points``, …) serves ``f2f``
 
 Every name resolves to a :class:`~legs_f2f.runtime.policy_interface.Policy`; a bad one raises
 :class:`PolicySpecError` whose message lists what is valid.
@@ -36,6 +39,34 @@ def check_policy_spec(spec: str) -> None:
         raise PolicySpecError(f"unknown policy {spec!r}: no such directory; valid: {VALID}")
     if not p.is_dir():
         raise PolicySpecError(f"policy {spec!r} is a file, not a directory; valid: {VALID}")
+
+
+def _is_checkpoint(p: Path) -> bool:
+    return (p / "config.json").exists() and (p / "model.safetensors").exists()
+
+
+def _checkpoint_policy(learned, ckpt: Path, mode: str) -> Policy:  # noqa: ANN001
+    """One checkpoint as the policy of ``mode``: a one-variant bundle under the name the
+    mode runs, if the checkpoint's variant is that one or (for ``f2f``) an ablation of it."""
+    from policy.diffusion.checkpoint import CheckpointError, read_config
+
+    try:
+        name = read_config(ckpt)["variant"]["name"]
+    except (CheckpointError, KeyError) as e:
+        raise learned.BundleError(f"{ckpt}: {e}") from None
+    if mode not in learned.MODE_VARIANTS:
+        raise learned.BundleError(
+            f"unknown mode {mode!r}; valid: {', '.join(learned.MODE_VARIANTS)}"
+        )
+    want = learned.MODE_VARIANTS[mode]
+    main = set(learned.MODE_VARIANTS.values())
+    if name != want and not (mode == "f2f" and name not in main):
+        serves = [m for m, v in learned.MODE_VARIANTS.items() if v == name] or ["f2f"]
+        raise learned.BundleError(
+            f"checkpoint {ckpt} holds variant {name!r}, which serves mode(s) "
+            f"{', '.join(serves)}, not {mode!r}"
+        )
+    return learned.Bundle(path=ckpt, variants={want: ckpt}).policy_for_mode(mode)
 
 
 def resolve_policy(
@@ -75,6 +106,8 @@ def resolve_policy(
             f"build (no legs_f2f.runtime.learned_policy); valid here: '{EXPERT}'"
         ) from None
     try:
+        if _is_checkpoint(Path(spec)):
+            return _checkpoint_policy(learned, Path(spec), mode)
         return learned.load_bundle(Path(spec)).policy_for_mode(mode)
     except learned.BundleError as e:
         raise PolicySpecError(f"policy {spec!r}: {e}; valid: {VALID}") from e

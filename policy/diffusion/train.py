@@ -21,7 +21,8 @@ features (``--batch-size`` samples: ``--per-episode`` steps of each episode). Th
 loss on the held-out episodes (the last 10 % of each store) is printed every ``--val-every``
 steps; ``--resume`` continues from ``OUT/train_state.*``; the same seed gives the same
 weights. Writes ``OUT/model.safetensors`` + ``OUT/config.json`` (EMA weights) and
-``OUT/train_log.json``.
+``OUT/train_log.json``. ``torchrun --nproc-per-node N -m policy.diffusion.train ...`` trains
+the same command data-parallel (:mod:`policy.diffusion.distributed`).
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from policy.diffusion import flow_paint
+from policy.diffusion import distributed, flow_paint
 from policy.diffusion.backbone import load_backbone, pretrain_stem, save_backbone
 from policy.diffusion.checkpoint import save_policy
 from policy.diffusion.config import ArchConfig, VariantConfig, arch, variant
@@ -270,8 +271,10 @@ def train(args: argparse.Namespace) -> dict:
     data_cfg = DataConfig(
         val_episodes=args.val_episodes, gripper_key=args.gripper_key, max_episodes=args.max_episodes
     )
+    dist_ctx = distributed.setup()  # DDP under torchrun (policy.diffusion.distributed)
     torch.manual_seed(args.seed)
     t_prep = time.perf_counter()
+    distributed.wait_for_main(dist_ctx)  # DDP: rank 0 writes the caches first
     ss, stem, flow_rec, bb_rec = build_samples(
         args.data,
         v,
@@ -285,6 +288,7 @@ def train(args: argparse.Namespace) -> dict:
         painter=args.painter,
         progress=not args.no_progress,
     )
+    distributed.release(dist_ctx)  # DDP
     t_prep = time.perf_counter() - t_prep
     tr = torch.from_numpy(ss.train_ids)
     norm = Normalizer.fit(ss.actions[tr].reshape(-1, 10).numpy(), ss.proprio[tr].numpy())
@@ -300,11 +304,12 @@ def train(args: argparse.Namespace) -> dict:
             return (s + 1) / warm
         return 0.5 * (1 + math.cos(math.pi * (s - warm) / max(1, args.steps - warm)))
 
-    gen = torch.Generator().manual_seed(args.seed)
-    rng = np.random.default_rng(args.seed)
+    gen = torch.Generator().manual_seed(dist_ctx.seed(args.seed))  # DDP: a stream per rank
+    rng = np.random.default_rng(dist_ctx.seed(args.seed))
     step = 0
     if args.resume and (out / "train_state.json").exists():
         step = _load_state(out, model, ema, opt, gen, rng)
+        distributed.reseed_after_resume(dist_ctx, args.seed, step, gen, rng)  # DDP
         print(f"resumed at step {step}")
     log_path = out / "train_log.json"
     log = json.loads(log_path.read_text()) if args.resume and log_path.exists() else {"val": []}
@@ -316,17 +321,18 @@ def train(args: argparse.Namespace) -> dict:
         total=args.steps,
         initial=step,
         desc=f"train {v.name}",
-        disable=args.no_progress,
+        disable=args.no_progress or not dist_ctx.is_main,
         mininterval=10,
     )
     hist: list[float] = []
+    loss_fn = distributed.loss_fn(model, dist_ctx)  # model.loss, or through DDP
     model.train()
     while step < args.steps:
         for gr in opt.param_groups:
             gr["lr"] = args.lr * lr_at(step)
         ids = ss.draw(rng, args.batch_size, args.per_episode)
         shift = rng.integers(-1, 2, size=(len(ids), 2)) if args.shift else None
-        ls = model.loss(ss.batch(ids, shift), gen)
+        ls = loss_fn(ss.batch(ids, shift), gen)
         opt.zero_grad()
         ls["loss"].backward()
         opt.step()
@@ -343,11 +349,16 @@ def train(args: argparse.Namespace) -> dict:
             log["val"].append(
                 {"step": step, "train_denoise": round(float(np.mean(hist[-100:])), 5), **vl}
             )
-            tqdm.write(f"step {step}: train {np.mean(hist[-100:]):.4f} val {vl}")
             log["train_time_s"] = round(t_before + time.perf_counter() - t0, 1)
-            _save_state(out, model, ema, opt, step, gen, rng)
-            log_path.write_text(json.dumps(log, indent=1) + "\n")
+            if dist_ctx.is_main:  # DDP: rank 0 writes
+                tqdm.write(f"step {step}: train {np.mean(hist[-100:]):.4f} val {vl}")
+                _save_state(out, model, ema, opt, step, gen, rng)
+                log_path.write_text(json.dumps(log, indent=1) + "\n")
     bar.close()
+    distributed.check_replicas(dist_ctx, model, ema)  # DDP: every rank holds rank 0's weights
+    if not dist_ctx.is_main:  # DDP: rank 0 writes
+        distributed.teardown(dist_ctx)
+        return {}
     log["train_time_s"] = round(t_before + time.perf_counter() - t0, 1)
     log["prep_time_s"] = round(t_prep, 1)
     meta = {
@@ -367,6 +378,7 @@ def train(args: argparse.Namespace) -> dict:
             "seed": args.seed,
             "batch_size": args.batch_size,
             "per_episode": args.per_episode,
+            "world_size": dist_ctx.world_size,  # DDP: batch_size is per rank
             "lr": args.lr,
             "train_time_s": log["train_time_s"],
             "val": log["val"][-1] if log["val"] else None,
@@ -378,6 +390,7 @@ def train(args: argparse.Namespace) -> dict:
         f"wrote {out / 'model.safetensors'} (sha256 {digest[:12]}…), {out / 'config.json'}; "
         f"trained {log['train_time_s']} s"
     )
+    distributed.teardown(dist_ctx)  # DDP
     return meta
 
 

@@ -1,0 +1,777 @@
+"""``python -m legs_f2f.reproduce``: the paper's study in simulation, one resumable pipeline.
+
+    python -m legs_f2f.reproduce --scene moving_banana --scene carrot_handover \\
+        --stages collect,flow,train,eval,page --out runs/NAME [--tiny] [--workers N]
+
+Each stage calls the project's own commands (as libraries, in this process)::
+
+    collect  legs_f2f.collect            OUT/data/SCENE.zarr (expert demonstrations)
+    flow     policy.flow2future.train    OUT/flow2future/full (and no_heatmap, for that row)
+    train    policy.diffusion.train      OUT/policy/SCENE/VARIANT (the bundle: umi, mf_umi,
+                                         vlash, f2f_ap) and OUT/ablation/SCENE/VARIANT
+    eval     legs_f2f.eval               OUT/eval/SCENE/{main,sweep,ablation_ROW}
+    page     legs_f2f.results_page       docs/results.md + docs/figures/ (``--page-dir``)
+
+A stage item (a scene's store, a checkpoint, an evaluation) is done when
+``OUT/manifest.json`` records it finished with the same input digest: the sha256 of its
+settings and of the digests of what it reads (the store's data, the Flow2Future weights,
+the policy weights). A done item is skipped; an item whose inputs changed is redone from
+scratch; an interrupted one is resumed (collection, both trainings and evaluation resume
+on their own). ``OUT/study.json`` holds the settings. Every run ends with a summary of what
+exists and what is missing. ``--workers N`` / ``--ray-address`` run collection and
+evaluation episodes on Ray; ``--nproc N`` trains through ``torchrun`` (DDP).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+STAGES = ("collect", "flow", "train", "eval", "page")
+MAIN_VARIANTS = ("umi", "mf_umi", "vlash", "f2f_ap")
+LOW_FREQUENCY = "low_frequency"
+"""The ablation row that is no checkpoint: F2F-AP run with fewer inferences (``replan``)."""
+
+
+class StudyError(ValueError):
+    """Study settings or a pipeline state the pipeline refuses."""
+
+
+def _digest(obj: object) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+@dataclass(frozen=True, kw_only=True)
+class StudySettings:
+    """Everything the study runs with (``OUT/study.json``).
+
+    Attributes:
+        collect_episodes: demonstrations per scene (the paper: 100–200).
+        collect_size: recorded wrist image side [px].
+        collect_seed: seed of demonstration 0 (episode i: seed + i).
+        flow_config: Flow2Future architecture (``cpu`` / ``paper``).
+        flow_steps: Flow2Future optimiser steps.
+        flow_batch_size: Flow2Future windows per step.
+        policy_config: diffusion policy architecture.
+        train_steps: policy optimiser steps per variant.
+        backbone_steps: stem pretraining steps (once per scene).
+        train_batch_size: policy samples per step (per rank under DDP).
+        per_episode: policy samples per episode in a batch.
+        train_seed: seed of both trainings.
+        val_episodes: held-out episodes per store, or None for the trainers' 10 %.
+        variants: the bundle's variants (every learned mode's).
+        ablations: (scene, ablation rows) pairs; a row is a variant of
+            :data:`policy.diffusion.config.VARIANTS`, ``mf_umi`` (the bundle's) or
+            ``low_frequency`` (F2F-AP with ``low_frequency_replan``).
+        low_frequency_replan: action steps between two inferences in that row.
+        eval_episodes: evaluation episodes per cell (seeds no training used).
+        eval_seed: seed of evaluation episode 0.
+        eval_robot: embodiment, or None for each scene's own robot.
+        eval_timeout_s: episode time limit [s], or None for the scene's.
+        modes: modes at the paper's latency.
+        latency: the paper's ``OBS,INFERENCE,CONTROLLER`` latency [s].
+        sweep_scenes: scenes of the latency sweep.
+        sweep_total: total latencies of the sweep [s].
+        sweep_modes: modes of the sweep.
+        render_size: wrist frame side rendered for the learned policy [px] (= collect_size).
+        threads: torch threads of the trainings.
+    """
+
+    collect_episodes: int = 200
+    collect_size: int = 96
+    collect_seed: int = 0
+    flow_config: str = "cpu"
+    flow_steps: int = 4000
+    flow_batch_size: int = 16
+    policy_config: str = "cpu"
+    train_steps: int = 2500
+    backbone_steps: int = 1500
+    train_batch_size: int = 64
+    per_episode: int = 8
+    train_seed: int = 0
+    val_episodes: int | None = None
+    variants: tuple[str, ...] = MAIN_VARIANTS
+    ablations: tuple[tuple[str, tuple[str, ...]], ...] = (
+        ("hammer_handover", (LOW_FREQUENCY, "low_contrastive", "no_contrastive", "no_heatmap")),
+        ("moving_banana", ("no_future_state", "mf_umi", "green_lines", "two_points")),
+    )
+    low_frequency_replan: int = 4
+    eval_episodes: int = 50
+    eval_seed: int = 10000
+    eval_robot: str | None = None
+    eval_timeout_s: float | None = None
+    modes: tuple[str, ...] = ("sync", "naive_async", "rtc", "mf_umi", "vlash", "f2f", "oracle")
+    latency: str = "0.125,0.2,0.05"
+    sweep_scenes: tuple[str, ...] = ("moving_banana", "carrot_handover")
+    sweep_total: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
+    sweep_modes: tuple[str, ...] = ("naive_async", "vlash", "f2f")
+    render_size: int = 96
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        from legs_f2f.runtime.modes import MODES
+        from legs_f2f.scenes import SCENES
+        from policy.diffusion.config import VARIANTS
+
+        for n in (
+            "collect_episodes",
+            "collect_size",
+            "flow_steps",
+            "flow_batch_size",
+            "train_steps",
+            "backbone_steps",
+            "train_batch_size",
+            "per_episode",
+            "low_frequency_replan",
+            "eval_episodes",
+            "render_size",
+            "threads",
+        ):
+            v = getattr(self, n)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise StudyError(f"{n} must be an int >= 1, got {v!r}")
+        for n in ("collect_seed", "train_seed", "eval_seed"):
+            v = getattr(self, n)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise StudyError(f"{n} must be an int >= 0, got {v!r}")
+        if self.eval_seed < self.collect_seed + self.collect_episodes and (
+            self.eval_seed + self.eval_episodes > self.collect_seed
+        ):
+            raise StudyError(
+                f"evaluation seeds {self.eval_seed}.. overlap the demonstrations' "
+                f"{self.collect_seed}..{self.collect_seed + self.collect_episodes - 1}"
+            )
+        for v in self.variants:
+            if v not in MAIN_VARIANTS:
+                raise StudyError(f"bundle variant {v!r} is not one of {MAIN_VARIANTS}")
+        for scene, rows in self.ablations:
+            if scene not in SCENES:
+                raise StudyError(f"ablation scene {scene!r} unknown; valid: {', '.join(SCENES)}")
+            for r in rows:
+                if r != LOW_FREQUENCY and r not in VARIANTS:
+                    raise StudyError(
+                        f"ablation row {r!r} is neither {LOW_FREQUENCY!r} nor a variant: "
+                        f"{', '.join(VARIANTS)}"
+                    )
+        for m in (*self.modes, *self.sweep_modes):
+            if m not in MODES:
+                raise StudyError(f"unknown mode {m!r}; valid: {', '.join(MODES)}")
+        for s in self.sweep_scenes:
+            if s not in SCENES:
+                raise StudyError(f"sweep scene {s!r} unknown; valid: {', '.join(SCENES)}")
+        if not self.sweep_total or any(not 0.0 < x <= 5.0 for x in self.sweep_total):
+            raise StudyError(f"sweep_total must be latencies in (0, 5] s, got {self.sweep_total}")
+        if self.val_episodes is not None and self.val_episodes < 1:
+            raise StudyError(f"val_episodes must be >= 1 or None, got {self.val_episodes}")
+
+    def ablation_rows(self, scene: str) -> tuple[str, ...]:
+        """The ablation rows of ``scene`` (none for most scenes)."""
+        return dict(self.ablations).get(scene, ())
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(asdict(self)))
+
+
+TINY = StudySettings(
+    collect_episodes=3,
+    collect_size=32,
+    flow_steps=2,
+    flow_batch_size=2,
+    train_steps=2,
+    backbone_steps=2,
+    train_batch_size=4,
+    per_episode=2,
+    val_episodes=1,
+    ablations=(("moving_banana", ("no_future_state",)), ("hammer_handover", (LOW_FREQUENCY,))),
+    eval_episodes=1,
+    eval_robot="gripper",
+    eval_timeout_s=0.5,
+    modes=("naive_async", "f2f", "oracle"),
+    sweep_total=(0.2, 0.375),
+    sweep_modes=("f2f",),
+    render_size=32,
+)
+"""A study that runs end to end in seconds per stage (the test's): 3 demonstrations at 32²,
+two optimiser steps, one evaluation episode of 0.5 s on the floating gripper, one ablation
+row per ablation scene, a sweep over the trained H and another. Its numbers say that the
+plumbing works, nothing about the method."""
+
+
+# --- the manifest ----------------------------------------------------------------------------
+
+
+class Manifest:
+    """``OUT/manifest.json``: per stage and item, the input digest, the state and the outputs."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.data: dict = {"stages": {}}
+        if path.exists():
+            self.data = json.loads(path.read_text())
+
+    def item(self, stage: str, name: str) -> dict | None:
+        return self.data["stages"].get(stage, {}).get(name)
+
+    def is_done(self, stage: str, name: str, digest: str) -> bool:
+        it = self.item(stage, name)
+        return bool(it) and it.get("status") == "done" and it.get("inputs") == digest
+
+    def set(self, stage: str, name: str, **rec: object) -> None:
+        self.data["stages"].setdefault(stage, {})[name] = {
+            **rec,
+            "updated": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        }
+        tmp = self.path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.data, indent=1, sort_keys=True) + "\n")
+        os.replace(tmp, self.path)
+
+
+@dataclass(kw_only=True)
+class Pipeline:
+    """One study at ``out``.
+
+    Attributes:
+        out: the run directory.
+        scenes: the scenes studied.
+        settings: the study settings.
+        workers, ray_address: Ray for collection and evaluation.
+        nproc: training processes (``torchrun`` when > 1).
+        page_dir: where the results page is written.
+        progress: progress bars.
+    """
+
+    out: Path
+    scenes: tuple[str, ...]
+    settings: StudySettings
+    workers: int = 1
+    ray_address: str | None = None
+    nproc: int = 1
+    page_dir: Path = Path("docs")
+    progress: bool = True
+    manifest: Manifest = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.out = Path(self.out).resolve()
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.manifest = Manifest(self.out / "manifest.json")
+        (self.out / "study.json").write_text(
+            json.dumps({"scenes": list(self.scenes), **self.settings.to_dict()}, indent=1) + "\n"
+        )
+
+    # --- paths --------------------------------------------------------------------------------
+
+    def store(self, scene: str) -> Path:
+        return self.out / "data" / f"{scene}.zarr"
+
+    def flow_dir(self, kind: str) -> Path:
+        return self.out / "flow2future" / kind
+
+    def bundle(self, scene: str) -> Path:
+        return self.out / "policy" / scene
+
+    def ckpt(self, scene: str, variant: str) -> Path:
+        if variant in MAIN_VARIANTS:
+            return self.bundle(scene) / variant
+        return self.out / "ablation" / scene / variant
+
+    def eval_dir(self, scene: str, group: str) -> Path:
+        return self.out / "eval" / scene / group
+
+    # --- what each item reads -----------------------------------------------------------------
+
+    def data_digest(self, scene: str) -> str | None:
+        it = self.manifest.item("collect", scene)
+        return it.get("data_digest") if it and it.get("status") == "done" else None
+
+    def flow_kinds(self) -> tuple[str, ...]:
+        need_nh = any("no_heatmap" in self.settings.ablation_rows(s) for s in self.scenes)
+        return ("full", "no_heatmap") if need_nh else ("full",)
+
+    def flow_digest(self, kind: str) -> str | None:
+        it = self.manifest.item("flow", kind)
+        return it.get("weights") if it and it.get("status") == "done" else None
+
+    def train_items(self) -> list[tuple[str, str]]:
+        """(scene, variant) of every checkpoint: the bundle's, then the ablations'."""
+        items = []
+        for s in self.scenes:
+            vs = list(self.settings.variants)
+            vs += [r for r in self.settings.ablation_rows(s) if r not in (LOW_FREQUENCY, *vs)]
+            items += [(s, v) for v in vs]
+        return items
+
+    def ckpt_digest(self, scene: str, variant: str) -> str | None:
+        it = self.manifest.item("train", f"{scene}/{variant}")
+        return it.get("weights") if it and it.get("status") == "done" else None
+
+    # --- stages -------------------------------------------------------------------------------
+
+    def _say(self, stage: str, name: str, msg: str) -> None:
+        print(f"[{stage}] {name}: {msg}", flush=True)
+
+    def collect(self) -> None:
+        from legs_f2f.collect import CollectConfig, collect
+        from legs_f2f.data import ReplayBuffer
+        from legs_f2f.scenes import SCENES
+        from policy.flow2future.dataset import store_digest
+
+        st = self.settings
+        for scene in self.scenes:
+            want = {
+                "scene": scene,
+                "scene_version": SCENES[scene].version,
+                "episodes": st.collect_episodes,
+                "size": st.collect_size,
+                "seed": st.collect_seed,
+                "fps": 10.0,
+            }
+            dg = _digest(want)
+            if self.manifest.is_done("collect", scene, dg) and self.store(scene).exists():
+                self._say("collect", scene, "done, skipped (same settings)")
+                continue
+            path = self.store(scene)
+            resume = overwrite = False
+            if path.exists():
+                buf = ReplayBuffer.open(path)
+                c = buf.attrs.get("collect", {})
+                same = (
+                    c.get("size") == st.collect_size
+                    and c.get("seed") == st.collect_seed
+                    and buf.attrs.get("scene_version") == SCENES[scene].version
+                    and buf.n_episodes <= st.collect_episodes
+                )
+                resume, overwrite = same, not same
+            self._say(
+                "collect",
+                scene,
+                f"{'resuming' if resume else 'collecting'} {st.collect_episodes} episodes"
+                + (" (settings changed: replacing the store)" if overwrite else ""),
+            )
+            self.manifest.set("collect", scene, status="running", inputs=dg)
+            t0 = time.perf_counter()
+            cfg = CollectConfig(
+                scene=scene,
+                episodes=st.collect_episodes,
+                out=path,
+                size=st.collect_size,
+                seed=st.collect_seed,
+                resume=resume,
+                overwrite=overwrite,
+                workers=self.workers,
+                ray_address=self.ray_address,
+            )
+            summary = collect(cfg, progress=self.progress)
+            data = store_digest(ReplayBuffer.open(path))
+            self.manifest.set(
+                "collect",
+                scene,
+                status="done",
+                inputs=dg,
+                data_digest=data,
+                outputs=[str(path)],
+                episodes=summary["episodes"],
+                expert_success=summary["success_rate"],
+                wall_s=round(time.perf_counter() - t0, 1),
+            )
+            self._say("collect", scene, f"done: {summary['episodes']} episodes, data {data[:12]}")
+
+    def _stores(self) -> list[tuple[str, str]]:
+        got = [(s, self.data_digest(s)) for s in self.scenes]
+        miss = [s for s, d in got if d is None]
+        if miss:
+            raise StudyError(f"no collected store for {', '.join(miss)}: run the collect stage")
+        return got  # type: ignore[return-value]
+
+    def flow(self) -> None:
+        from policy.diffusion.train import dir_digest
+        from policy.flow2future.train import main as flow_main
+
+        st = self.settings
+        stores = self._stores()
+        for kind in self.flow_kinds():
+            inputs = {
+                "data": [d for _, d in stores],
+                "config": st.flow_config,
+                "steps": st.flow_steps,
+                "batch_size": st.flow_batch_size,
+                "seed": st.train_seed,
+                "no_heatmap": kind == "no_heatmap",
+            }
+            dg = _digest(inputs)
+            out = self.flow_dir(kind)
+            if self.manifest.is_done("flow", kind, dg) and (out / "model.safetensors").exists():
+                self._say("flow", kind, "done, skipped (same data and settings)")
+                continue
+            prev = self.manifest.item("flow", kind)
+            resume = bool(prev) and prev.get("inputs") == dg
+            if not resume and out.exists():
+                shutil.rmtree(out)
+            self._say("flow", kind, f"{'resuming' if resume else 'training'} {st.flow_steps} steps")
+            self.manifest.set("flow", kind, status="running", inputs=dg)
+            argv = [x for s, _ in stores for x in ("--data", str(self.store(s)))]
+            argv += ["--config", st.flow_config, "--out", str(out), "--steps", str(st.flow_steps)]
+            argv += ["--batch-size", str(st.flow_batch_size), "--seed", str(st.train_seed)]
+            argv += ["--threads", str(st.threads)]
+            argv += ["--val-every", str(max(1, st.flow_steps // 4))]
+            argv += ["--ckpt-every", str(max(1, min(250, st.flow_steps)))]
+            argv += ["--no-heatmap"] * (kind == "no_heatmap") + ["--resume"] * resume
+            argv += ["--no-progress"] * (not self.progress)
+            t0 = time.perf_counter()
+            if flow_main(argv) != 0:
+                self.manifest.set("flow", kind, status="failed", inputs=dg)
+                raise StudyError(f"flow2future training {kind} failed (its error is above)")
+            w = dir_digest(out)
+            self.manifest.set(
+                "flow",
+                kind,
+                status="done",
+                inputs=dg,
+                weights=w,
+                outputs=[str(out)],
+                wall_s=round(time.perf_counter() - t0, 1),
+            )
+            self._say("flow", kind, f"done: weights {w[:12]}")
+
+    def _flow_for(self, variant: str) -> str | None:
+        """The Flow2Future kind a variant paints with (None: real images)."""
+        from policy.diffusion.config import variant as get_variant
+
+        if not get_variant(variant).uses_flow:
+            return None
+        return "no_heatmap" if variant == "no_heatmap" else "full"
+
+    def train(self) -> None:
+        st = self.settings
+        for scene, v in self.train_items():
+            name = f"{scene}/{v}"
+            data = self.data_digest(scene)
+            if data is None:
+                raise StudyError(f"no collected store for {scene}: run the collect stage")
+            kind = self._flow_for(v)
+            flow = self.flow_digest(kind) if kind else None
+            if kind and flow is None:
+                raise StudyError(f"{name} paints with Flow2Future {kind}: run the flow stage")
+            inputs = {
+                "data": data,
+                "flow2future": flow,
+                "variant": v,
+                "config": st.policy_config,
+                "steps": st.train_steps,
+                "backbone_steps": st.backbone_steps,
+                "batch_size": st.train_batch_size,
+                "per_episode": st.per_episode,
+                "seed": st.train_seed,
+                "val_episodes": st.val_episodes,
+                "nproc": self.nproc,
+            }
+            dg = _digest(inputs)
+            out = self.ckpt(scene, v)
+            if self.manifest.is_done("train", name, dg) and (out / "model.safetensors").exists():
+                self._say("train", name, "done, skipped (same data, flow and settings)")
+                continue
+            prev = self.manifest.item("train", name)
+            resume = bool(prev) and prev.get("inputs") == dg
+            if not resume and out.exists():
+                shutil.rmtree(out)
+            work = self.out / "work" / scene / data[:16]  # the stem and cache of this data
+            argv = ["--data", str(self.store(scene)), "--variant", v, "--config", st.policy_config]
+            argv += [
+                "--out",
+                str(out),
+                "--steps",
+                str(st.train_steps),
+                "--seed",
+                str(st.train_seed),
+            ]
+            argv += ["--backbone", str(work / "backbone"), "--cache", str(work / "cache")]
+            argv += ["--backbone-steps", str(st.backbone_steps)]
+            argv += ["--batch-size", str(st.train_batch_size), "--per-episode", str(st.per_episode)]
+            argv += ["--val-every", str(max(1, st.train_steps // 4)), "--threads", str(st.threads)]
+            if st.val_episodes is not None:
+                argv += ["--val-episodes", str(st.val_episodes)]
+            if kind:
+                argv += ["--flow2future", str(self.flow_dir(kind))]
+            argv += ["--resume"] * resume + ["--no-progress"] * (not self.progress)
+            self._say(
+                "train",
+                name,
+                f"{'resuming' if resume else 'training'} {st.train_steps} steps"
+                + (f" on {self.nproc} processes (torchrun)" if self.nproc > 1 else ""),
+            )
+            self.manifest.set("train", name, status="running", inputs=dg)
+            t0 = time.perf_counter()
+            if self._run_train(argv) != 0:
+                self.manifest.set("train", name, status="failed", inputs=dg)
+                raise StudyError(f"training {name} failed (its error is above)")
+            w = json.loads((out / "config.json").read_text())["sha256"]
+            self.manifest.set(
+                "train",
+                name,
+                status="done",
+                inputs=dg,
+                weights=w,
+                outputs=[str(out)],
+                wall_s=round(time.perf_counter() - t0, 1),
+            )
+            self._say("train", name, f"done: weights {w[:12]}")
+
+    def _run_train(self, argv: list[str]) -> int:
+        if self.nproc == 1:
+            from policy.diffusion.train import main as train_main
+
+            return train_main(argv)
+        torchrun = shutil.which("torchrun") or str(Path(sys.executable).parent / "torchrun")
+        cmd = [torchrun, "--nproc-per-node", str(self.nproc), "-m", "policy.diffusion.train"]
+        return subprocess.run([*cmd, *argv], check=False).returncode
+
+    def eval_items(self) -> list[tuple[str, str, dict]]:
+        """(scene, group, {policy, modes, sweep, replan, needs}) of every evaluation."""
+        st, items = self.settings, []
+        for s in self.scenes:
+            b = str(self.bundle(s))
+            main = [f"{s}/{v}" for v in st.variants]
+            items.append(
+                (s, "main", dict(policy=b, modes=st.modes, sweep=None, replan=1, needs=main))
+            )
+            if s in st.sweep_scenes:
+                items.append(
+                    (
+                        s,
+                        "sweep",
+                        dict(
+                            policy=b,
+                            modes=st.sweep_modes,
+                            sweep=st.sweep_total,
+                            replan=1,
+                            needs=main,
+                        ),
+                    )
+                )
+            for r in st.ablation_rows(s):
+                if r == LOW_FREQUENCY:
+                    spec = dict(
+                        policy=b, modes=("f2f",), sweep=None, replan=st.low_frequency_replan
+                    )
+                    spec["needs"] = [f"{s}/f2f_ap"]
+                elif r == "mf_umi":
+                    continue  # the bundle's mf_umi row of the main table
+                else:
+                    spec = dict(policy=str(self.ckpt(s, r)), modes=("f2f",), sweep=None, replan=1)
+                    spec["needs"] = [f"{s}/{r}"]
+                items.append((s, f"ablation_{r}", spec))
+        return items
+
+    def _servable(self, scene: str, spec: dict) -> tuple[list[str], dict[str, str]]:
+        """The modes the policy can serve, and why each other one cannot."""
+        from legs_f2f.policy_registry import PolicySpecError, resolve_policy
+
+        ok, why = [], {}
+        for m in spec["modes"]:
+            try:
+                resolve_policy(spec["policy"], scene=scene, mode=m)
+            except PolicySpecError as e:
+                why[m] = str(e)
+                continue
+            ok.append(m)
+        return ok, why
+
+    def evaluate(self) -> None:
+        from legs_f2f.eval import EvalConfig, run_eval
+        from legs_f2f.scenes import SCENES
+
+        st = self.settings
+        for scene, group, spec in self.eval_items():
+            name = f"{scene}/{group}"
+            weights = {n: self.ckpt_digest(*n.split("/")) for n in spec["needs"]}
+            if any(w is None for w in weights.values()):
+                miss = [n for n, w in weights.items() if w is None]
+                self._say("eval", name, f"missing checkpoints {', '.join(miss)}: run train")
+                self.manifest.set("eval", name, status="missing", reason=f"no {', '.join(miss)}")
+                continue
+            modes, why = self._servable(scene, spec)
+            inputs = {
+                "weights": weights,
+                "modes": modes,
+                "sweep": spec["sweep"],
+                "replan": spec["replan"],
+                "episodes": st.eval_episodes,
+                "seed": st.eval_seed,
+                "robot": st.eval_robot,
+                "timeout_s": st.eval_timeout_s,
+                "latency": st.latency,
+                "scene_version": SCENES[scene].version,
+                "render_size": st.render_size,
+            }
+            dg = _digest(inputs)
+            out = self.eval_dir(scene, group)
+            for m, w in why.items():
+                self._say("eval", name, f"mode {m} unavailable: {w}")
+            if not modes:
+                self.manifest.set("eval", name, status="missing", inputs=dg, unavailable=why)
+                continue
+            if self.manifest.is_done("eval", name, dg) and (out / "results.json").exists():
+                self._say("eval", name, "done, skipped (same policies and settings)")
+                continue
+            prev = self.manifest.item("eval", name)
+            if out.exists() and not (prev and prev.get("inputs") == dg):
+                shutil.rmtree(out)  # other policies or settings: the old episodes do not count
+            cfg = EvalConfig(
+                scenes=(scene,),
+                robot=st.eval_robot,
+                modes=tuple(modes),
+                policy=spec["policy"],
+                latency=st.latency,
+                sweep_total=spec["sweep"],
+                episodes=st.eval_episodes,
+                seed=st.eval_seed,
+                timeout_s=st.eval_timeout_s,
+                replan_steps=spec["replan"],
+                image_size=st.render_size,
+                out=out,
+                progress=self.progress,
+                workers=self.workers,
+                ray_address=self.ray_address,
+            )
+            n = st.eval_episodes * len(modes) * len(cfg.latencies)
+            self._say("eval", name, f"{n} episodes, modes {','.join(modes)}")
+            self.manifest.set("eval", name, status="running", inputs=dg, unavailable=why)
+            t0 = time.perf_counter()
+            res = run_eval(cfg, out, progress=self.progress)
+            for u in json.loads((out / "unavailable.json").read_text()):
+                tot = sum(u["latency_s"].values())
+                why[f"{u['mode']} at Δ {tot:.3f} s"] = u["reason"]
+            self.manifest.set(
+                "eval",
+                name,
+                status="done",
+                inputs=dg,
+                unavailable=why,
+                outputs=[str(out)],
+                cells=len(res),
+                wall_s=round(time.perf_counter() - t0, 1),
+            )
+            self._say("eval", name, f"done: {len(res)} cells")
+
+    def page(self) -> None:
+        from legs_f2f.results_page import write_page
+
+        paths = write_page(self.out, self.page_dir)
+        self._say("page", str(self.page_dir), "wrote " + ", ".join(str(p) for p in paths))
+
+    # --- the summary --------------------------------------------------------------------------
+
+    def expected(self) -> dict[str, list[str]]:
+        """Every item of every stage, by stage."""
+        return {
+            "collect": list(self.scenes),
+            "flow": list(self.flow_kinds()),
+            "train": [f"{s}/{v}" for s, v in self.train_items()],
+            "eval": [f"{s}/{g}" for s, g, _ in self.eval_items()],
+        }
+
+    def summary(self) -> str:
+        lines = [f"study {self.out}:"]
+        for stage, names in self.expected().items():
+            done = [
+                n for n in names if (self.manifest.item(stage, n) or {}).get("status") == "done"
+            ]
+            lines.append(f"  {stage:8s} {len(done)}/{len(names)} done")
+            for n in names:
+                it = self.manifest.item(stage, n) or {}
+                status = it.get("status", "missing")
+                if status == "done" and not it.get("unavailable"):
+                    continue
+                extra = it.get("reason", "")
+                if it.get("unavailable"):
+                    extra = "modes unavailable: " + ", ".join(it["unavailable"])
+                lines.append(f"    {status:8s} {n}" + (f" ({extra})" if extra else ""))
+        return "\n".join(lines)
+
+    def run(self, stages: tuple[str, ...]) -> None:
+        steps = {
+            "collect": self.collect,
+            "flow": self.flow,
+            "train": self.train,
+            "eval": self.evaluate,
+            "page": self.page,
+        }
+        for i, s in enumerate(stages):
+            print(f"== stage {i + 1}/{len(stages)}: {s}", flush=True)
+            t0 = time.perf_counter()
+            steps[s]()
+            print(f"== {s} finished in {time.perf_counter() - t0:.1f} s", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    ap = argparse.ArgumentParser(
+        prog="python -m legs_f2f.reproduce", description=__doc__.splitlines()[0]
+    )
+    ap.add_argument("--scene", action="append", required=True, help="scene (repeatable, or a,b)")
+    ap.add_argument("--stages", default=",".join(STAGES), help=f"comma-separated of {STAGES}")
+    ap.add_argument("--out", type=Path, required=True, help="the run directory (runs/NAME)")
+    ap.add_argument("--tiny", action="store_true", help="the tiny settings (plumbing check)")
+    ap.add_argument("--workers", type=int, default=1, help="Ray workers of collect and eval")
+    ap.add_argument("--ray-address", default=None, help="join this Ray cluster")
+    ap.add_argument("--nproc", type=int, default=1, help="training processes (torchrun, DDP)")
+    ap.add_argument("--page-dir", type=Path, default=Path("docs"), help="results page dir")
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    from legs_f2f.scenes import SCENES
+
+    scenes = tuple(x.strip() for s in a.scene for x in s.split(",") if x.strip())
+    stages = tuple(x.strip() for x in a.stages.split(",") if x.strip())
+    try:
+        for s in scenes:
+            if s not in SCENES:
+                raise StudyError(f"unknown scene {s!r}; valid: {', '.join(SCENES)}")
+        for s in stages:
+            if s not in STAGES:
+                raise StudyError(f"unknown stage {s!r}; valid: {', '.join(STAGES)}")
+        if not scenes or not stages:
+            raise StudyError("need at least one scene and one stage")
+        if a.nproc < 1:
+            raise StudyError(f"--nproc must be >= 1, got {a.nproc}")
+        settings = TINY if a.tiny else StudySettings()
+        if a.tiny and a.out.resolve() == Path("docs").resolve():
+            raise StudyError("--out must not be docs/")
+        pipe = Pipeline(
+            out=a.out,
+            scenes=scenes,
+            settings=settings,
+            workers=a.workers,
+            ray_address=a.ray_address,
+            nproc=a.nproc,
+            page_dir=a.page_dir,
+            progress=not a.no_progress,
+        )
+    except StudyError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(
+        f"study of {', '.join(scenes)} ({'tiny' if a.tiny else 'full'} settings), stages "
+        f"{','.join(stages)} -> {pipe.out}"
+    )
+    rc = 0
+    try:
+        pipe.run(stages)
+    except (StudyError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        rc = 2
+    print(pipe.summary())
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+__all__ = ["STAGES", "TINY", "Manifest", "Pipeline", "StudyError", "StudySettings", "main"]

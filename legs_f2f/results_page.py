@@ -1,0 +1,394 @@
+"""The results page of a study run: ``docs/results.md`` and its figures, from eval outputs.
+
+    python -m legs_f2f.results_page --run runs/NAME --out docs
+
+Reads what the pipeline (:mod:`legs_f2f.reproduce`) left in ``runs/NAME`` (``study.json``,
+``manifest.json``, ``eval/SCENE/GROUP/{results,unavailable}.json``) and writes:
+
+    docs/results.md                       the tables: success k/n with a 95 % Wilson
+                                          interval, execution time, failure reasons; the
+                                          latency sweep; the ablations beside the paper's
+                                          figures where the paper gives them; what is missing
+    docs/figures/success_vs_latency.png   success against total latency, per sweep scene
+    docs/figures/success_by_task.png      success per task and mode at the paper's latency
+
+Only numbers found in the run are shown; a row the study asks for and the run lacks is
+listed as missing with the reason the pipeline recorded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+PAPER_ABLATIONS: dict[str, dict[str, tuple[int, int]]] = {
+    "hammer_handover": {"f2f_ap": (15, 20), "no_contrastive": (10, 20), "no_heatmap": (6, 20)},
+    "moving_banana": {"f2f_ap": (13, 20), "mf_umi": (11, 20), "no_future_state": (5, 20)},
+}
+"""The paper's ablation figures (successes, trials) that the study's issue quotes."""
+
+ALL_SCENES = (
+    "carrot_handover",
+    "tape_measure_hold",
+    "hammer_handover",
+    "pullback_car",
+    "moving_banana",
+    "rolling_bottle",
+)
+ROW_NAMES = {
+    "f2f_ap": "F2F-AP (full)",
+    "low_frequency": "low-frequency inference",
+    "low_contrastive": "low contrastive weight",
+    "no_contrastive": "no contrastive loss",
+    "no_heatmap": "no heatmap",
+    "no_future_state": "no future state",
+    "mf_umi": "MF-UMI",
+    "green_lines": "green lines",
+    "two_points": "two flow points",
+}
+
+
+class ResultsPageError(ValueError):
+    """A run directory that is not a study run."""
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval of k successes in n trials (95 % for the default z).
+
+    Returns:
+        (low, high) in [0, 1]; (0, 1) for n = 0.
+    """
+    if n <= 0:
+        return 0.0, 1.0
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n, got k = {k}, n = {n}")
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, mid - half), min(1.0, mid + half)
+
+
+def _successes(r: dict) -> int:
+    return round(r["success_rate"] * r["episodes"])
+
+
+def _cell(r: dict) -> str:
+    k, n = _successes(r), r["episodes"]
+    lo, hi = wilson(k, n)
+    return f"{k}/{n} = {k / n:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _exe(r: dict) -> str:
+    return "–" if r["mean_execution_time_s"] is None else f"{r['mean_execution_time_s']:.2f}"
+
+
+def _fails(r: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in sorted(r["failures"].items())) or "–"
+
+
+def _total(r: dict) -> float:
+    return round(sum(r["latency_s"].values()), 4)
+
+
+def load_run(run: Path) -> dict:
+    """Everything of a run the page shows.
+
+    Returns:
+        {study, manifest, groups: {(scene, group): {results, unavailable}}}.
+    """
+    run = Path(run)
+    if not (run / "study.json").exists():
+        raise ResultsPageError(f"{run} is no study run (no study.json; see legs_f2f.reproduce)")
+    study = json.loads((run / "study.json").read_text())
+    man_p = run / "manifest.json"
+    manifest = json.loads(man_p.read_text()) if man_p.exists() else {"stages": {}}
+    groups: dict[tuple[str, str], dict] = {}
+    for res in sorted((run / "eval").glob("*/*/results.json")):
+        d = res.parent
+        un = d / "unavailable.json"
+        groups[(d.parent.name, d.name)] = {
+            "results": json.loads(res.read_text()),
+            "unavailable": json.loads(un.read_text()) if un.exists() else [],
+        }
+    return {"study": study, "manifest": manifest, "groups": groups}
+
+
+def _why_missing(data: dict, scene: str, group: str, mode: str | None = None) -> str:
+    it = data["manifest"]["stages"].get("eval", {}).get(f"{scene}/{group}")
+    if it is None:
+        return "not evaluated yet"
+    if mode is not None:
+        for k, v in (it.get("unavailable") or {}).items():
+            if k == mode or k.startswith(f"{mode} at"):
+                return v
+    if it.get("status") != "done":
+        return it.get("reason") or f"evaluation {it.get('status')}"
+    return "not in the results"
+
+
+def _main_table(data: dict) -> list[str]:
+    st = data["study"]
+    lines = [
+        "| task | robot | mode | success k/n = rate [95 % CI] | exec. time [s] | failures |",
+        "|---|---|---|---|---|---|",
+    ]
+    missing = []
+    for scene in st["scenes"]:
+        g = data["groups"].get((scene, "main"))
+        rows = {r["mode"]: r for r in (g["results"] if g else [])}
+        for m in st["modes"]:
+            r = rows.get(m)
+            if r is None:
+                missing.append(f"- {scene} `{m}`: {_why_missing(data, scene, 'main', m)}")
+                continue
+            lines.append(f"| {scene} | {r['robot']} | {m} | {_cell(r)} | {_exe(r)} | {_fails(r)} |")
+    for scene in ALL_SCENES:
+        if scene not in st["scenes"]:
+            missing.append(f"- {scene}: not in this run's scenes")
+    return lines + (["", "Missing:", "", *missing] if missing else [])
+
+
+def _sweep_table(data: dict) -> list[str]:
+    st = data["study"]
+    lines = ["| task | mode | Δ total [s] | H | success k/n = rate [95 % CI] | exec. time [s] |"]
+    lines.append("|---|---|---|---|---|---|")
+    missing = []
+    for scene in st["sweep_scenes"]:
+        if scene not in st["scenes"]:
+            missing.append(f"- {scene}: not in this run's scenes")
+            continue
+        g = data["groups"].get((scene, "sweep"))
+        if g is None:
+            missing.append(f"- {scene}: {_why_missing(data, scene, 'sweep')}")
+            continue
+        for r in sorted(g["results"], key=lambda r: (r["mode"], _total(r))):
+            lines.append(
+                f"| {scene} | {r['mode']} | {_total(r):.3f} | {r['H']} | {_cell(r)} | {_exe(r)} |"
+            )
+        for u in g["unavailable"]:
+            missing.append(f"- {scene} `{u['mode']}` at Δ {_total(u):.3f} s: {u['reason']}")
+    return lines + (["", "Not run:", "", *missing] if missing else [])
+
+
+def _ablation_table(data: dict) -> list[str]:
+    st = data["study"]
+    out: list[str] = []
+    for scene, rows in st["ablations"]:
+        out += [f"### {scene}", ""]
+        if scene not in st["scenes"]:
+            out += [f"Missing: {scene} is not in this run's scenes.", ""]
+            continue
+        paper = PAPER_ABLATIONS.get(scene, {})
+        out += ["| row | ours: success k/n = rate [95 % CI] | exec. time [s] | paper |"]
+        out += ["|---|---|---|---|"]
+        main = {
+            r["mode"]: r for r in (data["groups"].get((scene, "main")) or {}).get("results", [])
+        }
+        missing = []
+        for row in ("f2f_ap", *rows):
+            if row == "f2f_ap":
+                r, why = main.get("f2f"), _why_missing(data, scene, "main", "f2f")
+            elif row == "mf_umi":
+                r, why = main.get("mf_umi"), _why_missing(data, scene, "main", "mf_umi")
+            else:
+                g = data["groups"].get((scene, f"ablation_{row}"))
+                r = g["results"][0] if g and g["results"] else None
+                why = _why_missing(data, scene, f"ablation_{row}", "f2f")
+            p = paper.get(row)
+            ps = f"{p[0]}/{p[1]} = {p[0] / p[1]:.2f}" if p else "–"
+            name = ROW_NAMES.get(row, row)
+            if r is None:
+                missing.append(f"- {name}: {why}")
+                out.append(f"| {name} | missing | – | {ps} |")
+            else:
+                out.append(f"| {name} | {_cell(r)} | {_exe(r)} | {ps} |")
+        out += [""] + (["Missing:", "", *missing, ""] if missing else [])
+    return out
+
+
+def plot_sweep(data: dict, path: Path) -> bool:
+    """Success against total latency with 95 % intervals; False if there is no sweep."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [(s, g) for (s, grp), g in sorted(data["groups"].items()) if grp == "sweep"]
+    if not panels:
+        return False
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.8), squeeze=False)
+    for ax, (scene, g) in zip(axes[0], panels, strict=True):
+        for m in dict.fromkeys(r["mode"] for r in g["results"]):
+            rs = sorted((r for r in g["results"] if r["mode"] == m), key=_total)
+            x = [_total(r) for r in rs]
+            y = [r["success_rate"] for r in rs]
+            ci = [wilson(_successes(r), r["episodes"]) for r in rs]
+            err = [[v - c[0] for v, c in zip(y, ci, strict=True)]]
+            err += [[c[1] - v for v, c in zip(y, ci, strict=True)]]
+            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=m)
+        ax.set(title=scene, xlabel="total latency Δ [s]", ylabel="success rate", ylim=(-0.05, 1.05))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def plot_tasks(data: dict, path: Path) -> bool:
+    """Success per task and mode at the paper's latency (95 % intervals); False if none."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    rows = [(s, r) for (s, grp), g in sorted(data["groups"].items()) if grp == "main"
+            for r in g["results"]]  # fmt: skip
+    if not rows:
+        return False
+    scenes = list(dict.fromkeys(s for s, _ in rows))
+    modes = [m for m in data["study"]["modes"] if any(r["mode"] == m for _, r in rows)]
+    w = 0.8 / max(1, len(modes))
+    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(scenes) * max(1, len(modes)) / 3), 3.8))
+    for j, m in enumerate(modes):
+        xs, ys, lo, hi = [], [], [], []
+        for i, s in enumerate(scenes):
+            r = next((r for sc, r in rows if sc == s and r["mode"] == m), None)
+            if r is None:
+                continue
+            a, b = wilson(_successes(r), r["episodes"])
+            xs.append(i + (j - (len(modes) - 1) / 2) * w)
+            ys.append(r["success_rate"])
+            lo.append(r["success_rate"] - a)
+            hi.append(b - r["success_rate"])
+        ax.bar(xs, ys, w, yerr=[lo, hi], capsize=2, label=m)
+    ax.set_xticks(np.arange(len(scenes)), scenes, rotation=15)
+    ax.set(ylabel="success rate", ylim=(0, 1.05), title="success at the paper's latency")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8, ncol=min(4, len(modes)))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def render_page(data: dict, run: Path, figures: dict[str, bool]) -> str:
+    """The markdown of the page (figures: which PNGs were written)."""
+    st = data["study"]
+    from legs_f2f.reproduce import TINY
+
+    robot = st["eval_robot"] or "each task's own"
+    tiny = all(st.get(k) == v for k, v in TINY.to_dict().items())
+    lines = [
+        "# Results: the paper's study in simulation",
+        "",
+        f"Generated by `python -m legs_f2f.reproduce ... --stages ...,page` from the run "
+        f"`{run}` (scenes: {', '.join(st['scenes'])}). Every number below is read from that "
+        "run's evaluation outputs; rows the study asks for and the run lacks are listed as "
+        "missing. Success is k/n with its 95 % Wilson interval; execution time is the mean "
+        "over successful episodes, from the first action to success.",
+        "",
+    ]
+    if tiny:
+        lines += [
+            "**This page comes from the `--tiny` settings** (a handful of demonstrations, two "
+            "optimiser steps, one short episode per cell): it shows that the pipeline runs "
+            "end to end; its numbers say nothing about the method.",
+            "",
+        ]
+    lines += [
+        f"Settings: {st['collect_episodes']} demonstrations per task at {st['collect_size']}², "
+        f"Flow2Future {st['flow_steps']} steps, policies {st['train_steps']} steps each; "
+        f"{st['eval_episodes']} evaluation episodes per cell from seed {st['eval_seed']}, "
+        f"latency {st['latency']} s (obs, inference, controller), robot "
+        f"{robot}.",
+        "",
+        "## Comparison at the paper's latency",
+        "",
+        *_main_table(data),
+        "",
+    ]
+    if figures.get("tasks"):
+        lines += ["![success per task](figures/success_by_task.png)", ""]
+    lines += ["## Latency sweep", ""]
+    lines += [
+        "The future-aware variants are trained for one H (4 steps at 10 Hz); at a total "
+        "latency whose H differs, the learned policy refuses the input (listed below) "
+        "instead of predicting from the wrong step.",
+        "",
+        *_sweep_table(data),
+        "",
+    ]
+    if figures.get("sweep"):
+        lines += ["![success against latency](figures/success_vs_latency.png)", ""]
+    lines += ["## Ablations", "", *_ablation_table(data)]
+    lines += [
+        "## Video strips",
+        "",
+        "Missing: `legs_f2f.eval` records no frames (neither the third-person view nor the "
+        "painted wrist view ô(t+H)), so no strip per mode can be made from the evaluation yet.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_page(run: Path, out: Path) -> list[Path]:
+    """Write ``out/results.md`` and ``out/figures/*.png`` from the run; returns the paths."""
+    run, out = Path(run), Path(out)
+    data = load_run(run)
+    fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    figs = {
+        "sweep": plot_sweep(data, fig_dir / "success_vs_latency.png"),
+        "tasks": plot_tasks(data, fig_dir / "success_by_task.png"),
+    }
+    if figs["sweep"]:
+        written.append(fig_dir / "success_vs_latency.png")
+    if figs["tasks"]:
+        written.append(fig_dir / "success_by_task.png")
+    try:
+        shown = run.resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        shown = run
+    (out / "results.md").write_text(render_page(data, shown, figs))
+    return [out / "results.md", *written]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m legs_f2f.results_page", description=__doc__.splitlines()[0]
+    )
+    ap.add_argument("--run", type=Path, required=True, help="the study run (runs/NAME)")
+    ap.add_argument("--out", type=Path, default=Path("docs"), help="page directory")
+    a = ap.parse_args(argv)
+    try:
+        paths = write_page(a.run, a.out)
+    except ResultsPageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print((a.out / "results.md").read_text())
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+__all__ = [
+    "PAPER_ABLATIONS",
+    "ResultsPageError",
+    "load_run",
+    "main",
+    "plot_sweep",
+    "plot_tasks",
+    "render_page",
+    "wilson",
+    "write_page",
+]
