@@ -1,0 +1,127 @@
+"""legs_f2f.reproduce end to end at --tiny, its resume / redo rules, the results page, and
+DDP training under torchrun (gloo, 2 CPU processes) on the tiny run's store."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from legs_f2f.reproduce import TINY, Pipeline, StudyError, StudySettings, main
+from legs_f2f.results_page import wilson
+
+SCENE = "moving_banana"
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> tuple[Path, Path, str]:
+    """One tiny study of moving_banana, every stage; (run, page dir, its output)."""
+    root = tmp_path_factory.mktemp("study")
+    run, page = root / "run", root / "docs"
+    import io
+    from contextlib import redirect_stdout
+
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        rc = main(
+            ["--scene", SCENE, "--out", str(run), "--tiny", "--no-progress"]
+            + ["--page-dir", str(page)]
+        )
+    assert rc == 0, buf.getvalue()[-3000:]
+    return run, page, buf.getvalue()
+
+
+def test_tiny_study_runs_every_stage_and_records_it(tiny_run) -> None:
+    run, page, out = tiny_run
+    for i, s in enumerate(("collect", "flow", "train", "eval", "page")):
+        assert f"== stage {i + 1}/5: {s}" in out
+    man = json.loads((run / "manifest.json").read_text())["stages"]
+    assert man["collect"][SCENE]["status"] == "done" and man["collect"][SCENE]["episodes"] == 3
+    assert set(man["flow"]) == {"full"}  # no no_heatmap row in this scene's ablations
+    want = {f"{SCENE}/{v}" for v in ("umi", "mf_umi", "vlash", "f2f_ap", "no_future_state")}
+    assert set(man["train"]) == want and all(x["status"] == "done" for x in man["train"].values())
+    assert {"main", "sweep", "ablation_no_future_state"} == {k.split("/")[1] for k in man["eval"]}
+    # the oracle and the sweep's other H are not served, and say why
+    assert "oracle" in man["eval"][f"{SCENE}/main"]["unavailable"]
+    sweep = json.loads((run / "eval" / SCENE / "sweep" / "results.json").read_text())
+    assert [r["H"] for r in sweep] == [4]
+    un = json.loads((run / "eval" / SCENE / "sweep" / "unavailable.json").read_text())
+    assert len(un) == 1 and "t+4" in un[0]["reason"]
+    assert "eval     3/3 done" in out and "modes unavailable: oracle" in out
+
+
+def test_rerun_skips_what_is_done_and_redoes_what_changed(tiny_run, capsys) -> None:
+    run, page, _ = tiny_run
+    before = json.loads((run / "manifest.json").read_text())["stages"]
+    assert main(["--scene", SCENE, "--out", str(run), "--tiny", "--no-progress", "--page-dir",
+                 str(page), "--stages", "collect,flow,train,eval"]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert "training" not in out and "collecting" not in out and "episodes, modes" not in out
+    assert out.count("done, skipped") == 1 + 1 + 5 + 3
+    # more evaluation episodes: only the evaluations run again, nothing is retrained
+    pipe = Pipeline(
+        out=run,
+        scenes=(SCENE,),
+        settings=replace(TINY, eval_episodes=2, sweep_scenes=()),
+        progress=False,
+        page_dir=page,
+    )
+    pipe.run(("train", "eval"))
+    out = capsys.readouterr().out
+    assert "training" not in out and f"[eval] {SCENE}/main: 4 episodes" in out
+    after = json.loads((run / "manifest.json").read_text())["stages"]
+    assert after["train"] == before["train"]
+    res = json.loads((run / "eval" / SCENE / "main" / "results.json").read_text())
+    assert {r["episodes"] for r in res} == {2}
+    pipe.run(("eval",))  # and now that is done too
+    assert "episodes, modes" not in capsys.readouterr().out
+
+
+def test_results_page_shows_tables_intervals_and_what_is_missing(tiny_run) -> None:
+    run, page, _ = tiny_run
+    text = (page / "results.md").read_text()
+    assert "--tiny" in text and "## Comparison at the paper's latency" in text
+    assert "| moving_banana | gripper | f2f | 0/1 = 0.00 [0.00, 0.79] |" in text or (
+        "| moving_banana | gripper | f2f | 1/1 = 1.00 [0.21, 1.00] |" in text
+    )
+    assert "moving_banana `oracle`" in text and "carrot_handover: not in this run's scenes" in text
+    assert "| no future state |" in text and "5/20 = 0.25" in text  # the paper beside ours
+    assert "Video strips" in text and "Missing" in text
+    for f in ("success_vs_latency.png", "success_by_task.png"):
+        assert (page / "figures" / f).stat().st_size > 5000
+
+
+def test_wilson_interval_and_settings_checks() -> None:
+    lo, hi = wilson(5, 10)
+    assert abs(lo - 0.2366) < 1e-3 and abs(hi - 0.7634) < 1e-3
+    assert wilson(0, 1)[0] == 0.0 and abs(wilson(0, 1)[1] - 0.7935) < 1e-3
+    with pytest.raises(StudyError, match="overlap"):
+        StudySettings(eval_seed=5)
+    with pytest.raises(StudyError, match="ablation row"):
+        StudySettings(ablations=(("moving_banana", ("nope",)),))
+    assert main(["--scene", "nope", "--out", "/tmp/x"]) == 2
+
+
+@pytest.mark.ddp
+def test_torchrun_two_process_training_on_cpu(tiny_run, tmp_path: Path) -> None:
+    run, _, _ = tiny_run
+    torchrun = shutil.which("torchrun") or str(Path(sys.executable).parent / "torchrun")
+    out = tmp_path / "ddp" / "umi"
+    cmd = [torchrun, "--nproc-per-node", "2", "-m", "policy.diffusion.train"]
+    cmd += ["--data", str(run / "data" / f"{SCENE}.zarr"), "--variant", "umi", "--out", str(out)]
+    cmd += ["--steps", "3", "--backbone-steps", "2", "--batch-size", "4", "--per-episode", "2"]
+    cmd += ["--val-every", "3", "--val-episodes", "1", "--no-progress"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env, check=False)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["train"]["world_size"] == 2 and cfg["train"]["steps"] == 3
+    assert r.stdout.count("wrote ") == 1  # rank 0 alone writes
