@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test lint venv clean models
+.PHONY: demo test lint venv clean models reproduce reproduce-tiny
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
@@ -36,6 +36,25 @@ lint: $(STAMP)
 
 models: $(STAMP)
 	$(BIN)/python -m legs_f2f.models.build
+
+# The paper's study (legs_f2f.reproduce): every stage, or one with `make reproduce-STAGE`
+# (collect, flow, train, eval, page); each skips what is done with the same inputs.
+STUDY ?= runs/study
+SCENES ?= carrot_handover,tape_measure_hold,hammer_handover,pullback_car,moving_banana,rolling_bottle
+WORKERS ?= 1
+NPROC ?= 1
+REPRODUCE = $(BIN)/python -m legs_f2f.reproduce --scene $(SCENES) --out $(STUDY) \
+	--workers $(WORKERS) --nproc $(NPROC)
+
+reproduce: $(STAMP)
+	$(REPRODUCE)
+
+reproduce-collect reproduce-flow reproduce-train reproduce-eval reproduce-page: reproduce-%: $(STAMP)
+	$(REPRODUCE) --stages $*
+
+# The same pipeline at the tiny settings (seconds per stage): a plumbing check.
+reproduce-tiny: $(STAMP)
+	$(BIN)/python -m legs_f2f.reproduce --scene $(SCENES) --out runs/tiny --tiny
 
 clean:
 	rm -rf $(VENV) out

@@ -194,9 +194,7 @@ TINY = StudySettings(
     eval_episodes=1,
     eval_robot="gripper",
     eval_timeout_s=0.5,
-    modes=("naive_async", "f2f", "oracle"),
     sweep_total=(0.2, 0.375),
-    sweep_modes=("f2f",),
     render_size=32,
 )
 """A study that runs end to end in seconds per stage (the test's): 3 demonstrations at 32²,

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -130,54 +131,108 @@ def _why_missing(data: dict, scene: str, group: str, mode: str | None = None) ->
     return "not in the results"
 
 
+def _reason(why: str) -> str:
+    """A refusal's message without the policy's path and the list of valid specs, so that
+    the same reason on several tasks reads once."""
+    why = re.sub(r"^policy '[^']*': ", "", why)
+    return re.sub(r"; valid: .*$", "", why)
+
+
+def _missing_list(missing: dict[str, list[str]]) -> list[str]:
+    """``reason -> ["scene what", ...]`` as a markdown list: one line per reason, the
+    items grouped by scene."""
+    if not missing:
+        return []
+    merged: dict[str, list[str]] = {}
+    for why, items in missing.items():
+        merged.setdefault(_reason(why), []).extend(items)
+    out = ["", "Missing:", ""]
+    for why, items in merged.items():
+        by: dict[str, list[str]] = {}
+        for it in items:
+            scene, _, what = it.partition(" ")
+            by.setdefault(scene, []).append(what)
+        parts = [f"{s} {', '.join(w for w in ws if w)}".strip() for s, ws in by.items()]
+        out.append(f"- {'; '.join(parts)}: {why}")
+    return out
+
+
+def _reference() -> dict:
+    """The full study's settings (what the page measures a run against)."""
+    from legs_f2f.reproduce import StudySettings
+
+    return StudySettings().to_dict()
+
+
 def _main_table(data: dict) -> list[str]:
-    st = data["study"]
+    st, ref = data["study"], _reference()
     lines = [
         "| task | robot | mode | success k/n = rate [95 % CI] | exec. time [s] | failures |",
         "|---|---|---|---|---|---|",
     ]
-    missing = []
-    for scene in st["scenes"]:
+    missing: dict[str, list[str]] = {}
+    modes = list(dict.fromkeys([*ref["modes"], *st["modes"]]))
+    for scene in [*st["scenes"], *(s for s in ALL_SCENES if s not in st["scenes"])]:
+        if scene not in st["scenes"]:
+            missing.setdefault("not in this run's scenes", []).append(scene)
+            continue
         g = data["groups"].get((scene, "main"))
         rows = {r["mode"]: r for r in (g["results"] if g else [])}
-        for m in st["modes"]:
+        for m in modes:
             r = rows.get(m)
-            if r is None:
-                missing.append(f"- {scene} `{m}`: {_why_missing(data, scene, 'main', m)}")
+            if r is not None:
+                lines.append(
+                    f"| {scene} | {r['robot']} | {m} | {_cell(r)} | {_exe(r)} | {_fails(r)} |"
+                )
                 continue
-            lines.append(f"| {scene} | {r['robot']} | {m} | {_cell(r)} | {_exe(r)} | {_fails(r)} |")
-    for scene in ALL_SCENES:
-        if scene not in st["scenes"]:
-            missing.append(f"- {scene}: not in this run's scenes")
-    return lines + (["", "Missing:", "", *missing] if missing else [])
+            why = "not in this run's modes"
+            if m in st["modes"]:
+                why = _why_missing(data, scene, "main", m)
+            missing.setdefault(why, []).append(f"{scene} `{m}`")
+    return lines + _missing_list(missing)
 
 
 def _sweep_table(data: dict) -> list[str]:
-    st = data["study"]
+    st, ref = data["study"], _reference()
     lines = ["| task | mode | Δ total [s] | H | success k/n = rate [95 % CI] | exec. time [s] |"]
     lines.append("|---|---|---|---|---|---|")
-    missing = []
-    for scene in st["sweep_scenes"]:
+    missing: dict[str, list[str]] = {}
+    totals = sorted({*ref["sweep_total"], *st["sweep_total"]})
+    cells: dict[str, dict[tuple[str, str], list[float]]] = {}
+    modes = list(dict.fromkeys([*ref["sweep_modes"], *st["sweep_modes"]]))
+    for scene in dict.fromkeys([*ref["sweep_scenes"], *st["sweep_scenes"]]):
         if scene not in st["scenes"]:
-            missing.append(f"- {scene}: not in this run's scenes")
+            missing.setdefault("not in this run's scenes", []).append(scene)
             continue
-        g = data["groups"].get((scene, "sweep"))
-        if g is None:
-            missing.append(f"- {scene}: {_why_missing(data, scene, 'sweep')}")
-            continue
-        for r in sorted(g["results"], key=lambda r: (r["mode"], _total(r))):
-            lines.append(
-                f"| {scene} | {r['mode']} | {_total(r):.3f} | {r['H']} | {_cell(r)} | {_exe(r)} |"
+        g = data["groups"].get((scene, "sweep")) or {"results": [], "unavailable": []}
+        got = {(r["mode"], round(_total(r), 3)): r for r in g["results"]}
+        refused = {(u["mode"], round(_total(u), 3)): u["reason"] for u in g["unavailable"]}
+        for m in modes:
+            for x in totals:
+                r = got.get((m, round(x, 3)))
+                if r is not None:
+                    lines.append(f"| {scene} | {m} | {x:.3f} | {r['H']} | {_cell(r)} | {_exe(r)} |")
+                    continue
+                why = refused.get((m, round(x, 3)))
+                if why is None and (m not in st["sweep_modes"] or x not in st["sweep_total"]):
+                    why = "not in this run's sweep"
+                elif why is None:
+                    why = _why_missing(data, scene, "sweep", m)
+                cells.setdefault(why, {}).setdefault((scene, m), []).append(x)
+    for why, by in cells.items():
+        for (scene, m), xs in by.items():
+            missing.setdefault(why, []).append(
+                f"{scene} `{m}` at Δ {', '.join(f'{x:g}' for x in xs)} s"
             )
-        for u in g["unavailable"]:
-            missing.append(f"- {scene} `{u['mode']}` at Δ {_total(u):.3f} s: {u['reason']}")
-    return lines + (["", "Not run:", "", *missing] if missing else [])
+    return lines + _missing_list(missing)
 
 
 def _ablation_table(data: dict) -> list[str]:
-    st = data["study"]
+    st, ref = data["study"], _reference()
+    mine = {s: list(r) for s, r in st["ablations"]}
     out: list[str] = []
-    for scene, rows in st["ablations"]:
+    for scene, ref_rows in ref["ablations"]:
+        rows = list(dict.fromkeys([*ref_rows, *mine.get(scene, [])]))
         out += [f"### {scene}", ""]
         if scene not in st["scenes"]:
             out += [f"Missing: {scene} is not in this run's scenes.", ""]
@@ -185,15 +240,18 @@ def _ablation_table(data: dict) -> list[str]:
         paper = PAPER_ABLATIONS.get(scene, {})
         out += ["| row | ours: success k/n = rate [95 % CI] | exec. time [s] | paper |"]
         out += ["|---|---|---|---|"]
-        main = {
-            r["mode"]: r for r in (data["groups"].get((scene, "main")) or {}).get("results", [])
-        }
-        missing = []
+        g_main = data["groups"].get((scene, "main")) or {"results": []}
+        main = {r["mode"]: r for r in g_main["results"]}
+        missing: dict[str, list[str]] = {}
         for row in ("f2f_ap", *rows):
             if row == "f2f_ap":
                 r, why = main.get("f2f"), _why_missing(data, scene, "main", "f2f")
             elif row == "mf_umi":
                 r, why = main.get("mf_umi"), _why_missing(data, scene, "main", "mf_umi")
+                if "mf_umi" not in st["modes"]:
+                    why = "not in this run's modes"
+            elif row not in mine.get(scene, []):
+                r, why = None, "not in this run's ablation rows"
             else:
                 g = data["groups"].get((scene, f"ablation_{row}"))
                 r = g["results"][0] if g and g["results"] else None
@@ -202,11 +260,11 @@ def _ablation_table(data: dict) -> list[str]:
             ps = f"{p[0]}/{p[1]} = {p[0] / p[1]:.2f}" if p else "–"
             name = ROW_NAMES.get(row, row)
             if r is None:
-                missing.append(f"- {name}: {why}")
+                missing.setdefault(why, []).append(f"{scene} {name}")
                 out.append(f"| {name} | missing | – | {ps} |")
             else:
                 out.append(f"| {name} | {_cell(r)} | {_exe(r)} | {ps} |")
-        out += [""] + (["Missing:", "", *missing, ""] if missing else [])
+        out += [*_missing_list(missing), ""]
     return out
 
 
@@ -254,7 +312,7 @@ def plot_tasks(data: dict, path: Path) -> bool:
     scenes = list(dict.fromkeys(s for s, _ in rows))
     modes = [m for m in data["study"]["modes"] if any(r["mode"] == m for _, r in rows)]
     w = 0.8 / max(1, len(modes))
-    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(scenes) * max(1, len(modes)) / 3), 3.8))
+    fig, ax = plt.subplots(figsize=(min(12.0, 2.0 + 1.6 * len(scenes)), 4.0))
     for j, m in enumerate(modes):
         xs, ys, lo, hi = [], [], [], []
         for i, s in enumerate(scenes):
@@ -356,7 +414,8 @@ def write_page(run: Path, out: Path) -> list[Path]:
         shown = run.resolve().relative_to(Path.cwd().resolve())
     except ValueError:
         shown = run
-    (out / "results.md").write_text(render_page(data, shown, figs))
+    text = render_page(data, shown, figs).replace(str(run.resolve()), str(shown))
+    (out / "results.md").write_text(text)
     return [out / "results.md", *written]
 
 

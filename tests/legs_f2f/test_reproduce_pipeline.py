@@ -52,9 +52,15 @@ def test_tiny_study_runs_every_stage_and_records_it(tiny_run) -> None:
     # the oracle and the sweep's other H are not served, and say why
     assert "oracle" in man["eval"][f"{SCENE}/main"]["unavailable"]
     sweep = json.loads((run / "eval" / SCENE / "sweep" / "results.json").read_text())
-    assert [r["H"] for r in sweep] == [4]
+    assert sorted((r["mode"], r["H"]) for r in sweep) == [
+        ("f2f", 4),
+        ("naive_async", 2),
+        ("naive_async", 4),
+        ("vlash", 4),
+    ]  # the future-aware checkpoints are trained for H = 4 and refuse H = 2:
     un = json.loads((run / "eval" / SCENE / "sweep" / "unavailable.json").read_text())
-    assert len(un) == 1 and "t+4" in un[0]["reason"]
+    assert sorted(u["mode"] for u in un) == ["f2f", "vlash"]
+    assert all("t+4" in u["reason"] and "t+2" in u["reason"] for u in un)
     assert "eval     3/3 done" in out and "modes unavailable: oracle" in out
 
 
@@ -70,17 +76,17 @@ def test_rerun_skips_what_is_done_and_redoes_what_changed(tiny_run, capsys) -> N
     pipe = Pipeline(
         out=run,
         scenes=(SCENE,),
-        settings=replace(TINY, eval_episodes=2, sweep_scenes=()),
+        settings=replace(TINY, eval_episodes=2, sweep_scenes=(), modes=("naive_async",)),
         progress=False,
         page_dir=page,
     )
     pipe.run(("train", "eval"))
     out = capsys.readouterr().out
-    assert "training" not in out and f"[eval] {SCENE}/main: 4 episodes" in out
+    assert "training" not in out and f"[eval] {SCENE}/main: 2 episodes" in out
     after = json.loads((run / "manifest.json").read_text())["stages"]
     assert after["train"] == before["train"]
     res = json.loads((run / "eval" / SCENE / "main" / "results.json").read_text())
-    assert {r["episodes"] for r in res} == {2}
+    assert [(r["mode"], r["episodes"]) for r in res] == [("naive_async", 2)]
     pipe.run(("eval",))  # and now that is done too
     assert "episodes, modes" not in capsys.readouterr().out
 
