@@ -657,6 +657,47 @@ class Pipeline:
                 wall_s=round(time.perf_counter() - t0, 1),
             )
             self._say("eval", name, f"done: {len(res)} cells")
+        self.strips()
+
+    def strip_scene(self) -> str:
+        """The scene whose episodes make the video strips (the first sweep scene studied)."""
+        return next((s for s in self.settings.sweep_scenes if s in self.scenes), self.scenes[0])
+
+    def strips(self) -> None:
+        """One video strip per mode of the main evaluation of :meth:`strip_scene` (episode
+        ``eval_seed``), in ``OUT/strips/MODE.png``; redone when that evaluation's inputs
+        change."""
+        from legs_f2f.eval import EvalConfig
+        from legs_f2f.strips import record_strip
+
+        st, scene = self.settings, self.strip_scene()
+        main = self.manifest.item("eval", f"{scene}/main")
+        if not main or main.get("status") != "done":
+            self._say("eval", f"{scene}/strips", "no main evaluation yet: no strips")
+            return
+        modes = [m for m in st.modes if m not in (main.get("unavailable") or {})]
+        cfg = EvalConfig(
+            scenes=(scene,),
+            robot=st.eval_robot,
+            modes=tuple(modes),
+            policy=str(self.bundle(scene)),
+            latency=st.latency,
+            episodes=1,
+            seed=st.eval_seed,
+            timeout_s=st.eval_timeout_s,
+            image_size=st.render_size,
+            out=self.out / "strips",
+            progress=False,
+        )
+        for m in modes:
+            name = f"{scene}/{m}"
+            path = self.out / "strips" / f"{m}.png"
+            if self.manifest.is_done("strips", name, main["inputs"]) and path.exists():
+                self._say("strips", name, "done, skipped (same policies and settings)")
+                continue
+            info = record_strip(cfg, scene, m, path)
+            self.manifest.set("strips", name, status="done", inputs=main["inputs"], **info)
+            self._say("strips", name, f"wrote {path} ({info['frames']} frames, {info['wrist']})")
 
     def page(self) -> None:
         from legs_f2f.results_page import write_page
@@ -673,6 +714,7 @@ class Pipeline:
             "flow": list(self.flow_kinds()),
             "train": [f"{s}/{v}" for s, v in self.train_items()],
             "eval": [f"{s}/{g}" for s, g, _ in self.eval_items()],
+            "strips": [f"{self.strip_scene()}/{m}" for m in self.settings.modes],
         }
 
     def summary(self) -> str:

@@ -22,6 +22,7 @@ import argparse
 import json
 import math
 import re
+import shutil
 import sys
 from pathlib import Path
 
@@ -385,14 +386,44 @@ def render_page(data: dict, run: Path, figures: dict[str, bool]) -> str:
     if figures.get("sweep"):
         lines += ["![success against latency](figures/success_vs_latency.png)", ""]
     lines += ["## Ablations", "", *_ablation_table(data)]
-    lines += [
-        "## Video strips",
-        "",
-        "Missing: `legs_f2f.eval` records no frames (neither the third-person view nor the "
-        "painted wrist view ô(t+H)), so no strip per mode can be made from the evaluation yet.",
+    lines += ["## Video strips", "", *_strips_section(data, figures.get("strips", {}))]
+    return "\n".join(lines)
+
+
+def _strips_section(data: dict, written: dict[str, str]) -> list[str]:
+    """One strip per mode (top: third person, bottom: the wrist view the mode's policy saw,
+    ô(t+H) in ``f2f``), with the episode's outcome; the modes without one are listed."""
+    ref = _reference()
+    items = data["manifest"]["stages"].get("strips", {})
+    modes = list(dict.fromkeys([*ref["modes"], *data["study"]["modes"]]))
+    out = [
+        "Each strip: evaluation episode `eval_seed` of one task, six frames evenly spaced "
+        "over the episode; top row the third-person camera, bottom row the wrist camera "
+        "(in `f2f`: ô(t+H), the frame with the Flow2Future flow painted on it).",
         "",
     ]
-    return "\n".join(lines)
+    missing: dict[str, list[str]] = {}
+    for m in modes:
+        hit = next(((k, v) for k, v in items.items() if k.endswith(f"/{m}")), None)
+        if hit is None or m not in written:
+            why = "no strip recorded"
+            evals = data["manifest"]["stages"].get("eval", {})
+            if any(m in (it.get("unavailable") or {}) for it in evals.values()):
+                why = "the mode is unavailable (its reason is under the comparison)"
+            missing.setdefault(why, []).append(f"`{m}`")
+            continue
+        (key, info), rel = hit, written[m]
+        verdict = "success" if info["success"] else f"failure: {info['failure']}"
+        out += [
+            f"**{m}** ({key.split('/')[0]}, seed {info['seed']}, {verdict}; wrist view "
+            f"{info['wrist']}; t = {', '.join(f'{t:g}' for t in info['times_s'])} s)",
+            "",
+            f"![{m}]({rel})",
+            "",
+        ]
+    if missing:
+        out += ["Missing:", ""] + [f"- {', '.join(v)}: {k}" for k, v in missing.items()] + [""]
+    return out
 
 
 def write_page(run: Path, out: Path) -> list[Path]:
@@ -402,10 +433,19 @@ def write_page(run: Path, out: Path) -> list[Path]:
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    figs = {
+    figs: dict = {
         "sweep": plot_sweep(data, fig_dir / "success_vs_latency.png"),
         "tasks": plot_tasks(data, fig_dir / "success_by_task.png"),
+        "strips": {},
     }
+    for key, info in data["manifest"]["stages"].get("strips", {}).items():
+        src = Path(info.get("path", ""))
+        if info.get("status") == "done" and src.exists():
+            m = key.split("/")[-1]
+            dst = fig_dir / f"strip_{m}.png"
+            shutil.copyfile(src, dst)
+            figs["strips"][m] = f"figures/{dst.name}"
+            written.append(dst)
     if figs["sweep"]:
         written.append(fig_dir / "success_vs_latency.png")
     if figs["tasks"]:

@@ -71,7 +71,7 @@ def test_rerun_skips_what_is_done_and_redoes_what_changed(tiny_run, capsys) -> N
                  str(page), "--stages", "collect,flow,train,eval"]) == 0  # fmt: skip
     out = capsys.readouterr().out
     assert "training" not in out and "collecting" not in out and "episodes, modes" not in out
-    assert out.count("done, skipped") == 1 + 1 + 5 + 3
+    assert out.count("done, skipped") == 1 + 1 + 5 + 3 + 6  # + the strip of each mode
     # more evaluation episodes: only the evaluations run again, nothing is retrained
     pipe = Pipeline(
         out=run,
@@ -100,7 +100,9 @@ def test_results_page_shows_tables_intervals_and_what_is_missing(tiny_run) -> No
     )
     assert "moving_banana `oracle`" in text and "carrot_handover: not in this run's scenes" in text
     assert "| no future state |" in text and "5/20 = 0.25" in text  # the paper beside ours
-    assert "Video strips" in text and "Missing" in text
+    assert "Video strips" in text and "![f2f](figures/strip_f2f.png)" in text
+    assert "wrist view ô(t+H)" in text and "`oracle`: the mode is unavailable" in text
+    assert (page / "figures" / "strip_f2f.png").stat().st_size > 5000
     for f in ("success_vs_latency.png", "success_by_task.png"):
         assert (page / "figures" / f).stat().st_size > 5000
 
