@@ -11,7 +11,9 @@ identical to a serial run; without Ray installed, the run is serial)::
 Episode i of every mode and latency uses seed S + i (a paired comparison). Every finished
 episode is appended to ``DIR/episodes.jsonl`` at once, so a killed run resumes from what it
 wrote; after each cell ``DIR/results.json`` (one entry per scene, robot, policy, mode and
-latency), ``DIR/results.md`` and, for a sweep, ``DIR/success_vs_latency.png`` are rewritten.
+latency), ``DIR/results.md`` and, for a sweep, ``DIR/success_vs_latency.png`` are rewritten;
+cells the policy refuses (a learned checkpoint trained for another H) are listed with the
+reason in ``DIR/unavailable.json``, and the run's speed in ``DIR/throughput.json``.
 """
 
 from __future__ import annotations
@@ -488,13 +490,22 @@ def run_eval(cfg: EvalConfig, out: Path, progress: bool = True) -> list[dict]:
                 _write_atomic(out / "results.md", markdown(results))
     bar.close()
     wall = time.perf_counter() - t0
-    if todo:
-        rate = 60.0 * len(todo) / wall
+    ran = len(have) - (len(tasks) - len(todo))  # refused cells ran no episode
+    if ran > 0:
+        rate = 60.0 * ran / wall
         n = cfg.workers if parallel else 1
         print(
-            f"{len(todo)} episodes in {wall:.1f} s: {rate:.1f} episodes/min "
+            f"{ran} episodes in {wall:.1f} s: {rate:.1f} episodes/min "
             f"({rate / n:.1f} per worker, {n} worker{'s' if n > 1 else ''})"
         )
+        tp = {
+            "episodes": ran,
+            "wall_s": round(wall, 2),
+            "workers": n,
+            "episodes_per_min": round(rate, 2),
+            "episodes_per_min_per_worker": round(rate / n, 2),
+        }
+        _write_atomic(out / "throughput.json", json.dumps(tp, indent=1) + "\n")
     results = summarise(ordered())
     _write_atomic(out / "results.json", json.dumps(results, indent=1) + "\n")
     _write_atomic(out / "results.md", markdown(results, _unavailable(refused)))

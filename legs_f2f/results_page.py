@@ -100,7 +100,8 @@ def load_run(run: Path) -> dict:
     """Everything of a run the page shows.
 
     Returns:
-        {study, manifest, groups: {(scene, group): {results, unavailable}}}.
+        {study, manifest, groups: {(scene, group): {results, unavailable}},
+        throughput: {(scene, group): the eval's throughput.json}}.
     """
     run = Path(run)
     if not (run / "study.json").exists():
@@ -109,14 +110,17 @@ def load_run(run: Path) -> dict:
     man_p = run / "manifest.json"
     manifest = json.loads(man_p.read_text()) if man_p.exists() else {"stages": {}}
     groups: dict[tuple[str, str], dict] = {}
+    throughput: dict[tuple[str, str], dict] = {}
     for res in sorted((run / "eval").glob("*/*/results.json")):
         d = res.parent
-        un = d / "unavailable.json"
+        un, tp = d / "unavailable.json", d / "throughput.json"
         groups[(d.parent.name, d.name)] = {
             "results": json.loads(res.read_text()),
             "unavailable": json.loads(un.read_text()) if un.exists() else [],
         }
-    return {"study": study, "manifest": manifest, "groups": groups}
+        if tp.exists():
+            throughput[(d.parent.name, d.name)] = json.loads(tp.read_text())
+    return {"study": study, "manifest": manifest, "groups": groups, "throughput": throughput}
 
 
 def _why_missing(data: dict, scene: str, group: str, mode: str | None = None) -> str:
@@ -269,6 +273,128 @@ def _ablation_table(data: dict) -> list[str]:
     return out
 
 
+LEARNED_BASELINES = ("sync", "naive_async", "rtc", "mf_umi", "vlash")
+
+
+def _rate(r: dict) -> str:
+    k, n = _successes(r), r["episodes"]
+    lo, hi = wilson(k, n)
+    return f"{k / n:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _goals(data: dict) -> list[str]:
+    """The issue's goals, each checked on this run's numbers (or missing, with why)."""
+    st = data["study"]
+    main = {
+        (s, r["mode"]): r for (s, g), v in data["groups"].items() if g == "main"
+        for r in v["results"]
+    }  # fmt: skip
+    out = []
+
+    def get(scene: str, mode: str) -> dict | None:
+        return main.get((scene, mode))
+
+    def absent(scene: str) -> str:
+        return "not in this run's scenes" if scene not in st["scenes"] else "not evaluated"
+
+    # 1. F2F-AP the best learned mode on every task
+    for scene in st["scenes"]:
+        f = get(scene, "f2f")
+        others = [r for m in LEARNED_BASELINES if (r := get(scene, m)) is not None]
+        if f is None or not others:
+            out.append(f"- {scene}: F2F-AP best learned mode: missing (no f2f or no baseline)")
+            continue
+        best = max(others, key=lambda r: r["success_rate"])
+        ok = f["success_rate"] >= best["success_rate"]
+        out.append(
+            f"- {scene}: F2F-AP best learned mode: {'holds' if ok else 'does not hold'} "
+            f"(f2f {_rate(f)}; best baseline {best['mode']} {_rate(best)})"
+        )
+    # 2. ≥ 20 points above vlash and naive_async
+    for scene in ("moving_banana", "pullback_car"):
+        f = get(scene, "f2f")
+        for m in ("vlash", "naive_async"):
+            b = get(scene, m)
+            if f is None or b is None:
+                out.append(f"- {scene}: f2f ≥ {m} + 0.20: missing ({absent(scene)})")
+                continue
+            d = f["success_rate"] - b["success_rate"]
+            out.append(
+                f"- {scene}: f2f ≥ {m} + 0.20: {'holds' if d >= 0.2 else 'does not hold'} "
+                f"({d:+.2f}: {_rate(f)} vs {_rate(b)})"
+            )
+    # 3. within 10 points of the flow-oracle
+    for scene in st["scenes"]:
+        f, o = get(scene, "f2f"), get(scene, "oracle")
+        if f is None or o is None:
+            why = _reason(_why_missing(data, scene, "main", "oracle" if o is None else "f2f"))
+            out.append(f"- {scene}: f2f within 0.10 of the oracle: missing ({why})")
+            continue
+        d = o["success_rate"] - f["success_rate"]
+        out.append(
+            f"- {scene}: f2f within 0.10 of the oracle: {'holds' if d <= 0.1 else 'does not hold'}"
+            f" ({_rate(f)} vs {_rate(o)})"
+        )
+    # 4. carrot handover ≥ 0.90, execution time ≤ 0.8 × naive async's
+    f, b = get("carrot_handover", "f2f"), get("carrot_handover", "naive_async")
+    if f is None or b is None:
+        out.append(
+            "- carrot_handover: f2f ≥ 0.90, exec. time ≤ 0.8 × naive_async's: missing "
+            f"({absent('carrot_handover')})"
+        )
+    else:
+        te, tb = f["mean_execution_time_s"], b["mean_execution_time_s"]
+        t_ok = te is not None and tb is not None and te <= 0.8 * tb
+        ok = f["success_rate"] >= 0.9 and t_ok
+        times = (
+            "no successful episode to time"
+            if te is None or tb is None
+            else (f"{te:.2f} s vs {tb:.2f} s")
+        )
+        out.append(
+            f"- carrot_handover: f2f ≥ 0.90, exec. time ≤ 0.8 × naive_async's: "
+            f"{'holds' if ok else 'does not hold'} (f2f {_rate(f)}; {times})"
+        )
+    # 5. every ablation below the full model
+    for scene, rows in st["ablations"]:
+        full = get(scene, "f2f")
+        for row in rows:
+            if row == "mf_umi":
+                r = get(scene, "mf_umi")
+            else:
+                g = data["groups"].get((scene, f"ablation_{row}"))
+                r = g["results"][0] if g and g["results"] else None
+            name = ROW_NAMES.get(row, row)
+            if full is None or r is None:
+                out.append(f"- {scene}: {name} below the full model: missing ({absent(scene)})")
+                continue
+            below = r["success_rate"] < full["success_rate"]
+            lo_f = wilson(_successes(full), full["episodes"])[0]
+            hi_r = wilson(_successes(r), r["episodes"])[1]
+            sep = "intervals separate" if hi_r < lo_f else "intervals overlap"
+            out.append(
+                f"- {scene}: {name} below the full model: "
+                f"{'holds' if below else 'does not hold'} ({_rate(r)} vs {_rate(full)}; {sep})"
+            )
+    # 6. throughput
+    tps = []
+    for (scene, g), _ in data["groups"].items():
+        tp = data.get("throughput", {}).get((scene, g))
+        if tp:
+            tps.append((tp["episodes_per_min_per_worker"], f"{scene}/{g}", tp))
+    if tps:
+        lo = min(tps)
+        out.append(
+            f"- learned evaluation ≥ 5 episodes/min per worker: "
+            f"{'holds' if lo[0] >= 5 else 'does not hold'} (slowest {lo[1]}: {lo[0]:.1f} per "
+            f"worker over {lo[2]['episodes']} episodes, {lo[2]['workers']} worker(s); "
+            f"fastest {max(tps)[0]:.1f}; episode length and machine load set it)"
+        )
+    else:
+        out.append("- learned evaluation ≥ 5 episodes/min per worker: missing (no throughput)")
+    return out
+
+
 def plot_sweep(data: dict, path: Path) -> bool:
     """Success against total latency with 95 % intervals; False if there is no sweep."""
     import matplotlib
@@ -387,6 +513,16 @@ def render_page(data: dict, run: Path, figures: dict[str, bool]) -> str:
         lines += ["![success against latency](figures/success_vs_latency.png)", ""]
     lines += ["## Ablations", "", *_ablation_table(data)]
     lines += ["## Video strips", "", *_strips_section(data, figures.get("strips", {}))]
+    lines += [
+        "## The issue's goals on these numbers",
+        "",
+        "Each goal checked mechanically on the tables above (rates with their 95 % "
+        "intervals); with one episode per cell an interval spans most of [0, 1], so a "
+        "verdict is only as strong as its interval.",
+        "",
+        *_goals(data),
+        "",
+    ]
     return "\n".join(lines)
 
 
