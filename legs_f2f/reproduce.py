@@ -39,6 +39,14 @@ STAGES = ("collect", "flow", "train", "eval", "page")
 MAIN_VARIANTS = ("umi", "mf_umi", "vlash", "f2f_ap")
 LOW_FREQUENCY = "low_frequency"
 """The ablation row that is no checkpoint: F2F-AP run with fewer inferences (``replan``)."""
+NOT_BUILDABLE = {
+    "two_points": (
+        "needs a Flow2Future checkpoint with K = 2: policy.flow2future.train has no K flag "
+        "(its labels have K = 4), and policy.diffusion.train with --flow2future paints the "
+        "checkpoint's K = 4 whatever the variant's K, so the checkpoint would be F2F-AP's"
+    ),
+}
+"""Ablation rows the current commands cannot build honestly, and why (skipped, listed)."""
 
 
 class StudyError(ValueError):
@@ -302,7 +310,11 @@ class Pipeline:
         items = []
         for s in self.scenes:
             vs = list(self.settings.variants)
-            vs += [r for r in self.settings.ablation_rows(s) if r not in (LOW_FREQUENCY, *vs)]
+            vs += [
+                r
+                for r in self.settings.ablation_rows(s)
+                if r not in (LOW_FREQUENCY, *vs) and r not in NOT_BUILDABLE
+            ]
             items += [(s, v) for v in vs]
         return items
 
@@ -554,7 +566,10 @@ class Pipeline:
                     )
                 )
             for r in st.ablation_rows(s):
-                if r == LOW_FREQUENCY:
+                if r in NOT_BUILDABLE:
+                    spec = dict(policy="", modes=("f2f",), sweep=None, replan=1, needs=[])
+                    spec["not_buildable"] = NOT_BUILDABLE[r]
+                elif r == LOW_FREQUENCY:
                     spec = dict(
                         policy=b, modes=("f2f",), sweep=None, replan=st.low_frequency_replan
                     )
@@ -588,6 +603,10 @@ class Pipeline:
         st = self.settings
         for scene, group, spec in self.eval_items():
             name = f"{scene}/{group}"
+            if spec.get("not_buildable"):
+                self._say("eval", name, f"not built: {spec['not_buildable']}")
+                self.manifest.set("eval", name, status="missing", reason=spec["not_buildable"])
+                continue
             weights = {n: self.ckpt_digest(*n.split("/")) for n in spec["needs"]}
             if any(w is None for w in weights.values()):
                 miss = [n for n, w in weights.items() if w is None]
@@ -724,6 +743,9 @@ class Pipeline:
                 n for n in names if (self.manifest.item(stage, n) or {}).get("status") == "done"
             ]
             lines.append(f"  {stage:8s} {len(done)}/{len(names)} done")
+            if not any(self.manifest.item(stage, n) for n in names):
+                lines.append(f"    missing  all: {', '.join(names)}")
+                continue
             for n in names:
                 it = self.manifest.item(stage, n) or {}
                 status = it.get("status", "missing")
