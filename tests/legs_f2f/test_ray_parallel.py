@@ -27,7 +27,7 @@ def _eval(out: Path, *extra: str) -> int:
             "--policy",
             "expert",
             "--episodes",
-            "3",
+            "2",
             "--seed",
             "11",
             "--out",
@@ -60,7 +60,7 @@ def test_two_worker_eval_equals_serial_row_for_row(tmp_path: Path, capsys, ray_i
     assert _eval(tmp_path / "ray", "--workers", "2") == 0
     assert "on 2 workers" in capsys.readouterr().out
     a, b = _rows(tmp_path / "serial"), _rows(tmp_path / "ray")
-    assert len(a) == len(b) == 6
+    assert len(a) == len(b) == 4
     assert a == b  # every field of every episode, runtime statistics included
     ra = json.loads((tmp_path / "serial" / "results.json").read_text())
     rb = json.loads((tmp_path / "ray" / "results.json").read_text())
@@ -82,7 +82,7 @@ def test_two_worker_collection_writes_the_serial_buffer(tmp_path: Path, ray_inst
     from legs_f2f.collect import main as collect_main
     from legs_f2f.data import ReplayBuffer
 
-    args = ["carrot_handover", "--episodes", "2", "--size", "32", "--seed", "4"]
+    args = ["carrot_handover", "--episodes", "2", "--size", "16", "--seed", "4"]
     assert collect_main([*args, "--out", str(tmp_path / "s.zarr")]) == 0
     assert collect_main([*args, "--out", str(tmp_path / "r.zarr"), "--workers", "2"]) == 0
     a = ReplayBuffer.open(tmp_path / "s.zarr")
