@@ -156,6 +156,15 @@ def _body_T(d: mujoco.MjData, bid: int) -> np.ndarray:
     return t
 
 
+def _update_scene(r: mujoco.Renderer, data: mujoco.MjData, camera: str) -> None:
+    """``r.update_scene`` twice: MuJoCo places an infinite plane (the floor) from the
+    scene's previous camera (its geoms are added before the camera is updated), so one
+    update after a jump of the camera (a reset, another camera at this size) renders the
+    floor where the last image had it; the second makes the image a function of the state."""
+    r.update_scene(data, camera=camera)
+    r.update_scene(data, camera=camera)
+
+
 class Simulation:
     """A composed scene running in MuJoCo.
 
@@ -257,7 +266,7 @@ class Simulation:
             raise ValueError(f"unknown camera {camera!r}; cameras: {', '.join(self.scene.cameras)}")
         h, w = size or self.config.image_size
         r = self._renderer(h, w)
-        r.update_scene(self.data, camera=camera)
+        _update_scene(r, self.data, camera)
         return r.render().copy()
 
     def segment(self, camera: str, size: tuple[int, int] | None = None) -> np.ndarray:
@@ -267,7 +276,7 @@ class Simulation:
             raise ValueError(f"unknown camera {camera!r}; cameras: {', '.join(self.scene.cameras)}")
         h, w = size or self.config.image_size
         r = self._renderer(h, w)
-        r.update_scene(self.data, camera=camera)
+        _update_scene(r, self.data, camera)
         r.enable_segmentation_rendering()
         try:
             seg = r.render()

@@ -91,15 +91,5 @@ def test_two_worker_collection_writes_the_serial_buffer(tmp_path: Path, ray_inst
     np.testing.assert_array_equal(a.episode_ends, b.episode_ends)
     np.testing.assert_array_equal(a.get_meta("episode_seed"), [4, 5])
     np.testing.assert_array_equal(b.get_meta("episode_seed"), [4, 5])
-    for k in a.keys:
-        if k != "camera0_rgb":
-            np.testing.assert_array_equal(a.get(k), b.get(k), err_msg=k)
-    # Known, not of the Ray path: the first wrist frame rendered after a reset that follows
-    # a whole episode differs slightly (<= 13/255 here) from the same state rendered fresh,
-    # and a second render of it is the fresh one. A worker whose first episode is seed 5
-    # renders it fresh, the serial run does not, so only frame 0 of episode 2 may differ.
-    ra, rb = a.get("camera0_rgb").astype(int), b.get("camera0_rgb").astype(int)
-    first = np.r_[0, a.episode_ends[:-1]]
-    rest = np.setdiff1d(np.arange(len(ra)), first)
-    np.testing.assert_array_equal(ra[rest], rb[rest])
-    assert np.abs(ra[first] - rb[first]).max() <= 40
+    for k in a.keys:  # every array, images included (the renderer keeps no state of its own)
+        np.testing.assert_array_equal(a.get(k), b.get(k), err_msg=k)
