@@ -581,7 +581,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = cfg.out
-    print(markdown(results), end="")
+    un = json.loads((out / "unavailable.json").read_text())
+    print(markdown(results, un), end="")
     print(
         f"wrote {out / 'results.json'}, {out / 'results.md'}, {out / 'episodes.jsonl'}"
         + (f", {out / 'success_vs_latency.png'}" if len(cfg.latencies) > 1 else "")
