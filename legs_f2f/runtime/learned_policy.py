@@ -245,8 +245,8 @@ def flow2future_dir(ckpt: Path) -> Path:
     from policy.diffusion.train import dir_digest
 
     d = Path(flow["flow2future"])
-    if not d.is_absolute():
-        d = Path(ckpt).resolve().parents[3] / d  # relative to the repository root
+    if not d.is_absolute():  # relative to the repository root (where checkpoints/ lives)
+        d = Path(__file__).resolve().parents[2] / d
     if not d.exists():
         raise BundleError(f"{ckpt} needs the Flow2Future checkpoint {d}, which is missing")
     if dir_digest(d) != flow.get("flow2future_sha256"):

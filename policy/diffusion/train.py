@@ -291,7 +291,10 @@ def train(args: argparse.Namespace) -> dict:
     distributed.release(dist_ctx)  # DDP
     t_prep = time.perf_counter() - t_prep
     tr = torch.from_numpy(ss.train_ids)
-    norm = Normalizer.fit(ss.actions[tr].reshape(-1, 10).numpy(), ss.proprio[tr].numpy())
+    acts = ss.actions[tr].numpy()
+    norm = Normalizer.fit(
+        acts if args.action_norm == "step" else acts.reshape(-1, 10), ss.proprio[tr].numpy()
+    )
     torch.manual_seed(args.seed)
     model = DiffusionPolicy(a, v, norm)
     model.stem.load_state_dict(stem.state_dict())
@@ -422,6 +425,12 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--per-episode", type=int, default=8)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--ema", type=float, default=0.999)
+    ap.add_argument(
+        "--action-norm",
+        choices=("step", "dim"),
+        default="step",
+        help="normalise actions per chunk step (default) or per dimension",
+    )
     ap.add_argument("--channels", default=None, help="U-Net channels, e.g. 32,64,128")
     ap.add_argument("--top-channels", type=int, default=None, help="keypoints of the top")
     ap.add_argument("--frame-dim", type=int, default=None, help="embedding of one frame")
