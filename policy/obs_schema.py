@@ -14,7 +14,8 @@ Frames: tcp poses are in the robot's odom (world for the floating gripper and th
 odom and world coincide); images are the wrist camera's; pixel coordinates are (x, y) with x
 to the right and y down, origin at the top-left pixel's corner. Units: m, rad, s, px.
 
-Dimensions are named: N steps, T window frames, H × W image size, K flow keypoints.
+Dimensions are named: N steps, T window frames, H × W image size, K flow keypoints, L points
+of a plan.
 """
 
 from __future__ import annotations

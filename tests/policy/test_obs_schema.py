@@ -7,7 +7,7 @@ import numpy as np
 from policy import obs_schema as S
 
 FRAMES = {"odom", "world", "image", "-"}
-NAMED = {"N", "T", "H", "W", "K"}
+NAMED = {"N", "T", "H", "W", "K", "L"}
 
 
 def test_every_field_is_well_formed() -> None:
