@@ -181,6 +181,103 @@ def _match(new: np.ndarray, last: np.ndarray) -> np.ndarray:
     return new[list(best)]
 
 
+class KeypointTracker:
+    """Algorithm 1 one frame at a time: :func:`label_episode` is this tracker run over an
+    episode's masks, so a caller that receives the masks as they are rendered (the runtime's
+    flow oracle) tracks exactly as the dataset labels.
+
+    Args:
+        shape: (H, W) of the masks [px].
+        config: labeller settings (defaults to :class:`FlowLabelConfig`).
+        rng: generator for k-means++ seeding (default: ``default_rng(config.seed)``).
+    """
+
+    def __init__(
+        self,
+        shape: tuple[int, int],
+        *,
+        config: FlowLabelConfig | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        self.config = config or FlowLabelConfig()
+        self.shape = (int(shape[0]), int(shape[1]))
+        self._rng = rng if rng is not None else np.random.default_rng(self.config.seed)
+        self._prev: np.ndarray | None = None  # keypoints of the previous frame, None when lost
+        self._last: np.ndarray | None = None  # keypoints of the last frame the object was seen
+        self._kp: list[np.ndarray] = []
+        self._tracked: list[np.ndarray] = []
+        self._seen: list[bool] = []
+
+    def __len__(self) -> int:
+        return len(self._seen)
+
+    def update(self, mask: np.ndarray) -> None:
+        """Track the keypoints into the next frame.
+
+        Args:
+            mask: (H, W) object mask of the frame (nonzero = object).
+        """
+        cfg = self.config
+        mask = np.asarray(mask) != 0
+        if mask.shape != self.shape:
+            raise FlowLabelError(f"mask must be {self.shape}, got {mask.shape}")
+        h, w = self.shape
+        k, m = cfg.num_keypoints, cfg.border_margin
+        if int(mask.sum()) < cfg.min_pixels:
+            self._prev = None
+            self._kp.append(np.zeros((k, 2)))
+            self._tracked.append(np.zeros(k, dtype=bool))
+            self._seen.append(False)
+            return
+        pts = _points(mask)
+        if self._prev is None:
+            init = _fresh(pts, cfg, self._rng)
+            if self._last is not None:
+                init = _match(init, self._last)
+        else:
+            init = self._prev
+        centers, labels, counts = lloyd(pts, init, cfg.max_iter)
+        ok = counts >= cfg.min_cluster_pixels
+        if m > 0:
+            edge = (
+                (pts[:, 0] < m)
+                | (pts[:, 0] > w - 1 - m)
+                | (pts[:, 1] < m)
+                | (pts[:, 1] > h - 1 - m)
+            )
+            ok &= np.bincount(labels[edge], minlength=k) == 0
+        self._kp.append(np.where(ok[:, None], centers, 0.0))
+        self._tracked.append(ok)
+        self._seen.append(True)
+        self._prev = self._last = centers
+
+    def labels(self, horizon: int) -> FlowLabels:
+        """The tracks of the frames so far and their flow labels to t + ``horizon`` (a frame
+        whose t + horizon is not tracked yet has no valid label)."""
+        if not isinstance(horizon, (int, np.integer)) or horizon < 1:
+            raise FlowLabelError(f"horizon must be an integer >= 1, got {horizon!r}")
+        n, k = len(self), self.config.num_keypoints
+        kp = np.stack(self._kp) if n else np.zeros((0, k, 2))
+        tracked = np.stack(self._tracked) if n else np.zeros((0, k), dtype=bool)
+        seen = np.array(self._seen, dtype=bool)
+        flow = np.zeros_like(kp)
+        valid = np.zeros((n, k), dtype=bool)
+        if n > horizon:
+            # seen in every frame of [t, t + H]: a window sum over `seen`
+            c = np.concatenate([[0], np.cumsum(seen)])
+            run = (c[horizon + 1 :] - c[: n - horizon]) == horizon + 1  # (n - H,)
+            valid[: n - horizon] = tracked[: n - horizon] & tracked[horizon:] & run[:, None]
+            d = kp[horizon:] - kp[: n - horizon]
+            flow[: n - horizon] = np.where(valid[: n - horizon, :, None], d, 0.0)
+        return FlowLabels(
+            keypoints=kp.astype(np.float32),
+            tracked=tracked,
+            flow=flow.astype(np.float32),
+            valid=valid,
+            horizon=int(horizon),
+        )
+
+
 def label_episode(
     masks: np.ndarray,
     horizon: int = 4,
@@ -199,62 +296,23 @@ def label_episode(
     Returns:
         The tracks and labels (:class:`FlowLabels`).
     """
-    cfg = config or FlowLabelConfig()
     masks = np.asarray(masks)
     if masks.ndim != 3:
         raise FlowLabelError(f"masks must be (T, H, W), got shape {masks.shape}")
     if not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise FlowLabelError(f"horizon must be an integer >= 1, got {horizon!r}")
-    rng = rng if rng is not None else np.random.default_rng(cfg.seed)
-    n, h, w = masks.shape
-    k, m = cfg.num_keypoints, cfg.border_margin
-    kp = np.zeros((n, k, 2), dtype=np.float64)
-    tracked = np.zeros((n, k), dtype=bool)
-    seen = np.zeros(n, dtype=bool)
-    prev: np.ndarray | None = None  # keypoints of the previous frame, None when lost
-    last: np.ndarray | None = None  # keypoints of the last frame the object was seen
-    for t in range(n):
-        mask = masks[t] != 0
-        if int(mask.sum()) < cfg.min_pixels:
-            prev = None
-            continue
-        pts = _points(mask)
-        if prev is None:
-            init = _fresh(pts, cfg, rng)
-            if last is not None:
-                init = _match(init, last)
-        else:
-            init = prev
-        centers, labels, counts = lloyd(pts, init, cfg.max_iter)
-        ok = counts >= cfg.min_cluster_pixels
-        if m > 0:
-            edge = (
-                (pts[:, 0] < m)
-                | (pts[:, 0] > w - 1 - m)
-                | (pts[:, 1] < m)
-                | (pts[:, 1] > h - 1 - m)
-            )
-            ok &= np.bincount(labels[edge], minlength=k) == 0
-        seen[t] = True
-        kp[t], tracked[t] = np.where(ok[:, None], centers, 0.0), ok
-        prev = last = centers
-
-    flow = np.zeros_like(kp)
-    valid = np.zeros((n, k), dtype=bool)
-    if n > horizon:
-        # seen in every frame of [t, t + H]: a window sum over `seen`
-        c = np.concatenate([[0], np.cumsum(seen)])
-        run = (c[horizon + 1 :] - c[: n - horizon]) == horizon + 1  # (n - H,)
-        valid[: n - horizon] = tracked[: n - horizon] & tracked[horizon:] & run[:, None]
-        d = kp[horizon:] - kp[: n - horizon]
-        flow[: n - horizon] = np.where(valid[: n - horizon, :, None], d, 0.0)
-    return FlowLabels(
-        keypoints=kp.astype(np.float32),
-        tracked=tracked,
-        flow=flow.astype(np.float32),
-        valid=valid,
-        horizon=int(horizon),
-    )
+    tracker = KeypointTracker(masks.shape[1:], config=config, rng=rng)
+    for mask in masks:
+        tracker.update(mask)
+    return tracker.labels(horizon)
 
 
-__all__ = ["FlowLabelConfig", "FlowLabelError", "FlowLabels", "kmeans_pp", "label_episode", "lloyd"]
+__all__ = [
+    "FlowLabelConfig",
+    "FlowLabelError",
+    "FlowLabels",
+    "KeypointTracker",
+    "kmeans_pp",
+    "label_episode",
+    "lloyd",
+]

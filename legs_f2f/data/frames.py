@@ -9,6 +9,8 @@ instant.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,24 +70,38 @@ class FrameCapture:
         self._label = 1 + sim.scene.objects.index(target)
         self._robot = np.asarray(sim.scene.robot_geoms, dtype=int)
 
+    @contextmanager
+    def _robot_hidden(self) -> Iterator[None]:
+        """The robot's geoms fully transparent inside the block (restored on leaving)."""
+        rgba = self._sim.model.geom_rgba
+        alpha = rgba[self._robot, 3].copy()
+        rgba[self._robot, 3] = 0.0
+        try:
+            yield
+        finally:
+            rgba[self._robot, 3] = alpha
+
     def capture(self) -> CameraFrame:
         """Render the current instant (no physics step happens in between)."""
         sim, cam, size = self._sim, self._camera, self._size
         rgb = sim.render(cam, size)
         labels = sim.segment(cam, size)
-        alpha = sim.model.geom_rgba[self._robot, 3].copy()
-        sim.model.geom_rgba[self._robot, 3] = 0.0
-        try:
+        with self._robot_hidden():
             rgb_free = sim.render(cam, size)
             labels_free = sim.segment(cam, size)
-        finally:
-            sim.model.geom_rgba[self._robot, 3] = alpha
         return CameraFrame(
             rgb=rgb,
             rgb_nogripper=rgb_free,
             object_mask=labels_free == self._label,
             gripper_mask=labels == -1,
         )
+
+    def object_mask(self) -> np.ndarray:
+        """(H, W) bool the target with the robot hidden at the current instant: the
+        :attr:`CameraFrame.object_mask` of :meth:`capture`, alone (one segmentation render;
+        the runtime's flow oracle labels from it)."""
+        with self._robot_hidden():
+            return self._sim.segment(self._camera, self._size) == self._label
 
 
 __all__ = ["CameraFrame", "FrameCapture", "FrameError"]

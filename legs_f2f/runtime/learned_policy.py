@@ -5,8 +5,17 @@ A bundle is a directory with one checkpoint per variant (``BUNDLE/<variant>/mode
 
     sync, naive_async, rtc -> umi     mf_umi -> mf_umi     vlash -> vlash
     f2f -> f2f_ap (ô from the Flow2Future module it was trained with)
-    oracle -> f2f_ap fed the ground-truth flow painted the same way (the upper bound): not
-              yet, the runtime's frames carry no object masks (BundleError says so)
+    oracle -> f2f_ap fed the ground-truth flow painted the same way (the upper bound)
+
+The oracle's flow is the dataset's label: the runtime's true future carries the target's mask
+in every frame of the episode up to t+H (``FutureObservation.object_masks``); the adapter
+tracks them with the labeller the demonstrations were labelled with
+(:class:`policy.flow_labels.KeypointTracker`, the per-frame half of ``label_episode``, default
+settings, as :mod:`legs_f2f.data.recorder` runs it), frame by frame as they come, and paints
+each window frame j with its label j -> j+H (H the checkpoint's) with the checkpoint's
+painter and style. It needs no Flow2Future checkpoint. A variant that paints K keypoints of
+its source's (``two_points``) paints the first K (:func:`policy.diffusion.flow_paint.
+select_keypoints`), in ``f2f`` and ``oracle`` alike, as it was trained.
 
 One inference (the processor, LeRobot's split: the model maps tensors to tensors)::
 
@@ -43,6 +52,7 @@ from policy.diffusion.checkpoint import CheckpointError, load_policy, read_confi
 from policy.diffusion.dataset import proprio_vector
 from policy.diffusion.encoder import preprocess_images
 from policy.diffusion.normalizer import GRIPPER_MAX
+from policy.flow_labels import FlowLabelConfig, KeypointTracker
 
 MODE_VARIANTS = {
     "sync": "umi",
@@ -86,28 +96,43 @@ class LearnedPolicy:
         self._seed = 0
         self._flow_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._T_start: np.ndarray | None = None
-        if self.variant.uses_flow and mode == "oracle":
-            raise BundleError(
-                "mode 'oracle' (f2f_ap fed the ground-truth flow) is not available: the "
-                "runtime's observations carry no object masks to label the true flow from"
-            )
-        if self.variant.uses_flow and flow_source is None:
+        self._tracker: KeypointTracker | None = None  # oracle: the labeller, frame by frame
+        self._tracked_t: list[float] = []  # oracle: capture times the tracker has seen
+        oracle = mode == "oracle"
+        if self.variant.uses_flow and not oracle and flow_source is None:
             raise BundleError(
                 f"variant {self.variant.name!r} in mode {mode!r} needs a Flow2Future predictor"
             )
+        if oracle and flow_source is not None:
+            raise BundleError("mode 'oracle' paints the ground-truth flow; give no flow_source")
         self.n_frames_f2f = 6
         self._paint = None
         if self.variant.uses_flow:
-            name = (self.config.get("flow") or {}).get("painter", flow_paint.PAINTER)
+            flow = self.config.get("flow") or {}
+            name = flow.get("painter", flow_paint.PAINTER)
             try:
                 self._paint = flow_paint.painter(name)
             except (ValueError, ImportError) as e:
                 raise BundleError(f"{ckpt}: painter {name!r} is not available: {e}") from None
+            k = self.variant.num_keypoints
+            if k != 4 and (
+                flow.get("num_keypoints") != k
+                or flow.get("keypoint_selection") != flow_paint.KEYPOINT_SELECTION
+            ):
+                raise BundleError(
+                    f"{ckpt}: variant {self.variant.name!r} paints K = {k} keypoints, but the "
+                    f"checkpoint was trained painting {flow.get('num_keypoints')} (selection "
+                    f"{flow.get('keypoint_selection')!r}, the runtime paints the "
+                    f"{flow_paint.KEYPOINT_SELECTION!r} {k}); retrain it: "
+                    f"{self.config.get('command', '?')}"
+                )
 
     def reset(self, seed: int) -> None:
         self._seed = int(seed)
         self._flow_cache.clear()
         self._T_start = None
+        self._tracker = None
+        self._tracked_t = []
 
     # --- the processor --------------------------------------------------------------------
 
@@ -129,6 +154,55 @@ class LearnedPolicy:
                 del self._flow_cache[t]
         return out
 
+    def _track(self, inp: PolicyInput) -> None:
+        """Oracle: feed the labeller the frames of ``inp.future``'s mask history that it has
+        not seen yet (the history starts at the episode's first frame and only grows)."""
+        f = inp.future
+        if f is None or f.object_masks is None:
+            raise LearnedPolicyError(
+                "mode 'oracle' labels the true flow from the target's masks, and the input's "
+                "true future carries none (run the runtime with render=True)"
+            )
+        ts, masks = f.mask_timestamps, f.object_masks
+        n = len(self._tracked_t)
+        if len(ts) < n or not np.allclose(ts[:n], self._tracked_t, rtol=0.0, atol=1e-6):
+            raise LearnedPolicyError(
+                "the oracle's mask history does not continue the frames already labelled "
+                "(call reset(seed) at the start of every episode)"
+            )
+        if self._tracker is None:
+            self._tracker = KeypointTracker(masks.shape[1:], config=FlowLabelConfig())
+        for t, m in zip(ts[n:], masks[n:], strict=True):
+            self._tracker.update(m)
+            self._tracked_t.append(float(t))
+
+    def oracle_flows(self, inp: PolicyInput) -> list[tuple[np.ndarray, ...]]:
+        """Oracle: the ground-truth (keypoints (4, 2), flow (4, 2), valid (4,)) [px] of each
+        window frame j, its dataset label j -> j+H from the masks up to ``inp.future.t``
+        (before the variant's K is selected).
+
+        Raises:
+            LearnedPolicyError: no masks, a history that does not continue, or a frame
+                j+H that is not in it (the camera is not at the action rate δt).
+        """
+        self._track(inp)
+        h = self.variant.horizon
+        lab = self._tracker.labels(h)
+        t_hist = np.array(self._tracked_t)
+        out = []
+        for t in inp.obs.timestamps:
+            i = int(np.argmin(np.abs(t_hist - t)))
+            if abs(t_hist[i] - t) > 1e-6:
+                raise LearnedPolicyError(f"frame t = {t:.4f} s is not in the oracle's masks")
+            if i + h >= len(t_hist) or abs(t_hist[i + h] - (t + h * inp.dt)) > 1e-6:
+                raise LearnedPolicyError(
+                    f"the oracle labels frame t = {t:.4f} s to t + H·δt = {t + h * inp.dt:.4f} s "
+                    f"(H = {h} frames), which its masks (up to {t_hist[-1]:.4f} s, "
+                    f"{len(t_hist)} frames) do not hold at H frames later"
+                )
+            out.append((lab.keypoints[i], lab.flow[i], lab.valid[i]))
+        return out
+
     def _frames(self, inp: PolicyInput) -> np.ndarray:
         w, v = inp.obs, self.variant
         if w.images is None:
@@ -142,13 +216,15 @@ class LearnedPolicy:
         frames = w.images[idx]
         if not v.uses_flow:
             return frames
-        flows = self._flows(inp, idx)
-        return np.stack(
-            [
-                self._paint(f, kp, fl, style=v.paint_style, valid=va)
-                for f, (kp, fl, va) in zip(frames, flows, strict=True)
-            ]
-        )
+        if self.mode == "oracle":
+            flows = [self.oracle_flows(inp)[j] for j in idx]
+        else:
+            flows = self._flows(inp, idx)
+        out = []
+        for f, (kp, fl, va) in zip(frames, flows, strict=True):
+            kp, fl, va = flow_paint.select_keypoints(kp, fl, va, v.num_keypoints)
+            out.append(self._paint(f, kp, fl, style=v.paint_style, valid=va))
+        return np.stack(out)
 
     def __call__(self, inp: PolicyInput) -> ActionChunk:
         v, a = self.variant, self.model.arch

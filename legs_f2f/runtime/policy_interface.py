@@ -87,6 +87,13 @@ class FutureObservation:
         keypoints: (K, 2) predicted keypoints (x, y) at t_obs [px of ``image``], or None.
         flow: (K, 2) their predicted displacement to ``t`` [px], or None.
         flow_valid: (K,) bool which predicted vectors are valid, or None.
+        mask_timestamps: (M,) capture times [s] of every wrist frame of the episode up to
+            ``t`` (the first at 0, the last at ``t``), increasing; the oracle's, when the
+            runtime renders images, else None.
+        object_masks: (M, H, W) bool the target object (the robot hidden) in each of those
+            frames: what the dataset's flow labels are computed from
+            (:func:`policy.flow_labels.label_episode`), so the oracle can label the true flow
+            j → j+H of its frames exactly as the demonstrations were labelled.
     """
 
     t: float
@@ -98,10 +105,26 @@ class FutureObservation:
     keypoints: np.ndarray | None = None
     flow: np.ndarray | None = None
     flow_valid: np.ndarray | None = None
+    mask_timestamps: np.ndarray | None = None
+    object_masks: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.source not in ("predicted", "true"):
             raise ValueError(f"source must be 'predicted' or 'true', got {self.source!r}")
+        if (self.mask_timestamps is None) != (self.object_masks is None):
+            raise ValueError("mask_timestamps and object_masks come together, or neither")
+        if self.object_masks is not None:
+            ts = np.asarray(self.mask_timestamps, dtype=np.float64)
+            m = np.asarray(self.object_masks, dtype=bool)
+            if ts.ndim != 1 or m.ndim != 3 or len(ts) != len(m) or len(ts) < 1:
+                raise ValueError(
+                    f"object_masks must be (M >= 1, H, W) with mask_timestamps (M,), got "
+                    f"{m.shape} and {ts.shape}"
+                )
+            if np.any(np.diff(ts) <= 0):
+                raise ValueError("mask_timestamps must increase")
+            object.__setattr__(self, "mask_timestamps", ts)
+            object.__setattr__(self, "object_masks", m)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -37,6 +37,12 @@ With the simulation clock every delay is exact and drawn from the episode's gene
 the same seed and mode give the same trajectory however slow the machine is. With the wall
 clock the policy runs in a worker thread, the simulation is paced to real time, and Δi is
 what the call really took (``oracle`` needs the simulation clock).
+
+The oracle's true future also carries, when the run renders images, the target object's mask
+(the robot hidden, as the dataset records it: :meth:`legs_f2f.data.frames.FrameCapture.
+object_mask`) of every frame of the episode up to t_obs + H·δt, so a learned oracle labels
+the true flow exactly as the demonstrations were labelled; only ``oracle`` renders them, so
+the other modes cost what they did.
 """
 
 from __future__ import annotations
@@ -49,6 +55,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from legs_f2f.data.frames import FrameCapture
 from legs_f2f.driver import Driver, make_driver
 from legs_f2f.runtime.latency import LatencyModel
 from legs_f2f.runtime.modes import Mode
@@ -218,6 +225,12 @@ class AsyncRunner:
         sc = scene.config.sim
         self._ticks_frame = sc.steps_per_frame // sc.steps_per_control
         self._control_dt = sc.control_dt
+        self._masks: FrameCapture | None = None  # the oracle's target masks (with images)
+        if mode.name == "oracle" and self.config.render:
+            size = self.config.image_size or sc.image_size
+            self._masks = FrameCapture(
+                scene.sim, target=scene.target, camera=self.config.camera, size=tuple(size)
+            )
 
     @property
     def latency(self) -> LatencyModel:
@@ -254,8 +267,17 @@ class AsyncRunner:
             privileged=privileged,
         )
 
-    def _true_future(self, driver: Driver, t: float) -> FutureObservation:
+    def _true_future(
+        self, driver: Driver, t: float, masks: list[tuple[float, np.ndarray]]
+    ) -> FutureObservation:
+        """The true observation at ``t``, with ``masks`` ((capture time, target mask) of
+        every frame so far) up to ``t`` when the run renders them."""
         f = self._capture(driver, t, t)
+        mask_t = mask_m = None
+        if self._masks is not None:
+            upto = [(tc, m) for tc, m in masks if tc <= t + _TOL]
+            mask_t = np.array([tc for tc, _ in upto])
+            mask_m = np.stack([m for _, m in upto])
         return FutureObservation(
             t=t,
             source="true",
@@ -263,6 +285,8 @@ class AsyncRunner:
             objects=f.objects,
             object_vel=f.object_vel,
             privileged=f.privileged,
+            mask_timestamps=mask_t,
+            object_masks=mask_m,
         )
 
     # --- the loop -------------------------------------------------------------------------
@@ -344,6 +368,13 @@ class AsyncRunner:
         wall0, sim0 = time.perf_counter(), s.time
         max_ticks = int(math.ceil((s.config.timeout_s + cfg.tail_s + 1.0) / self._control_dt))
         t_end: float | None = None
+        masks: list[tuple[float, np.ndarray]] = []  # oracle: (t_capture, target mask)
+
+        def capture(t: float) -> None:
+            """Step 1: the frame of ``t`` into the buffer (and its target mask, oracle)."""
+            obs.push(self._capture(driver, t, t + self.latency.obs.sample(rng)))
+            if self._masks is not None:
+                masks.append((t, self._masks.object_mask()))
 
         def serve(t: float) -> None:
             """Steps 2-4: compute due jobs, queue ready chunks, hand due updates down."""
@@ -353,7 +384,7 @@ class AsyncRunner:
                 if j.chunk is None and j.future is None and j.t_compute <= t + _TOL:
                     true_future = None
                     if mode.name == "oracle":
-                        true_future = self._true_future(driver, t)
+                        true_future = self._true_future(driver, t, masks)
                     t_seen = t if true_future is not None else j.window.t
                     inp = mode.build_input(  # in the odom of the observation's capture
                         j.window, queue, true_future, driver.T_odom_world_at(t_seen)
@@ -458,7 +489,7 @@ class AsyncRunner:
         try:
             # 1 camera: the frame of t = 0
             if self.policy is not None:
-                obs.push(self._capture(driver, s.time, s.time + self.latency.obs.sample(rng)))
+                capture(s.time)
             yield from external((yield s.evaluate()))
             for tick in range(max_ticks):
                 t = s.time
@@ -481,8 +512,7 @@ class AsyncRunner:
                     break
                 # 1 camera: the frame of the next tick's time
                 if frame_due and self.policy is not None:
-                    t = s.time
-                    obs.push(self._capture(driver, t, t + self.latency.obs.sample(rng)))
+                    capture(s.time)
                 if wall:
                     ahead = (s.time - sim0) - (time.perf_counter() - wall0)
                     if ahead > 0.0:

@@ -317,8 +317,17 @@ def paint_frames(
     valid: np.ndarray,
     style: str,
     paint_fn: object,
+    num_keypoints: int | None = None,
 ) -> np.ndarray:
-    """(N, H, W, 3) uint8: every frame j painted with its flow j -> j+H."""
+    """(N, H, W, 3) uint8: every frame j painted with its flow j -> j+H.
+
+    ``num_keypoints`` K paints only the first K of the source's keypoints
+    (:func:`policy.diffusion.flow_paint.select_keypoints`, as the runtime does); None all.
+    """
+    if num_keypoints is not None:  # two_points: K of the source's keypoints
+        from policy.diffusion.flow_paint import select_keypoints
+
+        keypoints, flow, valid = select_keypoints(keypoints, flow, valid, num_keypoints)
     return np.stack(
         [
             paint_fn(ep.images[j], keypoints[j], flow[j], style=style, valid=valid[j])

@@ -10,6 +10,15 @@ This module has the same call as the Flow2Future package's painter
 (``paint(image, keypoints, flow, *, style, valid)``, whose colour also encodes the vector) so
 that the policy can be trained with either; the checkpoint records which painter and style it
 was trained with, and the runtime paints with the same one (:func:`painter`).
+
+A variant that paints fewer keypoints than its flow source gives (``two_points``: K = 2 of
+the 4 that Flow2Future predicts or the labeller tracks) paints the **first K in the source's
+order** (:func:`select_keypoints`): the order is deterministic in both sources (Flow2Future:
+its weighted farthest-point seeding, the heatmap's peak first; the labeller: track identity,
+seeded in (y, x) order), so keypoint k is the same part of the object from frame to frame,
+as if the source had K outputs. Training (:func:`policy.diffusion.dataset.paint_frames`) and
+the runtime (``legs_f2f.runtime.learned_policy``) both select with it; the checkpoint
+records ``flow.keypoint_selection = "first"``.
 """
 
 from __future__ import annotations
@@ -71,6 +80,38 @@ def paint(
     return out
 
 
+KEYPOINT_SELECTION = "first"
+"""How :func:`select_keypoints` picks K of a source's keypoints (recorded in checkpoints)."""
+
+
+def select_keypoints(
+    keypoints: np.ndarray, flow: np.ndarray, valid: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The first ``k`` keypoints of a flow source, in its order (:data:`KEYPOINT_SELECTION`).
+
+    Args:
+        keypoints: (..., K_src, 2) [px].
+        flow: (..., K_src, 2) [px].
+        valid: (..., K_src) bool.
+        k: keypoints to keep, 1 <= k <= K_src.
+
+    Returns:
+        (keypoints (..., k, 2), flow (..., k, 2), valid (..., k)).
+
+    Raises:
+        ValueError: ``k`` out of range, or shapes that disagree.
+    """
+    keypoints, flow, valid = np.asarray(keypoints), np.asarray(flow), np.asarray(valid)
+    n = keypoints.shape[-2] if keypoints.ndim >= 2 else 0
+    if keypoints.shape != flow.shape or keypoints.shape[:-1] != valid.shape:
+        raise ValueError(
+            f"keypoints {keypoints.shape}, flow {flow.shape} and valid {valid.shape} disagree"
+        )
+    if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 1 <= k <= n:
+        raise ValueError(f"cannot paint {k!r} of the source's {n} keypoints")
+    return keypoints[..., :k, :], flow[..., :k, :], valid[..., :k]
+
+
 def painter(name: str) -> Callable[..., np.ndarray]:
     """The ``paint`` function of the painter ``name`` (:data:`PAINTERS`).
 
@@ -82,4 +123,13 @@ def painter(name: str) -> Callable[..., np.ndarray]:
     return importlib.import_module(PAINTERS[name]).paint
 
 
-__all__ = ["COLORS", "FLOW2FUTURE_PAINTER", "PAINTER", "PAINTERS", "paint", "painter"]
+__all__ = [
+    "COLORS",
+    "FLOW2FUTURE_PAINTER",
+    "KEYPOINT_SELECTION",
+    "PAINTER",
+    "PAINTERS",
+    "paint",
+    "painter",
+    "select_keypoints",
+]

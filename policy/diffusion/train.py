@@ -183,7 +183,7 @@ def build_samples(
         painter = flow_paint.FLOW2FUTURE_PAINTER if flow2future else flow_paint.PAINTER
     paint_fn = flow_paint.painter(painter)
     need_bb = not (backbone_dir / "model.safetensors").exists()
-    ep = load_episodes(paths, data_cfg, flow=True, masks=need_bb or v.num_keypoints != 4)
+    ep = load_episodes(paths, data_cfg, flow=True, masks=need_bb)
     flow_rec: dict = {"source": None}
     painted = None
     if v.uses_flow or need_bb:
@@ -195,15 +195,22 @@ def build_samples(
                 "flow2future_sha256": dg,
             }
         else:
-            kp, fl, va = labels_flow(ep, v.num_keypoints if v.uses_flow else 4)
+            kp, fl, va = labels_flow(ep, ep.flow_keypoints.shape[1])  # the store's labels
             flow_rec = {"source": FLOW_LABELS}
-        painted = paint_frames(ep, kp, fl, va, v.paint_style, paint_fn)
-        flow_rec.update(painter=painter, style=v.paint_style, num_keypoints=int(kp.shape[1]))
+        # the variant's K: the first K of the source's keypoints (flow_paint.select_keypoints)
+        k_paint = v.num_keypoints if v.uses_flow else None
+        painted = paint_frames(ep, kp, fl, va, v.paint_style, paint_fn, k_paint)
+        flow_rec.update(
+            painter=painter,
+            style=v.paint_style,
+            num_keypoints=k_paint or int(kp.shape[1]),
+            keypoint_selection=flow_paint.KEYPOINT_SELECTION,
+        )
     if need_bb:
         if a.name != "cpu":
             raise TrainError("only the cpu config has a pretrained stem; give --backbone DIR")
         same = flow_rec["source"] == FLOW_LABELS and v.paint_style == "pink"
-        bb_painted = painted if same and v.num_keypoints == 4 else None
+        bb_painted = painted if same and v.num_keypoints == 4 else None  # K = 4 paints all
         if bb_painted is None:  # the backbone always sees the ground-truth flow, painted pink
             kp, fl, va = labels_flow(ep, 4)
             bb_painted = paint_frames(ep, kp, fl, va, "pink", paint_fn)

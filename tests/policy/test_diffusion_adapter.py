@@ -98,8 +98,8 @@ def test_bundle_errors(tmp_path):
         b.policy_for_mode("teleport")
     with pytest.raises(BundleError, match="ground-truth flow labels"):
         b.policy_for_mode("f2f")
-    with pytest.raises(BundleError, match="oracle"):
-        b.policy_for_mode("oracle")
+    # the oracle paints the ground-truth flow: no Flow2Future checkpoint needed
+    assert b.policy_for_mode("oracle").mode == "oracle"
 
 
 class _PointMass(torch.nn.Module):
