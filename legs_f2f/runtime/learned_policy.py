@@ -34,7 +34,8 @@ from similar observations agree instead of hopping between the modes of the dist
 The anchor is the mode's (``inp.anchor_T_odom_tcp``: s(t) or s(t+H)) for the variants
 trained on it; a variant trained with the s(t) anchor (``no_future_state``) takes the newest
 frame's pose. The adapter reads only the images and the robot state of the window, never the
-privileged object poses, except in ``oracle``, whose ground truth is its point.
+privileged object poses or masks, except in ``oracle``, whose ground truth (the target's
+masks up to t+H) is its point.
 """
 
 from __future__ import annotations
@@ -80,9 +81,15 @@ class LearnedPolicy:
     Args:
         ckpt: the variant's checkpoint directory.
         mode: the inference mode it serves (decides where ô's flow comes from).
-        flow_source: for painted variants, a callable ``(frames (B, 6, H, W, 3) uint8) ->
-            (keypoints (B, K, 2), flow (B, K, 2), valid (B, K))`` [px]; None for the
-            real-image variants.
+        flow_source: for painted variants in ``f2f``, a callable ``(frames (B, 6, H, W, 3)
+            uint8) -> (keypoints (B, K, 2), flow (B, K, 2), valid (B, K))`` [px]; None for
+            the real-image variants and for ``oracle`` (which labels the true flow from
+            ``inp.future.object_masks``).
+
+    Raises:
+        BundleError: a checkpoint that cannot be loaded, a painted variant in ``f2f``
+            without a flow source, a flow source in ``oracle``, an unknown painter, or a
+            K < 4 variant whose checkpoint did not paint the first K keypoints.
     """
 
     def __init__(self, ckpt: Path, mode: str, flow_source: object | None = None) -> None:

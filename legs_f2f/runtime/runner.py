@@ -79,7 +79,9 @@ class RunnerConfig:
 
     Attributes:
         clock: ``sim`` (exact, deterministic; the default) or ``wall`` (threaded inference).
-        render: render the wrist camera into each frame (learned policies need it).
+        render: render the wrist camera into each frame (learned policies need it); in
+            ``oracle`` also the target's mask of each frame (the learned oracle labels its
+            flow from them).
         camera: the camera rendered when ``render``.
         image_size: (height, width) of rendered frames [px], None for the scene's.
         tail_s: simulated time run after the verdict [s].

@@ -14,11 +14,13 @@ was trained with, and the runtime paints with the same one (:func:`painter`).
 A variant that paints fewer keypoints than its flow source gives (``two_points``: K = 2 of
 the 4 that Flow2Future predicts or the labeller tracks) paints the **first K in the source's
 order** (:func:`select_keypoints`): the order is deterministic in both sources (Flow2Future:
-its weighted farthest-point seeding, the heatmap's peak first; the labeller: track identity,
-seeded in (y, x) order), so keypoint k is the same part of the object from frame to frame,
-as if the source had K outputs. Training (:func:`policy.diffusion.dataset.paint_frames`) and
-the runtime (``legs_f2f.runtime.learned_policy``) both select with it; the checkpoint
-records ``flow.keypoint_selection = "first"``.
+its weighted farthest-point seeding, the heatmap's peak first, or the ``w/o heatmap`` model's
+output slots; the labeller: track identity, seeded in (y, x) order), so keypoint k is the
+same part of the object from frame to frame, as if the source had K outputs. (A choice by
+confidence would need a score the labeller does not have.) Training
+(:func:`policy.diffusion.dataset.paint_frames`) and the runtime
+(``legs_f2f.runtime.learned_policy``) both select with it; the checkpoint records
+``flow.keypoint_selection = "first"``.
 """
 
 from __future__ import annotations

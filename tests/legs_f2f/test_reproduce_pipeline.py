@@ -49,8 +49,11 @@ def test_tiny_study_runs_every_stage_and_records_it(tiny_run) -> None:
     want = {f"{SCENE}/{v}" for v in ("umi", "mf_umi", "vlash", "f2f_ap", "no_future_state")}
     assert set(man["train"]) == want and all(x["status"] == "done" for x in man["train"].values())
     assert {"main", "sweep", "ablation_no_future_state"} == {k.split("/")[1] for k in man["eval"]}
-    # the oracle and the sweep's other H are not served, and say why
-    assert "oracle" in man["eval"][f"{SCENE}/main"]["unavailable"]
+    # every mode is served at the trained H (the oracle too: f2f_ap fed the labelled flow)
+    assert not man["eval"][f"{SCENE}/main"]["unavailable"]
+    main_res = json.loads((run / "eval" / SCENE / "main" / "results.json").read_text())
+    assert "oracle" in {r["mode"] for r in main_res}
+    # the sweep's other H is not served, and says why
     sweep = json.loads((run / "eval" / SCENE / "sweep" / "results.json").read_text())
     assert sorted((r["mode"], r["H"]) for r in sweep) == [
         ("f2f", 4),
@@ -61,7 +64,7 @@ def test_tiny_study_runs_every_stage_and_records_it(tiny_run) -> None:
     un = json.loads((run / "eval" / SCENE / "sweep" / "unavailable.json").read_text())
     assert sorted(u["mode"] for u in un) == ["f2f", "vlash"]
     assert all("t+4" in u["reason"] and "t+2" in u["reason"] for u in un)
-    assert "eval     3/3 done" in out and "modes unavailable: oracle" in out
+    assert "eval     3/3 done" in out and "modes unavailable: oracle" not in out
 
 
 def test_rerun_skips_what_is_done_and_redoes_what_changed(tiny_run, capsys) -> None:
@@ -71,7 +74,7 @@ def test_rerun_skips_what_is_done_and_redoes_what_changed(tiny_run, capsys) -> N
                  str(page), "--stages", "collect,flow,train,eval"]) == 0  # fmt: skip
     out = capsys.readouterr().out
     assert "training" not in out and "collecting" not in out and "episodes, modes" not in out
-    assert out.count("done, skipped") == 1 + 1 + 5 + 3 + 6  # + the strip of each mode
+    assert out.count("done, skipped") == 1 + 1 + 5 + 3 + 7  # + the strip of each mode
     # more evaluation episodes: only the evaluations run again, nothing is retrained
     pipe = Pipeline(
         out=run,
@@ -98,10 +101,11 @@ def test_results_page_shows_tables_intervals_and_what_is_missing(tiny_run) -> No
     assert "| moving_banana | gripper | f2f | 0/1 = 0.00 [0.00, 0.79] |" in text or (
         "| moving_banana | gripper | f2f | 1/1 = 1.00 [0.21, 1.00] |" in text
     )
-    assert "moving_banana `oracle`" in text and "carrot_handover: not in this run's scenes" in text
+    assert "moving_banana `oracle`" not in text
+    assert "carrot_handover: not in this run's scenes" in text
     assert "| no future state |" in text and "5/20 = 0.25" in text  # the paper beside ours
     assert "Video strips" in text and "![f2f](figures/strip_f2f.png)" in text
-    assert "wrist view ô(t+H)" in text and "`oracle`: the mode is unavailable" in text
+    assert "wrist view ô(t+H)" in text and "![oracle](figures/strip_oracle.png)" in text
     assert (page / "figures" / "strip_f2f.png").stat().st_size > 5000
     for f in ("success_vs_latency.png", "success_by_task.png"):
         assert (page / "figures" / f).stat().st_size > 5000
