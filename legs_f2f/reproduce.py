@@ -39,14 +39,10 @@ STAGES = ("collect", "flow", "train", "eval", "page")
 MAIN_VARIANTS = ("umi", "mf_umi", "vlash", "f2f_ap")
 LOW_FREQUENCY = "low_frequency"
 """The ablation row that is no checkpoint: F2F-AP run with fewer inferences (``replan``)."""
-NOT_BUILDABLE = {
-    "two_points": (
-        "needs a Flow2Future checkpoint with K = 2: policy.flow2future.train has no K flag "
-        "(its labels have K = 4), and policy.diffusion.train with --flow2future paints the "
-        "checkpoint's K = 4 whatever the variant's K, so the checkpoint would be F2F-AP's"
-    ),
-}
-"""Ablation rows the current commands cannot build honestly, and why (skipped, listed)."""
+NOT_BUILDABLE: dict[str, str] = {}
+"""Ablation rows the current commands cannot build honestly, and why (skipped, listed). None
+now: ``two_points`` paints the first 2 of Flow2Future's 4 keypoints in training and at
+inference (:func:`policy.diffusion.flow_paint.select_keypoints`)."""
 
 
 class StudyError(ValueError):
