@@ -224,7 +224,13 @@ class LearnedPolicy:
         if not v.uses_flow:
             return frames
         if self.mode == "oracle":
-            flows = [self.oracle_flows(inp)[j] for j in idx]
+            m = inp.future.object_masks if inp.future is not None else None
+            if m is not None and m.shape[1:] != frames.shape[1:3]:
+                raise LearnedPolicyError(
+                    f"the oracle's masks are {m.shape[1:]}, its frames {frames.shape[1:3]}"
+                )
+            labelled = self.oracle_flows(inp)
+            flows = [labelled[j] for j in idx]
         else:
             flows = self._flows(inp, idx)
         out = []
