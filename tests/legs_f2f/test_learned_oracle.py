@@ -216,3 +216,17 @@ def test_oracle_with_the_shipped_carrot_bundle(carrot):
     spy, res = _run_oracle(carrot, pol)
     assert res.stats.chunks >= 3 and res.stats.refused == 0 and res.stats.actions_stale == 0
     _check_labels_are_the_datasets(spy)
+
+
+def test_runtime_reads_its_inputs_without_attribute_probes():
+    """The Policy interface is typed: no getattr / hasattr probing in legs_f2f.runtime."""
+    import re
+
+    probe = re.compile(r"(?<![\w.])(getattr|hasattr)\(")
+    hits = [
+        f"{p.name}:{i}"
+        for p in sorted((ROOT / "legs_f2f" / "runtime").glob("*.py"))
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if probe.search(line)
+    ]
+    assert not hits, hits
