@@ -14,6 +14,16 @@ wrote; after each cell ``DIR/results.json`` (one entry per scene, robot, policy,
 latency), ``DIR/results.md`` and, for a sweep, ``DIR/success_vs_latency.png`` are rewritten;
 cells the policy refuses (a learned checkpoint trained for another H) are listed with the
 reason in ``DIR/unavailable.json``, and the run's speed in ``DIR/throughput.json``.
+
+``--video VDIR`` also writes one MP4 per episode run, ``VDIR/SCENE_MODE_seedS.mp4`` (with
+``_dMSms`` before ``_seed``, the total latency, when several latencies run): the third-person
+view beside the wrist view (:mod:`legs_f2f.episode_video`, the frames of
+``python -m legs_f2f.sim``). In ``f2f`` with a painted checkpoint the wrist view is ô(t+H),
+the newest frame with the flow its Flow2Future checkpoint predicts painted on it, by default
+(``--no-video-flow``: o(t)); in every other mode, and for the expert, it is o(t) at the
+``--image-size`` the policy sees. The videos change no result (the policy is handed what it
+is handed without them; the episode ends at the verdict, no tail); each Ray worker writes
+its own episodes' files; episodes resumed from ``episodes.jsonl`` are not rerun for a video.
 """
 
 from __future__ import annotations
@@ -62,6 +72,9 @@ class EvalConfig:
             side its stores were collected at; the model resizes to its own input).
         workers: episodes run in parallel on Ray actors (1: serial, no Ray).
         ray_address: an existing Ray cluster to run on, or None for a local instance.
+        video: directory of one MP4 per episode (third person | wrist), or None for none.
+        video_flow: in the videos of ``f2f`` with a painted checkpoint, the wrist view is
+            ô(t+H) with the predicted flow painted (False: o(t)).
         latencies: the latency models run (derived from ``latency`` and ``sweep_total``).
     """
 
@@ -114,6 +127,14 @@ class EvalConfig:
     ray_address: str | None = field(
         default=None, metadata=_h("join this Ray cluster (e.g. ray://host:10001 or auto)")
     )
+    video: Path | None = field(
+        default=None,
+        metadata=_h("write one MP4 per episode into this directory (third person | wrist view)"),
+    )
+    video_flow: bool = field(
+        default=True,
+        metadata=_h("--video: the wrist view of f2f with a painted checkpoint is ô(t+H), painted"),
+    )
     latencies: tuple = field(init=False)  # tuple[LatencyModel, ...]
 
     def __post_init__(self) -> None:
@@ -157,6 +178,8 @@ class EvalConfig:
             lats = tuple(base.scaled_to_total(float(x)) for x in self.sweep_total)
         object.__setattr__(self, "latencies", lats)
         object.__setattr__(self, "out", Path(self.out))
+        if self.video is not None:
+            object.__setattr__(self, "video", Path(self.video))
 
 
 def _key(rec: dict) -> tuple:
@@ -321,6 +344,7 @@ class EvalWorker:
         self._scene_name: str | None = None
         self._scene = None
         self._runners: dict[tuple[str, int], object] = {}
+        self._keeps: dict[tuple[str, int], object] = {}  # --video: each runner's ô(t+H) keeper
         # what a learned policy raises for an input it was not trained for (another H)
         self._refusals: tuple[type[Exception], ...] = ()
         if self.cfg.policy != "expert":
@@ -329,6 +353,7 @@ class EvalWorker:
             self._refusals = (LearnedPolicyError,)
 
     def _runner(self, scene_name: str, m: str, li: int):
+        from legs_f2f.episode_video import KeepLast, flow_provider
         from legs_f2f.policy_registry import EXPERT, resolve_policy
         from legs_f2f.runtime.modes import Mode, ModeConfig
         from legs_f2f.runtime.planners import make_provider
@@ -341,6 +366,15 @@ class EvalWorker:
             self._scene_name = scene_name
         if (m, li) not in self._runners:
             agg = cfg.aggregation if m in ("naive_async", "mf_umi") else "latest"
+            pol = resolve_policy(
+                cfg.policy, scene=scene_name, mode=m, dt=cfg.dt, chunk_len=cfg.chunk_len
+            )
+            provider = make_provider(m)
+            shown = None  # --video: the Flow2Future ô(t+H) shown beside (not given to) the policy
+            if cfg.video is not None and cfg.video_flow and provider is not None:
+                shown = flow_provider(cfg.policy, m, pol, check_horizon=False)
+            if shown is not None:
+                provider = self._keeps[(m, li)] = KeepLast(provider, shown)
             mode = Mode(
                 ModeConfig(
                     name=m,
@@ -350,10 +384,7 @@ class EvalWorker:
                     replan_steps=cfg.replan_steps,
                 ),
                 cfg.latencies[li],
-                make_provider(m),
-            )
-            pol = resolve_policy(
-                cfg.policy, scene=scene_name, mode=m, dt=cfg.dt, chunk_len=cfg.chunk_len
+                provider,
             )
             learned = cfg.policy != EXPERT  # learned policies see the rendered wrist camera
             rc = RunnerConfig(
@@ -370,14 +401,39 @@ class EvalWorker:
         (the reason) when the policy refuses the cell (e.g. trained for another H)."""
         runner = self._runner(task["scene"], task["mode"], task["latency"])
         rec = _record(self.cfg, task, self._scene.robot, runner.mode.H)
+        video = self._video(task, runner)
         try:
-            rec.update(runner.run(task["seed"]).to_dict())
+            rec.update(runner.run(task["seed"], on_frame=video).to_dict())
         except self._refusals as e:
             rec["unavailable"] = str(e)
+            if video is not None:
+                video.discard()
+        else:
+            if video is not None:
+                video.close()
         return rec
+
+    def _video(self, task: dict, runner: object) -> object | None:
+        """``--video``: the episode's :class:`~legs_f2f.episode_video.EpisodeVideo` (None
+        without the flag); the wrist view is rendered at ``image_size``."""
+        cfg = self.cfg
+        if cfg.video is None:
+            return None
+        from legs_f2f.episode import EpisodeConfig
+        from legs_f2f.episode_video import EpisodeVideo
+
+        return EpisodeVideo(
+            cfg.video / video_name(cfg, task),
+            fps=round(1.0 / self._scene.config.sim.camera_dt),
+            view=EpisodeConfig().view_size,
+            camera=runner.config.camera,
+            size=(cfg.image_size, cfg.image_size),
+            keep=self._keeps.get((task["mode"], task["latency"])),
+        )
 
     def close(self) -> None:
         self._runners.clear()
+        self._keeps.clear()
         if self._scene is not None:
             self._scene.close()
         self._scene, self._scene_name = None, None
@@ -387,7 +443,18 @@ def config_dict(cfg: EvalConfig) -> dict:
     """``cfg``'s init fields as plain data (what a Ray actor is handed)."""
     d = {f.name: getattr(cfg, f.name) for f in fields(cfg) if f.init}
     d["out"] = str(d["out"])
+    if d["video"] is not None:  # absolute: a Ray actor may run elsewhere than the driver
+        d["video"] = str(Path(d["video"]).resolve())
     return d
+
+
+def video_name(cfg: EvalConfig, task: dict) -> str:
+    """The MP4 of ``task``: ``SCENE_MODE_seedS.mp4``, with ``_dMSms`` (the total latency
+    [ms]) before ``_seed`` when ``cfg`` runs several latencies."""
+    lat = ""
+    if len(cfg.latencies) > 1:
+        lat = f"_d{round(1000 * sum(cfg.latencies[task['latency']].as_dict().values()))}ms"
+    return f"{task['scene']}_{task['mode']}{lat}_seed{task['seed']}.mp4"
 
 
 def _robot(cfg: EvalConfig, scene_name: str) -> str:
@@ -587,6 +654,8 @@ def main(argv: list[str] | None = None) -> int:
         f"wrote {out / 'results.json'}, {out / 'results.md'}, {out / 'episodes.jsonl'}"
         + (f", {out / 'success_vs_latency.png'}" if len(cfg.latencies) > 1 else "")
     )
+    if cfg.video is not None:
+        print(f"videos in {cfg.video}")
     return 0
 
 

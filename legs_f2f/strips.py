@@ -20,19 +20,6 @@ from pathlib import Path
 import numpy as np
 
 
-class _KeepLast:
-    """A future-observation provider that keeps the last ô(t+H) it gave."""
-
-    def __init__(self, provider: object) -> None:
-        self.provider = provider
-        self.n_frames = provider.n_frames
-        self.last = None
-
-    def __call__(self, window: object, t_future: float) -> object:
-        self.last = self.provider(window, t_future)
-        return self.last
-
-
 def _resize(image: np.ndarray, height: int, width: int) -> np.ndarray:
     import cv2
 
@@ -65,6 +52,7 @@ def record_strip(
     """
     import cv2
 
+    from legs_f2f.episode_video import KeepLast, flow_provider, wrist_image
     from legs_f2f.eval import _make_scene
     from legs_f2f.policy_registry import EXPERT, resolve_policy
     from legs_f2f.runtime.modes import Mode, ModeConfig
@@ -79,17 +67,9 @@ def record_strip(
     )
     provider = make_provider(mode_name)
     keep = None
-    if mode_name == "f2f" and cfg.policy != EXPERT and policy.variant.uses_flow:
-        from legs_f2f.runtime.flow2future_provider import Flow2FutureProvider
-        from legs_f2f.runtime.learned_policy import flow2future_dir
-
-        ckpt = Path(cfg.policy)
-        if not (ckpt / "config.json").exists():
-            ckpt = ckpt / "f2f_ap"
-        f2f = Flow2FutureProvider.from_checkpoint(
-            flow2future_dir(ckpt), style=policy.variant.paint_style
-        )
-        provider = keep = _KeepLast(f2f)
+    f2f = flow_provider(cfg.policy, mode_name, policy) if cfg.policy != EXPERT else None
+    if f2f is not None:
+        provider = keep = KeepLast(f2f)
     mode = Mode(
         ModeConfig(name=mode_name, dt=cfg.dt, chunk_len=cfg.chunk_len),
         cfg.latencies[0],
@@ -106,9 +86,7 @@ def record_strip(
         )
 
         def frame(s: object) -> None:
-            wrist = keep.last.image if keep is not None and keep.last is not None else None
-            if wrist is None:
-                wrist = s.sim.render(runner.config.camera, size)
+            wrist = wrist_image(s, keep, runner.config.camera, size)
             w = min(view[1], view[0] * wrist.shape[1] // wrist.shape[0])
             tiles.append((s.sim.render(VIEW_CAMERA, view), _resize(wrist, view[0], w)))
             times.append(float(s.time))

@@ -24,8 +24,6 @@ import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
-
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHIPPED_BUNDLES = REPO_ROOT / "checkpoints" / "policy"
 """``SHIPPED_BUNDLES/SCENE/`` holds a scene's shipped bundle (one checkpoint per variant)."""
@@ -260,50 +258,6 @@ def _shown(p: Path) -> str:
         return str(p)
 
 
-class _KeepLast:
-    """A future-observation provider that keeps the last ô(t+H) it gave (for the video)."""
-
-    def __init__(self, provider: object) -> None:
-        self.provider = provider
-        self.n_frames = provider.n_frames
-        self.last = None
-
-    def __call__(self, window: object, t_future: float) -> object:
-        self.last = self.provider(window, t_future)
-        return self.last
-
-
-def _provider(spec: str, mode: str, policy: object) -> object | None:
-    """The future-observation provider of ``mode``: for a painted learned variant in ``f2f``
-    the :class:`~legs_f2f.runtime.flow2future_provider.Flow2FutureProvider` of the Flow2Future
-    checkpoint it was trained with; else the runtime's default (``make_provider``)."""
-    from legs_f2f.runtime.learned_policy import (
-        MODE_VARIANTS,
-        LearnedPolicy,
-        flow2future_dir,
-        load_bundle,
-    )
-    from legs_f2f.runtime.planners import make_provider
-
-    if mode != "f2f" or not isinstance(policy, LearnedPolicy) or not policy.variant.uses_flow:
-        return make_provider(mode)
-    from legs_f2f.runtime.flow2future_provider import Flow2FutureProvider
-
-    ckpt = load_bundle(spec).variants[MODE_VARIANTS[mode]]
-    return Flow2FutureProvider.from_checkpoint(
-        flow2future_dir(ckpt), style=policy.variant.paint_style
-    )
-
-
-def _wrist_view(image: np.ndarray, height: int) -> np.ndarray:
-    """(h, w, 3) uint8 resized to ``height`` rows, aspect kept."""
-    import cv2
-
-    h, w = image.shape[:2]
-    size = (max(2, round(w * height / h)), height)
-    return cv2.resize(np.ascontiguousarray(image), size, interpolation=cv2.INTER_LINEAR)
-
-
 def _learned(args: SimCommandConfig, robot: str, spec: str, scene_config: object) -> int:
     """A learned bundle through the runtime in ``args.mode`` at ``args.latency`` (defaults:
     ``f2f`` at the paper's latency); the video's wrist view is ô(t+H) where the mode paints it."""
@@ -311,23 +265,25 @@ def _learned(args: SimCommandConfig, robot: str, spec: str, scene_config: object
 
     from legs_f2f.driver import DriverError
     from legs_f2f.episode import EpisodeConfig
+    from legs_f2f.episode_video import EpisodeVideo, KeepLast, flow_provider
     from legs_f2f.policy_registry import PolicySpecError, resolve_policy
     from legs_f2f.runtime.flow2future_provider import Flow2FutureProviderError
     from legs_f2f.runtime.latency import parse_latency
     from legs_f2f.runtime.learned_policy import BundleError, LearnedPolicy, LearnedPolicyError
     from legs_f2f.runtime.modes import Mode, ModeConfig, ModeError
+    from legs_f2f.runtime.planners import make_provider
     from legs_f2f.runtime.runner import AsyncRunner, RunnerConfig
     from legs_f2f.scenes import make_scene
-    from legs_f2f.scenes.base import VIEW_CAMERA
-    from legs_f2f.sim.video import VideoWriter, side_by_side
 
     mode_name = args.mode or LEARNED_MODE
     latency_text = args.latency or LEARNED_LATENCY
     latency = parse_latency(latency_text)
     try:
         policy = resolve_policy(spec, scene=args.scene, mode=mode_name)
-        provider = _KeepLast(p) if (p := _provider(spec, mode_name, policy)) else None
-        mode = Mode(ModeConfig(name=mode_name), latency, provider)
+        # a painted f2f checkpoint: its Flow2Future provider (kept for the video's wrist view)
+        f2f = flow_provider(spec, mode_name, policy)
+        provider = KeepLast(f2f) if f2f is not None else None
+        mode = Mode(ModeConfig(name=mode_name), latency, provider or make_provider(mode_name))
     except (PolicySpecError, BundleError, ModeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -356,28 +312,28 @@ def _learned(args: SimCommandConfig, robot: str, spec: str, scene_config: object
     )
     try:
         for seed in bar:
-            if provider is not None:
-                provider.last = None
-            writer = VideoWriter(out / f"episode_{seed}.mp4", fps=fps) if args.video else None
+            video = None
+            if args.video:
+                video = EpisodeVideo(
+                    out / f"episode_{seed}.mp4",
+                    fps=fps,
+                    view=view,
+                    camera=runner.config.camera,
+                    size=runner.config.image_size,
+                    keep=provider,
+                )
 
             won = f"success={sum(d['success'] for d in details)}/{len(details)}, "
 
-            def frame(s: object, writer: VideoWriter | None = writer, won: str = won) -> None:
+            def frame(s: object, video: EpisodeVideo | None = video, won: str = won) -> None:
                 bar.set_postfix_str(f"{won}t={s.time:.1f} s")  # simulated time, at 10 Hz
-                if writer is None:
-                    return
-                f = provider.last if provider is not None else None
-                wrist = f.image if f is not None and f.image is not None else None
-                if wrist is None:
-                    wrist = s.sim.render(runner.config.camera, runner.config.image_size)
-                writer.add(
-                    side_by_side(s.sim.render(VIEW_CAMERA, view), _wrist_view(wrist, view[0]))
-                )
+                if video is not None:
+                    video(s)
 
             r = runner.run(seed, on_frame=frame)  # a crash leaves only the .part video
-            if writer is not None:
-                writer.close()
-                videos.append(str(writer.path))
+            if video is not None:
+                video.close()
+                videos.append(str(video.path))
             d = r.to_dict()
             d.pop("runtime", None)
             details.append(d)

@@ -40,6 +40,11 @@ class VideoWriter:
         self._w.close()
         self._tmp.replace(self.path)
 
+    def discard(self) -> None:
+        """Close and delete the unfinished file (nothing is moved into place)."""
+        self._w.close()
+        self._tmp.unlink(missing_ok=True)
+
     def __enter__(self) -> VideoWriter:
         return self
 
