@@ -15,20 +15,16 @@ import torch
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from legs_f2f import ray_pool
 from legs_f2f.eval import main
 from policy.diffusion import flow_paint
-from policy.diffusion.checkpoint import save_policy
-from policy.diffusion.config import variant
-from policy.diffusion.normalizer import Normalizer
-from policy.diffusion.policy import DiffusionPolicy
 from policy.diffusion.train import dir_digest
 from policy.flow2future.checkpoint import save_flow2future
 from policy.flow2future.config import CPU
 from policy.flow2future.model import Flow2Future
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "policy"))
-from test_diffusion_learning import TINY  # noqa: E402
+from test_learned_oracle import _tiny_checkpoint  # noqa: E402
+from test_ray_parallel import ray_instance  # noqa: E402, F401 - the module's Ray instance
 
 VIEW = (240, 320)  # the third-person view (EpisodeConfig's); the wrist view is square
 FRAME = (VIEW[0], VIEW[1] + VIEW[0], 3)
@@ -103,10 +99,6 @@ def painted_bundle(tmp_path_factory) -> Path:
     with torch.no_grad():  # every vector valid and long, so the paint shows
         model.kp_head[-1].bias[2:5] = torch.tensor([0.5, 0.5, 20.0])
     save_flow2future(f2f, model, record_size=(96, 96))
-    rng = np.random.default_rng(0)
-    a = rng.normal(scale=0.05, size=(64, 10))
-    a[:, 3:9] += [1, 0, 0, 0, 1, 0]
-    norm = Normalizer.fit(a, np.concatenate([a, a, a], axis=1))
     flow = {
         "source": "flow2future",
         "flow2future": str(f2f),
@@ -117,8 +109,7 @@ def painted_bundle(tmp_path_factory) -> Path:
         "keypoint_selection": flow_paint.KEYPOINT_SELECTION,
     }
     bundle = root / "bundle"
-    pol = DiffusionPolicy(TINY, variant("f2f_ap"), norm)
-    save_policy(bundle / "f2f_ap", pol, {"flow": flow})
+    _tiny_checkpoint(bundle, "f2f_ap", flow)
     return bundle
 
 
@@ -148,18 +139,8 @@ def test_f2f_video_shows_the_painted_future(tmp_path: Path, painted_bundle: Path
     assert painted(fa).min() > 0.002 and painted(fb).max() < 0.0005, (painted(fa), painted(fb))
 
 
-@pytest.fixture(scope="module")
-def ray_instance():
-    if not ray_pool.ray_available():
-        pytest.skip("ray not installed (the ray extra)")
-    import ray
-
-    ray_pool.init_ray(2)
-    yield
-    ray.shutdown()
-
-
-def test_each_ray_worker_writes_its_episodes_videos(tmp_path: Path, ray_instance) -> None:
+@pytest.mark.usefixtures("ray_instance")
+def test_each_ray_worker_writes_its_episodes_videos(tmp_path: Path) -> None:
     assert _eval(tmp_path / "serial", "--episodes", "2", modes="vlash") == 0
     vid = tmp_path / "vid"
     extra = ("--episodes", "2", "--workers", "2", "--video", str(vid))
