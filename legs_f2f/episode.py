@@ -35,13 +35,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from legs_f2f.driver import Driver, DriverError, make_driver
+from legs_f2f.episode_video import episode_frame
 from legs_f2f.experts import ExpertPolicy
 from legs_f2f.runtime.latency import LatencyModel
 from legs_f2f.runtime.modes import Mode, ModeConfig
 from legs_f2f.runtime.policy_interface import ActionChunk, PolicyInput
 from legs_f2f.runtime.runner import AsyncRunner, RunnerConfig
-from legs_f2f.scenes.base import VIEW_CAMERA, Evaluation, Scene
-from legs_f2f.sim.video import side_by_side
+from legs_f2f.scenes.base import Evaluation, Scene
 
 __all__ = [
     "EpisodeConfig",
@@ -230,12 +230,7 @@ def run_episode(
         if on_frame is not None:
             on_frame(s)
         if config.record_video:
-            frames.append(
-                side_by_side(
-                    s.sim.render(VIEW_CAMERA, config.view_size),
-                    s.sim.render("wrist_cam", config.view_size),
-                )
-            )
+            frames.append(episode_frame(s, config.view_size, None, "wrist_cam", config.view_size))
 
     r = runner.run(seed, on_reset=on_reset, on_frame=frame)
     return EpisodeResult(

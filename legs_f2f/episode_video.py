@@ -1,7 +1,7 @@
 """The video of one runtime episode: the third-person view beside the wrist view.
 
-Shared by ``python -m legs_f2f.sim`` (its MP4s), ``python -m legs_f2f.eval --video DIR`` and
-:mod:`legs_f2f.strips`::
+Shared by ``python -m legs_f2f.sim`` (its MP4s), ``python -m legs_f2f.eval --video DIR``,
+:mod:`legs_f2f.strips` and :func:`legs_f2f.episode.run_episode` (its frames)::
 
     frame at every camera period:  third person (VIEW_CAMERA, view_size)  ┃  wrist view
     wrist view:  ô(t+H), the newest frame the policy saw with the Flow2Future flow painted
