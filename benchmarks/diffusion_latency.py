@@ -24,14 +24,14 @@ import torch
 
 
 def _window(n: int, t0: float, rng: np.random.Generator):
-    from legs_f2f.runtime.obs_buffer import Frame, ObservationBuffer
+    from legs_f2f.runtime.obs_buffer import Observation, ObservationBuffer
 
     buf = ObservationBuffer()
     T = np.eye(4)
     T[:3, 3] = [0.35, 0.0, 0.45]
     for i in range(n):
         buf.push(
-            Frame(
+            Observation(
                 t_capture=t0 + 0.1 * i,
                 t_arrival=t0 + 0.1 * i,
                 T_odom_tcp=T,
