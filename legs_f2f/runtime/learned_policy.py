@@ -255,7 +255,13 @@ class LearnedPolicy:
         sel = np.arange(len(w) - tp, len(w)).clip(0)
         if self._T_start is None:  # the episode's first pose: the oldest frame of the first call
             self._T_start = np.array(w.T_odom_tcp[0])
-        proprio = proprio_vector(T_anchor, w.T_odom_tcp[sel], w.gripper_width[sel], self._T_start)
+        proprio = proprio_vector(
+            T_anchor,
+            w.T_odom_tcp[sel],
+            w.gripper_width[sel],
+            self._T_start,
+            observed=v.proprio_observed,
+        )
         with torch.no_grad():
             x = preprocess_images(self._frames(inp), a.image_size)
             feats = self.model.stem(x)[None]

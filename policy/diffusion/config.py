@@ -65,6 +65,13 @@ class VariantConfig:
             this (and not the same step) are not used as negatives.
         paint_style: ``pink`` or ``green``.
         num_keypoints: K of the painted flow.
+        proprio_observed: the observed poses relative to the anchor are part of the proprio.
+            False for the future-anchored variants (VLASH conditions on s(t+H) instead of the
+            current state): those poses are held at the identity, so only s(t+H) relative to
+            the start and the gripper widths remain. With them, the offset between now and
+            s(t+H) says how fast the robot goes; a running chunk that is slow gives a small
+            offset, which in the demonstrations only occurs while the expert waits, and the
+            policy answers with a slow chunk again (measured: the closed loop stalls).
     """
 
     name: str
@@ -79,6 +86,7 @@ class VariantConfig:
     contrastive_tau: int = 4
     paint_style: str = "pink"
     num_keypoints: int = 4
+    proprio_observed: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -99,6 +107,8 @@ class VariantConfig:
                 f"paint_style must be one of {PAINT_STYLES}, got {self.paint_style!r}"
             )
         _int(self.num_keypoints, "num_keypoints", 1, 64)
+        if not isinstance(self.proprio_observed, bool):
+            raise ConfigError(f"proprio_observed must be a bool, got {self.proprio_observed!r}")
         if self.contrastive_weight > 0 and self.image != "painted":
             raise ConfigError("the flow-contrastive loss needs painted images (image='painted')")
         if self.anchor == "future" and self.action_offset_steps != self.horizon:
@@ -109,17 +119,25 @@ class VariantConfig:
         return self.image == "painted"
 
 
-_F2F = dict(image="painted", anchor="future", action_offset_steps=4, contrastive_weight=0.5)
+_F2F = dict(
+    image="painted",
+    anchor="future",
+    action_offset_steps=4,
+    contrastive_weight=0.5,
+    proprio_observed=False,
+)
 VARIANTS: dict[str, VariantConfig] = {
     v.name: v
     for v in (
         VariantConfig(name="umi"),
         VariantConfig(name="mf_umi", n_obs_frames=6),
-        VariantConfig(name="vlash", anchor="future", action_offset_steps=4),
+        VariantConfig(name="vlash", anchor="future", action_offset_steps=4, proprio_observed=False),
         VariantConfig(name="f2f_ap", **_F2F),
         VariantConfig(name="no_contrastive", **{**_F2F, "contrastive_weight": 0.0}),
         VariantConfig(name="low_contrastive", **{**_F2F, "contrastive_weight": 0.05}),
-        VariantConfig(name="no_future_state", **{**_F2F, "anchor": "now"}),
+        VariantConfig(
+            name="no_future_state", **{**_F2F, "anchor": "now", "proprio_observed": True}
+        ),
         VariantConfig(name="green_lines", paint_style="green", **_F2F),
         VariantConfig(name="two_points", num_keypoints=2, **_F2F),
         VariantConfig(name="no_heatmap", **_F2F),

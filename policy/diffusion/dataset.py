@@ -286,7 +286,12 @@ def sample_indices(ep: Episodes, v: VariantConfig, chunk_len: int) -> dict[str, 
 
 
 def proprio_vector(
-    T_anchor: np.ndarray, T_obs: np.ndarray, width: np.ndarray, T_start: np.ndarray
+    T_anchor: np.ndarray,
+    T_obs: np.ndarray,
+    width: np.ndarray,
+    T_start: np.ndarray,
+    *,
+    observed: bool = True,
 ) -> np.ndarray:
     """The proprio vector (…, 10·(Tp + 1)).
 
@@ -295,9 +300,14 @@ def proprio_vector(
         T_obs: (…, Tp, 4, 4) the observed tcp poses.
         width: (…, Tp) their gripper widths [m].
         T_start: (…, 4, 4) the episode's first tcp pose.
+        observed: False holds the observed poses relative to the anchor at the identity
+            (``VariantConfig.proprio_observed``).
     """
     width = np.asarray(width)
-    p9 = rot6d.matrix_to_pose9(rot6d.relative(T_anchor, T_obs))
+    rel = rot6d.relative(T_anchor, T_obs)
+    if not observed:
+        rel = np.broadcast_to(np.eye(4), rel.shape)
+    p9 = rot6d.matrix_to_pose9(rel)
     x = np.concatenate([p9, width[..., None]], axis=-1)
     ws = rot6d.matrix_to_pose9(rot6d.relative(T_start, np.asarray(T_anchor)[..., None, :, :]))
     x = np.concatenate([x, np.concatenate([ws, width[..., -1:, None]], axis=-1)], axis=-2)
@@ -381,7 +391,13 @@ class SampleSet:
             if v.anchor == "future":
                 Ta[lab] = T_plan[:, min(v.horizon, n_pts - 1)]
         self.proprio = torch.from_numpy(
-            proprio_vector(Ta, ep.T[idx["proprio"]], ep.width[idx["proprio"]], ep.T[ep.start])
+            proprio_vector(
+                Ta,
+                ep.T[idx["proprio"]],
+                ep.width[idx["proprio"]],
+                ep.T[ep.start],
+                observed=v.proprio_observed,
+            )
         ).float()
         self.actions = torch.from_numpy(action_targets(Ta, T_act, w_act)).float()
         self.feats, self.real_feats = feats, real_feats
