@@ -55,13 +55,10 @@ def test_learner_drives_and_every_step_is_labelled_from_its_measured_pose(learne
             range(0, n, 8)
         )
         np.testing.assert_allclose(learner.calls, ts[: len(learner.calls) * 8 : 8], atol=1e-9)
-        # the same seed after the same history gives the same episode (the first episode of a
-        # fresh scene renders its floor slightly differently from one after a learner-driven
-        # episode: a scene-reset leak noted in the closing note, not DAgger's)
+        # the same seed gives the same episode, after a fresh start or after another episode
         ep2, _ = runner.run(20001)
-        ep3, _ = runner.run(20001)
-        np.testing.assert_array_equal(ep3["expert_chunk"], ep2["expert_chunk"])
-        np.testing.assert_array_equal(ep3["camera0_rgb"], ep2["camera0_rgb"])
+        np.testing.assert_array_equal(ep2["expert_chunk"], lab)
+        np.testing.assert_array_equal(ep2["camera0_rgb"], ep["camera0_rgb"])
         # beta 1: the expert drives; the learner is never asked
         runner.beta = 1.0
         learner.calls.clear()
