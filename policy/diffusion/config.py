@@ -72,6 +72,11 @@ class VariantConfig:
             s(t+H) says how fast the robot goes; a running chunk that is slow gives a small
             offset, which in the demonstrations only occurs while the expert waits, and the
             policy answers with a slow chunk again (measured: the closed loop stalls).
+        cold_start_steps: future-anchored variants: the first this many steps of every
+            episode are trained as a run's first inference sees them (no chunk runs yet, so
+            s(t+H) is the pose at t, and the actions are the demonstration's from t); without
+            them an anchor at the start pose occurs in training only while the expert waits
+            at its look pose, and the policy waits too.
     """
 
     name: str
@@ -87,6 +92,7 @@ class VariantConfig:
     paint_style: str = "pink"
     num_keypoints: int = 4
     proprio_observed: bool = True
+    cold_start_steps: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -107,6 +113,7 @@ class VariantConfig:
                 f"paint_style must be one of {PAINT_STYLES}, got {self.paint_style!r}"
             )
         _int(self.num_keypoints, "num_keypoints", 1, 64)
+        _int(self.cold_start_steps, "cold_start_steps", 0, 64)
         if not isinstance(self.proprio_observed, bool):
             raise ConfigError(f"proprio_observed must be a bool, got {self.proprio_observed!r}")
         if self.contrastive_weight > 0 and self.image != "painted":
@@ -125,13 +132,20 @@ _F2F = dict(
     action_offset_steps=4,
     contrastive_weight=0.5,
     proprio_observed=False,
+    cold_start_steps=4,
 )
 VARIANTS: dict[str, VariantConfig] = {
     v.name: v
     for v in (
         VariantConfig(name="umi"),
         VariantConfig(name="mf_umi", n_obs_frames=6),
-        VariantConfig(name="vlash", anchor="future", action_offset_steps=4, proprio_observed=False),
+        VariantConfig(
+            name="vlash",
+            anchor="future",
+            action_offset_steps=4,
+            proprio_observed=False,
+            cold_start_steps=4,
+        ),
         VariantConfig(name="f2f_ap", **_F2F),
         VariantConfig(name="no_contrastive", **{**_F2F, "contrastive_weight": 0.0}),
         VariantConfig(name="low_contrastive", **{**_F2F, "contrastive_weight": 0.05}),

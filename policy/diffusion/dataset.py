@@ -390,6 +390,25 @@ class SampleSet:
             T_act[lab], w_act[lab] = T_plan[:, j], plan[:, j, 9]
             if v.anchor == "future":
                 Ta[lab] = T_plan[:, min(v.horizon, n_pts - 1)]
+        if v.anchor == "future" and v.cold_start_steps:
+            # the first inference of a run: no chunk runs yet, so the robot is still where it
+            # was when the frame was taken and the runtime's s(t+H) is that pose; from there
+            # the chunk does what the demonstration did from t (umi's targets), not from t+H
+            cold = ep.step < v.cold_start_steps
+            Ta[cold] = ep.T[np.flatnonzero(cold)]
+            k = np.clip(
+                np.flatnonzero(cold)[:, None] + np.arange(arch.chunk_len),
+                ep.start[cold][:, None],
+                ep.end[cold][:, None] - 1,
+            )
+            T_act[cold], w_act[cold] = ep.T[k], ep.width_cmd[k]
+            plan_cold = cold & lab
+            if plan_cold.any():
+                n_pts = ep.expert_chunk.shape[1]
+                j = np.minimum(np.arange(arch.chunk_len), n_pts - 1)
+                plan = ep.expert_chunk[plan_cold].astype(np.float64)
+                T_act[plan_cold] = rot6d.pose9_to_matrix(plan[..., :9])[:, j]
+                w_act[plan_cold] = plan[:, j, 9]
         self.proprio = torch.from_numpy(
             proprio_vector(
                 Ta,

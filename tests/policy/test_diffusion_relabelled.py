@@ -52,17 +52,27 @@ def test_labelled_steps_use_the_plan_and_the_others_the_recorded_motion() -> Non
         ss = SampleSet(ep, v, arch, f, f)
         off = v.action_offset_steps
         # an unlabelled step: the recorded motion (x) relative to the recorded anchor
-        i = 2
+        i = 6  # after the cold-start steps
         j = np.minimum(i + off + np.arange(16), 9)
-        a = i + (v.horizon if v.anchor == "future" else 0)
+        a = min(i + (v.horizon if v.anchor == "future" else 0), 9)
         want = action_targets(ep.T[a], ep.T[j], ep.width_cmd[j])
         np.testing.assert_allclose(ss.actions[i].numpy(), want, atol=1e-6)
         # a labelled step: the plan's points off.. (y), relative to its point H (vlash) or
         # to the measured pose (umi); the commanded width is the plan's
-        i = 12
+        i = 16
         got = ss.actions[i].numpy()
         k = np.minimum(off + np.arange(16), 19)
         y0 = 0.02 * v.horizon if v.anchor == "future" else 0.0
         np.testing.assert_allclose(got[:, 1], 0.02 * k - y0, atol=1e-6)
         np.testing.assert_allclose(got[:, 0], 0.0, atol=1e-6)
         np.testing.assert_allclose(got[:, 9], 0.03, atol=1e-6)
+        # a future-anchored variant's first steps are trained as a run's first inference:
+        # s(t+H) is the pose at t, the actions the demonstration's (or the plan's) from t
+        if v.anchor == "future":
+            assert v.cold_start_steps == 4
+            i = 1
+            j = np.minimum(i + np.arange(16), 9)
+            want = action_targets(ep.T[i], ep.T[j], ep.width_cmd[j])
+            np.testing.assert_allclose(ss.actions[i].numpy(), want, atol=1e-6)
+            got = ss.actions[11].numpy()  # a relabelled first step: the plan from its point 0
+            np.testing.assert_allclose(got[:, 1], 0.02 * np.arange(16), atol=1e-6)
