@@ -65,18 +65,17 @@ class VariantConfig:
             this (and not the same step) are not used as negatives.
         paint_style: ``pink`` or ``green``.
         num_keypoints: K of the painted flow.
-        proprio_observed: the observed poses relative to the anchor are part of the proprio.
-            False for the future-anchored variants (VLASH conditions on s(t+H) instead of the
-            current state): those poses are held at the identity, so only s(t+H) relative to
-            the start and the gripper widths remain. With them, the offset between now and
-            s(t+H) says how fast the robot goes; a running chunk that is slow gives a small
-            offset, which in the demonstrations only occurs while the expert waits, and the
-            policy answers with a slow chunk again (measured: the closed loop stalls).
+        proprio_observed: the observed poses relative to the anchor are part of the proprio;
+            False holds them at the identity, so only the anchor relative to the start and
+            the gripper widths remain (as VLASH conditions on s(t+H) instead of the current
+            state). Default True for every variant: False was tried on vlash (carrot, 20
+            seeds: 0/20 either way), a remedy for the stalling future-anchored closed loop
+            that did not remedy it.
         cold_start_steps: future-anchored variants: the first this many steps of every
             episode are trained as a run's first inference sees them (no chunk runs yet, so
-            s(t+H) is the pose at t, and the actions are the demonstration's from t); without
-            them an anchor at the start pose occurs in training only while the expert waits
-            at its look pose, and the policy waits too.
+            s(t+H) is the pose at t, and the actions are the demonstration's from t). Default
+            0: tried with 4 (and ``proprio_observed=False``) on vlash and f2f_ap, 0/20 either
+            way.
     """
 
     name: str
@@ -126,32 +125,17 @@ class VariantConfig:
         return self.image == "painted"
 
 
-_F2F = dict(
-    image="painted",
-    anchor="future",
-    action_offset_steps=4,
-    contrastive_weight=0.5,
-    proprio_observed=False,
-    cold_start_steps=4,
-)
+_F2F = dict(image="painted", anchor="future", action_offset_steps=4, contrastive_weight=0.5)
 VARIANTS: dict[str, VariantConfig] = {
     v.name: v
     for v in (
         VariantConfig(name="umi"),
         VariantConfig(name="mf_umi", n_obs_frames=6),
-        VariantConfig(
-            name="vlash",
-            anchor="future",
-            action_offset_steps=4,
-            proprio_observed=False,
-            cold_start_steps=4,
-        ),
+        VariantConfig(name="vlash", anchor="future", action_offset_steps=4),
         VariantConfig(name="f2f_ap", **_F2F),
         VariantConfig(name="no_contrastive", **{**_F2F, "contrastive_weight": 0.0}),
         VariantConfig(name="low_contrastive", **{**_F2F, "contrastive_weight": 0.05}),
-        VariantConfig(
-            name="no_future_state", **{**_F2F, "anchor": "now", "proprio_observed": True}
-        ),
+        VariantConfig(name="no_future_state", **{**_F2F, "anchor": "now"}),
         VariantConfig(name="green_lines", paint_style="green", **_F2F),
         VariantConfig(name="two_points", num_keypoints=2, **_F2F),
         VariantConfig(name="no_heatmap", **_F2F),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -49,6 +51,8 @@ def test_labelled_steps_use_the_plan_and_the_others_the_recorded_motion() -> Non
     f = torch.zeros(len(ep), 1, 1, 1)
     for name in ("umi", "vlash"):
         v = variant(name)
+        if v.anchor == "future":  # with the (optional) cold-start samples
+            v = dataclasses.replace(v, cold_start_steps=4)
         ss = SampleSet(ep, v, arch, f, f)
         off = v.action_offset_steps
         # an unlabelled step: the recorded motion (x) relative to the recorded anchor
@@ -69,7 +73,6 @@ def test_labelled_steps_use_the_plan_and_the_others_the_recorded_motion() -> Non
         # a future-anchored variant's first steps are trained as a run's first inference:
         # s(t+H) is the pose at t, the actions the demonstration's (or the plan's) from t
         if v.anchor == "future":
-            assert v.cold_start_steps == 4
             i = 1
             j = np.minimum(i + np.arange(16), 9)
             want = action_targets(ep.T[i], ep.T[j], ep.width_cmd[j])
