@@ -379,36 +379,32 @@ class SampleSet:
         self.ep, self.v = ep, v
         idx = sample_indices(ep, v, arch.chunk_len)
         self.idx = idx
-        Ta = ep.T[idx["anchor"]]
-        T_act, w_act = ep.T[idx["actions"]], ep.width_cmd[idx["actions"]]
-        lab = ep.labelled
-        if lab.any():  # relabelled steps: the expert's plan from the step's measured pose
-            plan = ep.expert_chunk[lab].astype(np.float64)
-            n_pts = plan.shape[1]
-            j = np.minimum(v.action_offset_steps + np.arange(arch.chunk_len), n_pts - 1)
-            T_plan = rot6d.pose9_to_matrix(plan[..., :9])
-            T_act[lab], w_act[lab] = T_plan[:, j], plan[:, j, 9]
-            if v.anchor == "future":
-                Ta[lab] = T_plan[:, min(v.horizon, n_pts - 1)]
+        n, i = len(ep), np.arange(len(ep))
+        off = np.full(n, v.action_offset_steps)  # actions from t + off
+        ahead = np.full(n, v.horizon if v.anchor == "future" else 0)  # anchor at t + ahead
         if v.anchor == "future" and v.cold_start_steps:
             # the first inference of a run: no chunk runs yet, so the robot is still where it
             # was when the frame was taken and the runtime's s(t+H) is that pose; from there
             # the chunk does what the demonstration did from t (umi's targets), not from t+H
             cold = ep.step < v.cold_start_steps
-            Ta[cold] = ep.T[np.flatnonzero(cold)]
-            k = np.clip(
-                np.flatnonzero(cold)[:, None] + np.arange(arch.chunk_len),
-                ep.start[cold][:, None],
-                ep.end[cold][:, None] - 1,
-            )
-            T_act[cold], w_act[cold] = ep.T[k], ep.width_cmd[k]
-            plan_cold = cold & lab
-            if plan_cold.any():
-                n_pts = ep.expert_chunk.shape[1]
-                j = np.minimum(np.arange(arch.chunk_len), n_pts - 1)
-                plan = ep.expert_chunk[plan_cold].astype(np.float64)
-                T_act[plan_cold] = rot6d.pose9_to_matrix(plan[..., :9])[:, j]
-                w_act[plan_cold] = plan[:, j, 9]
+            off[cold] = ahead[cold] = 0
+        Ta = ep.T[np.minimum(i + ahead, ep.end - 1)]
+        k = np.clip(
+            i[:, None] + off[:, None] + np.arange(arch.chunk_len),
+            ep.start[:, None],
+            ep.end[:, None] - 1,
+        )
+        T_act, w_act = ep.T[k], ep.width_cmd[k]
+        lab = np.flatnonzero(ep.labelled)
+        if lab.size:  # relabelled steps: the expert's plan from the step's measured pose
+            plan = ep.expert_chunk[lab].astype(np.float64)
+            last = plan.shape[1] - 1
+            rows = np.arange(len(lab))[:, None]
+            j = np.minimum(off[lab][:, None] + np.arange(arch.chunk_len), last)
+            T_plan = rot6d.pose9_to_matrix(plan[..., :9])
+            T_act[lab], w_act[lab] = T_plan[rows, j], plan[rows, j, 9]
+            fut = ahead[lab] > 0  # s(t+H) is the plan's point H (s(t) stays the measured pose)
+            Ta[lab[fut]] = T_plan[np.flatnonzero(fut), np.minimum(ahead[lab][fut], last)]
         self.proprio = torch.from_numpy(
             proprio_vector(
                 Ta,
