@@ -28,7 +28,18 @@ from pathlib import Path
 import numpy as np
 
 # the settings stored in the buffer's attributes; --resume refuses a mismatch
-_SETTINGS = ("scene", "robot", "fps", "size", "seed", "camera", "flow_horizon", "learner", "beta")
+_SETTINGS = (
+    "scene",
+    "robot",
+    "fps",
+    "size",
+    "seed",
+    "camera",
+    "flow_horizon",
+    "learner",
+    "beta",
+    "learner_mode",
+)
 
 
 class CollectError(ValueError):
@@ -54,6 +65,10 @@ class CollectConfig:
             checkpoint driving the gripper and the expert labelling every step
             (:mod:`legs_f2f.data.dagger`); None records the expert's demonstrations.
         beta: with a learner, the probability that the expert drives a segment.
+        learner_mode: how the learner drives (:data:`legs_f2f.data.dagger.LEARNER_MODES`):
+            ``sync`` runs its ``umi``; ``vlash`` / ``f2f`` run that mode's checkpoint as the
+            asynchronous runtime would at its trained latency H, and every step also gets the
+            label from the runtime's s(t+H) (``expert_future``).
         workers: episodes recorded in parallel on Ray actors (1: serial, no Ray); the buffer
             is written in seed order by this process, so it is the serial run's.
         ray_address: an existing Ray cluster, or None for a local instance.
@@ -71,6 +86,7 @@ class CollectConfig:
     overwrite: bool = False
     learner: Path | None = None
     beta: float = 0.3
+    learner_mode: str = "sync"
     workers: int = 1
     ray_address: str | None = None
 
@@ -91,6 +107,13 @@ class CollectConfig:
             raise CollectError(f"--beta must be in [0, 1], got {self.beta}")
         if self.learner is not None and not Path(self.learner).is_dir():
             raise CollectError(f"--learner {self.learner} is not a policy bundle directory")
+        from legs_f2f.data.dagger import LEARNER_MODES
+
+        if self.learner_mode not in LEARNER_MODES:
+            raise CollectError(
+                f"--learner-mode must be one of {', '.join(LEARNER_MODES)}, "
+                f"got {self.learner_mode!r}"
+            )
         from legs_f2f.ray_pool import RayPoolError, check_workers
 
         try:
@@ -103,7 +126,11 @@ class CollectConfig:
         d = asdict(self) | {"robot": "gripper"}
         d["learner"] = None if self.learner is None else str(self.learner)
         d["beta"] = None if self.learner is None else self.beta
-        return {k: d[k] for k in _SETTINGS}
+        d["learner_mode"] = None if self.learner is None else self.learner_mode
+        out = {k: d[k] for k in _SETTINGS}
+        if out["learner_mode"] in (None, "sync"):
+            del out["learner_mode"]  # the stores collected before the setting existed
+        return out
 
 
 def _open_buffer(cfg: CollectConfig, version: int):  # noqa: ANN202
@@ -115,7 +142,7 @@ def _open_buffer(cfg: CollectConfig, version: int):  # noqa: ANN202
         buf = ReplayBuffer.open(cfg.out, mode="a")
         stored = {k: buf.attrs.get("collect", {}).get(k) for k in _SETTINGS}
         want = cfg.settings()
-        diff = {k: (stored[k], want[k]) for k in _SETTINGS if stored[k] != want[k]}
+        diff = {k: (stored[k], want.get(k)) for k in _SETTINGS if stored[k] != want.get(k)}
         if diff:
             raise CollectError(
                 f"--resume: {cfg.out} was collected with other settings "
@@ -159,6 +186,7 @@ class CollectWorker:
         flow_horizon: int,
         learner: str | None = None,
         beta: float = 0.3,
+        learner_mode: str = "sync",
         seed: int = 0,
     ):
         from legs_f2f.data.episode_runner import EpisodeRunner
@@ -174,10 +202,13 @@ class CollectWorker:
 
         torch.set_num_threads(1)  # one small inference per chunk: threads only contend
         try:
-            policy = load_bundle(learner).policy_for_mode("sync")
+            policy = load_bundle(learner).policy_for_mode(learner_mode)
         except BundleError as e:
             raise CollectError(f"--learner: {e}") from None
-        self.runner = DaggerRunner(scene, policy, beta=beta, seed=seed, **kw)
+        horizon = policy.variant.horizon if learner_mode != "sync" else 0
+        self.runner = DaggerRunner(
+            scene, policy, beta=beta, mode=learner_mode, horizon=horizon, seed=seed, **kw
+        )
 
     def run(self, task: dict) -> dict:
         """``task`` = {seed}; returns {episode: arrays by key, meta: the episode's meta}."""
@@ -208,6 +239,7 @@ def _episodes(cfg: CollectConfig, seeds: list[int]):
         flow_horizon=cfg.flow_horizon,
         learner=None if cfg.learner is None else str(cfg.learner),
         beta=cfg.beta,
+        learner_mode=cfg.learner_mode,
         seed=cfg.seed,
     )
     if seeds and parallel_request(cfg.workers, cfg.ray_address):
@@ -305,6 +337,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--beta", type=float, default=0.3, help="DAgger: expert-driven fraction")
     ap.add_argument(
+        "--learner-mode",
+        default="sync",
+        help="DAgger: sync (its umi drives), or vlash / f2f (that checkpoint drives at its "
+        "latency H, labelled also from the runtime's s(t+H))",
+    )
+    ap.add_argument(
         "--workers", type=int, default=1, help="episodes in parallel on Ray (default 1: serial)"
     )
     ap.add_argument("--ray-address", default=None, help="join this Ray cluster (default: local)")
@@ -326,6 +364,7 @@ def main(argv: list[str] | None = None) -> int:
             overwrite=args.overwrite,
             learner=args.learner,
             beta=args.beta,
+            learner_mode=args.learner_mode,
             workers=args.workers,
             ray_address=args.ray_address,
         )

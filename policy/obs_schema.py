@@ -183,12 +183,22 @@ STORE: tuple[Field, ...] = (
         doc="optional (DAgger stores): the expert's plan from the step's measured pose, L "
         "points one period apart, as position, rot6d and gripper width",
     ),
+    Field(
+        key="expert_future",
+        shape=("N", "L", 10),
+        dtype="float32",
+        frame="odom",
+        unit="m|-|m",
+        doc="optional (DAgger stores of a future-anchored learner; L = H + the points of "
+        "expert_chunk): points 0..H-1 the running command at t..t+H-1, point H the "
+        "runtime's anchor s(t+H), then the expert's plan from it, one period apart",
+    ),
 )
 """The per-step arrays of a demonstration store episode (``legs_f2f.data.recorder``)."""
 
-OPTIONAL_STORE_KEYS: tuple[str, ...] = ("expert_chunk",)
-"""Store keys only some stores have (``expert_chunk``: the relabelled stores of
-``legs_f2f.dagger``, whose executed motion is not the demonstration)."""
+OPTIONAL_STORE_KEYS: tuple[str, ...] = ("expert_chunk", "expert_future")
+"""Store keys only some stores have (``expert_chunk``, ``expert_future``: the relabelled
+stores of ``legs_f2f.data.dagger``, whose executed motion is not the demonstration)."""
 
 GYM_OBSERVATION: tuple[Field, ...] = (
     Field(key="rgb", shape=("H", "W", 3), dtype="uint8", frame="image", unit="-", doc="wrist"),

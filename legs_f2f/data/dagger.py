@@ -19,6 +19,20 @@ rot6d and width of the expert's plan, in the store's frame. Training
 plan where a store has it, and from the recorded motion otherwise. The expert reads the live
 simulator (privileged, as in collection); the learner reads only the wrist frames and the
 gripper's pose.
+
+**A future-anchored learner** (``mode`` ``vlash`` or ``f2f``, latency H steps) drives the
+gripper as the asynchronous runtime runs it: it is asked at t with the anchor s(t+H) taken from
+the running command (the measured pose before any command, as
+:meth:`~legs_f2f.runtime.action_queue.ActionQueue.state_at` gives it), its chunk runs from t+H
+and the running command until then (the pose held before the first chunk), and it is asked
+again every ``n_action_steps`` steps. Every step then also records ``expert_future``
+(N, H + L, 10): points 0 … H-1 the running command at t … t+H-1, point H that anchor, and
+points H … the expert's plan from it at t+H. The expert's plan from the measured pose labels a
+learner whose chunks start at the measured pose; a future-anchored learner acts from an anchor
+its own previous chunk chose, and when those chunks are slow so is the anchor (the proprio
+relative to it says "slow", and the next chunk copies it): only a label from that same anchor
+tells it what to do there. Training takes ``expert_future`` for the future-anchored variants
+of the same H (:mod:`policy.diffusion.dataset`), ``expert_chunk`` for the others.
 """
 
 from __future__ import annotations
@@ -34,6 +48,7 @@ from policy import rot6d
 from wbc.messages import EEChunk
 
 LABEL_HORIZON = 20  # points of each label: a 16-step chunk from t + H (H = 4)
+LEARNER_MODES = ("sync", "vlash", "f2f")  # how the learner is asked (see the module docstring)
 
 
 def chunk10(T: np.ndarray, width: np.ndarray) -> np.ndarray:
@@ -62,8 +77,18 @@ class _Learner:
         self.r.labeler.reset(scene, **kwargs)
         self._k, self._seq, self._chunk = 0, 0, None
 
+    def command_state(self, t: float) -> tuple[np.ndarray, float] | None:
+        """The running command at ``t`` (the runtime's s(t+H)): its points' pose and width at
+        the nearest stamp, its ends held outside; None before the first command."""
+        if self._chunk is None:
+            return None
+        times, T, w = self._chunk
+        j = int(np.argmin(np.abs(times - t)))
+        return T[j].copy(), float(w[j])
+
     def _learned(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        h = self.r._history[-self.r.n_obs :]
+        r = self.r
+        h = r._history[-r.n_obs :]
         h = [h[0]] * (self.r.n_obs - len(h)) + h
         ts = np.array([x[0] for x in h])
         if abs(ts[-1] - t) > 1e-9:
@@ -82,19 +107,32 @@ class _Learner:
             privileged={},
             n_valid=len({float(x) for x in ts}),
         )
+        H = r.horizon
+        anchor_T, anchor_w = (T[-1], float(w[-1])) if r._anchor is None else r._anchor
         inp = PolicyInput(
-            mode="sync",
+            mode=r.mode,
             obs=window,
-            dt=self.r._dt,
-            horizon=0,
-            chunk_len=self.r.chunk_len,
-            t_anchor=t,
-            anchor_T_odom_tcp=T[-1],
-            anchor_gripper_width=float(w[-1]),
+            dt=r._dt,
+            horizon=H,
+            chunk_len=r.chunk_len,
+            t_anchor=t + H * r._dt,
+            anchor_T_odom_tcp=np.array(anchor_T),
+            anchor_gripper_width=anchor_w,
         )
-        a = self.r.policy(inp)
-        times = t + self.r._dt * np.arange(len(a.gripper_width))
-        return times, np.asarray(a.T_odom_tcp), np.asarray(a.gripper_width)
+        a = r.policy(inp)
+        times = t + r._dt * (H + np.arange(len(a.gripper_width)))
+        T_new, w_new = np.asarray(a.T_odom_tcp), np.asarray(a.gripper_width)
+        if H == 0:
+            return times, T_new, w_new
+        # until t+H the running command (the pose held before the first one), then the chunk
+        pre_t = t + r._dt * np.arange(H)
+        pre = [self.command_state(x) for x in pre_t]
+        pre = [(T[-1], float(w[-1])) if x is None else x for x in pre]
+        return (
+            np.r_[pre_t, times],
+            np.concatenate([np.stack([x[0] for x in pre]), T_new]),
+            np.r_[[x[1] for x in pre], w_new],
+        )
 
     def act(self, t: float) -> EEChunk:
         r = self.r
@@ -102,16 +140,17 @@ class _Learner:
             raise EpisodeRunnerError(f"no expert label for the step at {t} s")
         if self._k % r.n_action_steps == 0:
             self._use_expert = bool(r.rng.random() < r.beta)
-            self._chunk = None if self._use_expert else self._learned(t)
+            if not self._use_expert:
+                self._chunk = self._learned(t)
         self._k += 1
-        if self._use_expert:
+        if self._use_expert:  # the expert's plan from the measured pose, replanned every step
             times, T, w = r._label
             n = r.expert_horizon
-            times, T, w = times[:n], T[:n], w[:n]
+            self._chunk = times, T, w = times[:n], T[:n], w[:n]
         else:
             times, T, w = self._chunk
-            keep = times >= t - 1e-9
-            times, T, w = times[keep], T[keep], w[keep]
+        keep = times >= t - 1e-9
+        times, T, w = times[keep], T[keep], w[keep]
         chunk = EEChunk(seq=self._seq, timestamps=times, T_odom_tcp=T, gripper_width=w)
         self._seq += 1
         self._on_chunk(t, chunk)
@@ -123,12 +162,17 @@ class DaggerRunner(EpisodeRunner):
 
     Args:
         scene: registered scene name.
-        policy: the learner (a runtime :class:`Policy` that reads a 2-frame window at t and
-            returns its chunk from t, e.g. a ``umi`` checkpoint).
+        policy: the learner (a runtime :class:`Policy`: for ``mode`` sync one that reads a
+            2-frame window at t and returns its chunk from t, e.g. a ``umi`` checkpoint; for
+            vlash / f2f one that returns its chunk from t+H for the anchor s(t+H)).
         beta: probability that the expert executes a segment of ``n_action_steps`` steps.
-        n_action_steps: steps a chunk runs before the next decision.
+        mode: how the learner is asked, one of :data:`LEARNER_MODES`.
+        horizon: H [steps] of a future-anchored mode (0 for sync).
+        n_action_steps: steps a chunk runs before the next decision (default 8 in sync, 2 in
+            the future-anchored modes: a 0.2 s inference at 10 Hz).
         chunk_len: actions the learner is asked for.
-        n_obs: frames of the learner's window.
+        n_obs: frames of the learner's window (default 2 in sync; 8 otherwise, so that f2f's
+            Flow2Future has 6 frames behind each of its 2).
         seed: the beta draws' generator (with the episode seed, see :meth:`run`).
         fps, size, camera, flow_horizon: as :class:`EpisodeRunner`.
     """
@@ -139,14 +183,28 @@ class DaggerRunner(EpisodeRunner):
         policy: Policy,
         *,
         beta: float = 0.3,
-        n_action_steps: int = 8,
+        mode: str = "sync",
+        horizon: int = 0,
+        n_action_steps: int | None = None,
         chunk_len: int = 16,
-        n_obs: int = 2,
+        n_obs: int | None = None,
         seed: int = 0,
         **kwargs: object,
     ) -> None:
         if not 0.0 <= beta <= 1.0:
             raise EpisodeRunnerError(f"beta must be in [0, 1], got {beta}")
+        if mode not in LEARNER_MODES:
+            raise EpisodeRunnerError(
+                f"unknown learner mode {mode!r}; valid: {', '.join(LEARNER_MODES)}"
+            )
+        if (mode == "sync") != (horizon == 0) or not 0 <= horizon <= LABEL_HORIZON // 2:
+            raise EpisodeRunnerError(
+                f"mode {mode!r} with horizon {horizon}: sync takes 0, vlash / f2f "
+                f"1..{LABEL_HORIZON // 2} steps"
+            )
+        future = mode != "sync"
+        n_action_steps = (2 if future else 8) if n_action_steps is None else n_action_steps
+        n_obs = (8 if future else 2) if n_obs is None else n_obs
         if not 1 <= n_action_steps <= chunk_len:
             raise EpisodeRunnerError(
                 f"n_action_steps must be in [1, chunk_len = {chunk_len}], got {n_action_steps}"
@@ -154,6 +212,9 @@ class DaggerRunner(EpisodeRunner):
         super().__init__(scene, **kwargs)
         self.policy, self.beta = policy, float(beta)
         self.n_action_steps, self.chunk_len, self.n_obs = n_action_steps, chunk_len, n_obs
+        self.mode, self.horizon = mode, int(horizon)
+        self._actor_obj: _Learner | None = None
+        self._anchor: tuple[np.ndarray, float] | None = None
         self.expert_horizon = self.expert.config.horizon
         self.labeler = make_expert(
             scene, ExpertConfig(period_s=self._dt, horizon=max(LABEL_HORIZON, chunk_len))
@@ -164,13 +225,24 @@ class DaggerRunner(EpisodeRunner):
         self._label: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _actor(self, on_chunk) -> _Learner:  # noqa: ANN001
-        return _Learner(self, on_chunk)
+        self._actor_obj = _Learner(self, on_chunk)
+        return self._actor_obj
 
     def _captured(self, scene: Scene, step: dict) -> None:
         t, T = float(step["t"]), np.asarray(step["T_tcp"])
         times, T_world, w = self.labeler.plan(scene, t, T)
         self._label = (times, T_world, w)
         step["expert_chunk"] = chunk10(T_world, w)
+        if self.horizon:
+            H, dt, act = self.horizon, self._dt, self._actor_obj
+            now = (T, float(step["gripper_width"]))
+            pre = [act.command_state(t + k * dt) or now for k in range(H + 1)]
+            self._anchor = pre[H]
+            _, T_f, w_f = self.labeler.plan(scene, t + H * dt, pre[H][0])
+            step["expert_future"] = chunk10(
+                np.concatenate([np.stack([x[0] for x in pre[:H]]), T_f]),
+                np.r_[[x[1] for x in pre[:H]], w_f],
+            )
         self._history.append((t, T, float(step["gripper_width"]), step["frame"].rgb))
         del self._history[: -self.n_obs]
 
@@ -182,4 +254,4 @@ class DaggerRunner(EpisodeRunner):
         return super().run(seed)
 
 
-__all__ = ["LABEL_HORIZON", "DaggerRunner", "chunk10"]
+__all__ = ["LABEL_HORIZON", "LEARNER_MODES", "DaggerRunner", "chunk10"]

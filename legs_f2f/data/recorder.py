@@ -23,6 +23,10 @@ Per step (N steps, H×W images, K keypoints), in UMI's names and ours:
     expert_chunk               (N, L, 10)   float32 only in relabelled (DAgger) episodes: the
                                                     expert's plan from the step's measured
                                                     pose (position, rot6d, width)
+    expert_future              (N, H+L, 10) float32 only in DAgger episodes of a future-
+                                                    anchored learner: the running command to
+                                                    t+H, then the expert's plan from its
+                                                    s(t+H) (legs_f2f.data.dagger)
 
 The keys, shapes, dtypes and frames are declared in :mod:`policy.obs_schema` (``STORE``); an
 array not declared there is refused. Poses are in the frame the scene gives them in (world
@@ -79,7 +83,7 @@ class EpisodeRecorder:
     def __init__(self, config: RecorderConfig | None = None) -> None:
         self.config = config or RecorderConfig()
         self._steps: list[tuple[float, np.ndarray, float, float, CameraFrame, np.ndarray]] = []
-        self._labels: list[np.ndarray | None] = []
+        self._labels: list[dict[str, np.ndarray]] = []  # per step: label key -> (L, 10)
 
     def __len__(self) -> int:
         return len(self._steps)
@@ -94,6 +98,7 @@ class EpisodeRecorder:
         frame: CameraFrame,
         T_object: np.ndarray,
         expert_chunk: np.ndarray | None = None,
+        expert_future: np.ndarray | None = None,
     ) -> None:
         """Record one step.
 
@@ -107,6 +112,8 @@ class EpisodeRecorder:
             T_object: (4, 4) target object pose.
             expert_chunk: (L, 10) the expert's plan from this step (position, rot6d, width),
                 for relabelled (DAgger) episodes; every step of an episode has one or none.
+            expert_future: (H + L, 10) the running command to t+H and the expert's plan from
+                there (DAgger with a future-anchored learner); every step or none.
         """
         T_tcp, T_object = np.asarray(T_tcp, float), np.asarray(T_object, float)
         if T_tcp.shape != (4, 4) or T_object.shape != (4, 4):
@@ -129,19 +136,23 @@ class EpisodeRecorder:
             first = self._steps[0][4]
             if frame.rgb.shape != first.rgb.shape:
                 raise RecorderError(f"frame size {frame.rgb.shape} != {first.rgb.shape}")
-            if (expert_chunk is None) != (self._labels[0] is None):
-                raise RecorderError("every step of an episode has an expert_chunk, or none does")
-        if expert_chunk is not None:
-            expert_chunk = np.asarray(expert_chunk, dtype=np.float32)
-            if expert_chunk.ndim != 2 or expert_chunk.shape[1] != 10 or len(expert_chunk) < 2:
-                raise RecorderError(f"expert_chunk must be (L >= 2, 10), got {expert_chunk.shape}")
-            if not np.isfinite(expert_chunk).all():
-                raise RecorderError(f"non-finite expert_chunk at t = {t}")
-            if self._labels and expert_chunk.shape != self._labels[0].shape:
+        labels = {}
+        for name, x in (("expert_chunk", expert_chunk), ("expert_future", expert_future)):
+            if self._steps and (x is None) != (name not in self._labels[0]):
+                raise RecorderError(f"every step of an episode has an {name}, or none does")
+            if x is None:
+                continue
+            x = np.asarray(x, dtype=np.float32)
+            if x.ndim != 2 or x.shape[1] != 10 or len(x) < 2:
+                raise RecorderError(f"{name} must be (L >= 2, 10), got {x.shape}")
+            if not np.isfinite(x).all():
+                raise RecorderError(f"non-finite {name} at t = {t}")
+            if self._labels and x.shape != self._labels[0][name].shape:
                 raise RecorderError(
-                    f"expert_chunk {expert_chunk.shape} != the episode's {self._labels[0].shape}"
+                    f"{name} {x.shape} != the episode's {self._labels[0][name].shape}"
                 )
-        self._labels.append(expert_chunk)
+            labels[name] = x
+        self._labels.append(labels)
         self._steps.append(
             (float(t), T_tcp, float(gripper_width), float(action_gripper_width), frame, T_object)
         )
@@ -182,8 +193,8 @@ class EpisodeRecorder:
             "flow_valid": lab.valid,
             "flow_tracked": lab.tracked,
         }
-        if labels[0] is not None:
-            out["expert_chunk"] = np.stack(labels)
+        for name in labels[0]:
+            out[name] = np.stack([x[name] for x in labels])
         undeclared = sorted(set(out) - set(STORE_KEYS))
         if undeclared:
             raise RecorderError(f"arrays {undeclared} are not declared in policy.obs_schema.STORE")

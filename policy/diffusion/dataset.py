@@ -15,7 +15,10 @@ Policy pads)::
 A relabelled (DAgger) store also has ``expert_chunk`` (N, L, 10), the expert's plan from each
 step's measured pose (:mod:`legs_f2f.data.dagger`): there the gripper was driven by a learner,
 so the recorded motion is not a demonstration, and a step's actions are the plan's points
-off … off+N-1 instead, with the s(t+H) anchor the plan's point H.
+off … off+N-1 instead, with the s(t+H) anchor the plan's point H. A store whose learner was
+future-anchored also has ``expert_future`` (N, H+L, 10): point H is the s(t+H) the runtime
+gave that learner (from its own running command) and the points after it the expert's plan
+from there; a future-anchored variant of the same H takes its anchor and targets from it.
 
 Every frame goes through the frozen stem once (real and painted), and the features stay in
 memory as fp16; batches are then index lookups. Batches hold ``steps_per_episode`` time steps
@@ -147,6 +150,8 @@ class Episodes:
     scenes: list[str]
     digest: str
     expert_chunk: np.ndarray | None = None
+    expert_future: np.ndarray | None = None
+    future_horizon: np.ndarray | None = None
 
     @property
     def labelled(self) -> np.ndarray:
@@ -154,6 +159,12 @@ class Episodes:
         if self.expert_chunk is None:
             return np.zeros(len(self), bool)
         return np.isfinite(self.expert_chunk[:, 0, 0])
+
+    def future_labelled(self, horizon: int) -> np.ndarray:
+        """(N,) bool: the frame has an ``expert_future`` label of this H."""
+        if self.expert_future is None:
+            return np.zeros(len(self), bool)
+        return (self.future_horizon == horizon) & np.isfinite(self.expert_future[:, 0, 0])
 
     def __len__(self) -> int:
         return int(self.T.shape[0])
@@ -203,9 +214,12 @@ def load_episodes(
                 f"{GRIPPER_TARGET_KEY!r}; recollect the store with the current collector)"
             )
         d = {k: r.get(k)[:n] for k in want}
-        if "expert_chunk" in r.keys:
-            d["expert_chunk"] = r.get("expert_chunk")[:n]
-            h.update(np.ascontiguousarray(d["expert_chunk"]).tobytes())
+        for k in ("expert_chunk", "expert_future"):
+            if k in r.keys:
+                d[k] = r.get(k)[:n]
+                h.update(np.ascontiguousarray(d[k]).tobytes())
+        if "expert_future" in d and "expert_chunk" not in d:
+            raise DatasetError(f"{p} has expert_future labels but no expert_chunk")
         h.update(json.dumps(r.attrs, sort_keys=True, default=str).encode())
         h.update(ends.tobytes())
         for k in ("robot0_eef_pos", cfg.gripper_key):
@@ -226,6 +240,13 @@ def load_episodes(
         parts.setdefault("step", []).append(np.arange(n) - np.repeat(starts, lens))
         parts.setdefault("split", []).append(ep_local >= n_ep - n_val)
         parts.setdefault("expert_chunk", []).append(d.get("expert_chunk"))
+        parts.setdefault("expert_future", []).append(d.get("expert_future"))
+        fh = (
+            -1
+            if "expert_future" not in d
+            else d["expert_future"].shape[1] - d["expert_chunk"].shape[1]
+        )
+        parts.setdefault("future_horizon", []).append(np.full(n, fh))
         if flow:
             for k in FLOW_KEYS:
                 parts.setdefault(k, []).append(d[k])
@@ -233,19 +254,9 @@ def load_episodes(
             for k in ("object_mask", "gripper_mask"):
                 parts.setdefault(k, []).append(d[k])
         ep_base += n_ep
-    labels = parts.pop("expert_chunk")
+    labels = {k: parts.pop(k) for k in ("expert_chunk", "expert_future")}
     cat = {k: np.concatenate(v) for k, v in parts.items()}
-    expert_chunk = None
-    if any(x is not None for x in labels):
-        n_pts = max(x.shape[1] for x in labels if x is not None)
-        expert_chunk = np.concatenate(
-            [
-                np.full((len(t), n_pts, 10), np.nan, np.float32)
-                if x is None
-                else np.concatenate([x, np.repeat(x[:, -1:], n_pts - x.shape[1], 1)], 1)
-                for x, t in zip(labels, parts["T"], strict=True)
-            ]
-        )
+    stacked = {k: _stack_labels(v, parts["T"]) for k, v in labels.items()}
     return Episodes(
         images=cat["images"],
         T=cat["T"],
@@ -263,7 +274,25 @@ def load_episodes(
         gripper_mask=cat.get("gripper_mask"),
         scenes=scenes,
         digest=h.hexdigest(),
-        expert_chunk=expert_chunk,
+        expert_chunk=stacked["expert_chunk"],
+        expert_future=stacked["expert_future"],
+        future_horizon=None if stacked["expert_future"] is None else cat["future_horizon"],
+    )
+
+
+def _stack_labels(labels: list[np.ndarray | None], T: list[np.ndarray]) -> np.ndarray | None:
+    """The stores' (n, L_i, 10) labels as one (N, max L, 10) array (a short plan's last point
+    repeated; NaN for the frames of a store without them), or None if no store has them."""
+    if all(x is None for x in labels):
+        return None
+    n_pts = max(x.shape[1] for x in labels if x is not None)
+    return np.concatenate(
+        [
+            np.full((len(t), n_pts, 10), np.nan, np.float32)
+            if x is None
+            else np.concatenate([x, np.repeat(x[:, -1:], n_pts - x.shape[1], 1)], 1)
+            for x, t in zip(labels, T, strict=True)
+        ]
     )
 
 
@@ -405,6 +434,17 @@ class SampleSet:
             T_act[lab], w_act[lab] = T_plan[rows, j], plan[rows, j, 9]
             fut = ahead[lab] > 0  # s(t+H) is the plan's point H (s(t) stays the measured pose)
             Ta[lab[fut]] = T_plan[np.flatnonzero(fut), np.minimum(ahead[lab][fut], last)]
+        lab = np.flatnonzero(ep.future_labelled(v.horizon) & (ahead == v.horizon))
+        if v.anchor == "future" and lab.size:
+            # a future-anchored learner's steps: the anchor the runtime gave it (point H) and
+            # the expert's plan from there (cold-start steps keep the measured-pose plan)
+            plan = ep.expert_future[lab].astype(np.float64)
+            last = plan.shape[1] - 1
+            rows = np.arange(len(lab))[:, None]
+            j = np.minimum(off[lab][:, None] + np.arange(arch.chunk_len), last)
+            T_plan = rot6d.pose9_to_matrix(plan[..., :9])
+            T_act[lab], w_act[lab] = T_plan[rows, j], plan[rows, j, 9]
+            Ta[lab] = T_plan[np.arange(len(lab)), v.horizon]
         self.proprio = torch.from_numpy(
             proprio_vector(
                 Ta,

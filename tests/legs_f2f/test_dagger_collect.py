@@ -91,3 +91,75 @@ def test_recorder_takes_expert_chunks_for_every_step_or_none() -> None:
     assert out["expert_chunk"].shape == (2, 20, 10)
     rec.add(t=0.0, T_object=np.eye(4), **step)
     assert "expert_chunk" not in rec.finish()
+    rec.add(t=0.0, T_object=np.eye(4), expert_chunk=np.zeros((20, 10)), **step)
+    with pytest.raises(RecorderError, match="expert_future, or none"):
+        rec.add(
+            t=0.1,
+            T_object=np.eye(4),
+            expert_chunk=np.zeros((20, 10)),
+            expert_future=np.zeros((24, 10)),
+            **step,
+        )
+
+
+@pytest.fixture(scope="module")
+def future_learner():  # noqa: ANN201
+    torch = pytest.importorskip("torch")
+    torch.set_num_threads(1)
+    from legs_f2f.runtime.learned_policy import load_bundle
+
+    return _Recording(load_bundle(BUNDLE).policy_for_mode("vlash"))
+
+
+class _Recording(_Counting):
+    """The real learned policy, with every input and output kept."""
+
+    def __call__(self, inp):  # noqa: ANN001, ANN204
+        out = super().__call__(inp)
+        self.calls[-1] = (inp, out)
+        return out
+
+
+def test_a_future_anchored_learner_runs_as_the_runtime_and_is_labelled_from_its_anchor(
+    future_learner,  # noqa: ANN001
+) -> None:
+    from legs_f2f.data.dagger import LABEL_HORIZON, DaggerRunner, EpisodeRunnerError
+
+    with pytest.raises(EpisodeRunnerError, match="horizon"):
+        DaggerRunner("carrot_handover", future_learner, mode="vlash", horizon=0, size=48)
+    H = 4
+    runner = DaggerRunner(
+        "carrot_handover", future_learner, beta=0.0, mode="vlash", horizon=H, size=96
+    )
+    try:
+        future_learner.calls.clear()
+        ep, ev = runner.run(20002)
+        assert ev.done
+        n = len(ep["timestamp"])
+        fut, lab = ep["expert_future"], ep["expert_chunk"]
+        assert fut.shape == (n, H + LABEL_HORIZON, 10) and np.isfinite(fut).all()
+        calls = future_learner.calls
+        ts = ep["timestamp"]
+        # asked every 2 steps, from the frame just captured, for its chunk from t+H
+        assert len(calls) >= (n - 1) // 2
+        for k, (inp, _) in enumerate(calls):
+            assert inp.mode == "vlash" and inp.horizon == H
+            assert inp.obs.t == pytest.approx(ts[2 * k])
+            assert inp.t_anchor == pytest.approx(ts[2 * k] + H * 0.1)
+            # the label's point H is the anchor the learner was given
+            np.testing.assert_allclose(fut[2 * k, H, :3], inp.anchor_T_odom_tcp[:3, 3], atol=1e-5)
+        # the first call: nothing runs yet, so the anchor (and the held command) is the
+        # measured pose; the expert's measured-pose label is unchanged
+        np.testing.assert_allclose(
+            fut[0, : H + 1, :3], np.tile(ep["robot0_eef_pos"][0], (H + 1, 1)), atol=1e-5
+        )
+        np.testing.assert_allclose(lab[:, 0, :3], ep["robot0_eef_pos"], atol=1e-5)
+        # later calls: the anchor is the previous chunk's pose at t+H (it runs from t'+H)
+        inp1, _ = calls[1]
+        _, out0 = calls[0]
+        np.testing.assert_allclose(inp1.anchor_T_odom_tcp, out0.T_odom_tcp[2], atol=1e-9)
+        # the gripper follows that chunk from t+H: the measured pose 2 steps after it starts
+        # is near its point 2 (the floating gripper tracks within a few mm)
+        assert np.linalg.norm(ep["robot0_eef_pos"][H + 2] - out0.T_odom_tcp[2, :3, 3]) < 0.01
+    finally:
+        runner.close()

@@ -79,3 +79,40 @@ def test_labelled_steps_use_the_plan_and_the_others_the_recorded_motion() -> Non
             np.testing.assert_allclose(ss.actions[i].numpy(), want, atol=1e-6)
             got = ss.actions[11].numpy()  # a relabelled first step: the plan from its point 0
             np.testing.assert_allclose(got[:, 1], 0.02 * np.arange(16), atol=1e-6)
+
+
+def test_future_labels_give_a_future_variant_its_own_anchor_and_the_plan_from_it() -> None:
+    ep = _episodes()
+    n = len(ep)
+    H = 4
+    fut = np.full((n, H + 20, 10), np.nan, np.float32)
+    k = np.arange(H + 20)
+    for i in range(10, n):  # command to t+H along z (slow), then the plan along y from there
+        Tp = np.tile(ep.T[i], (H + 20, 1, 1))
+        Tp[:, 2, 3] = 0.001 * np.minimum(k, H)
+        Tp[:, 1, 3] = 0.05 * np.maximum(k - H, 0)
+        fut[i] = np.concatenate([rot6d.matrix_to_pose9(Tp), np.full((H + 20, 1), 0.02)], -1)
+    ep = dataclasses.replace(ep, expert_future=fut, future_horizon=np.full(n, H))
+    assert ep.future_labelled(H).tolist() == [False] * 10 + [True] * 10
+    assert not ep.future_labelled(3).any()
+    arch = ArchConfig(name="cpu")
+    f = torch.zeros(n, 1, 1, 1)
+    i = 16
+    v = variant("vlash")
+    assert v.horizon == H
+    ss = SampleSet(ep, v, arch, f, f)
+    got = ss.actions[i].numpy()
+    # relative to the learner's anchor (point H: 4 mm up the slow command), the plan along y
+    np.testing.assert_allclose(got[:, 1], 0.05 * np.arange(16), atol=1e-6)
+    np.testing.assert_allclose(got[:, 2], 0.0, atol=1e-6)
+    np.testing.assert_allclose(got[:, 9], 0.02, atol=1e-6)
+    # the proprio is the measured pose relative to that anchor: 4 mm below it
+    np.testing.assert_allclose(ss.proprio[i, 10 + 2].item(), -0.004, atol=1e-6)
+    # umi keeps the measured-pose plan; a variant of another H falls back to it as well
+    for vv in (variant("umi"), dataclasses.replace(v, horizon=3, action_offset_steps=3)):
+        ss = SampleSet(ep, vv, arch, f, f)
+        got = ss.actions[i].numpy()
+        off = vv.action_offset_steps
+        kk = np.minimum(off + np.arange(16), 19)
+        y0 = 0.02 * vv.horizon if vv.anchor == "future" else 0.0
+        np.testing.assert_allclose(got[:, 1], 0.02 * kk - y0, atol=1e-6)
