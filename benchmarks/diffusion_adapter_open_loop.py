@@ -55,17 +55,8 @@ def main(argv: list[str] | None = None) -> int:
             pol.reset(e)
             for t in range(s + 6, end - 8 - h, 4):
                 idx = np.arange(t - 5, t + 1)
-                win = ObservationWindow(
-                    t=0.1 * (t - s),
-                    t_delivered=0.1 * (t - s),
-                    timestamps=0.1 * (idx - s),
-                    T_odom_tcp=T[idx],
-                    gripper_width=w[idx],
-                    images=img[idx],
-                    objects={},
-                    object_vel={},
-                    privileged={},
-                    n_valid=6,
+                win = ObservationWindow.from_arrays(
+                    0.1 * (t - s), 0.1 * (idx - s), T[idx], w[idx], img[idx]
                 )
                 inp = PolicyInput(
                     mode=mode,

@@ -24,22 +24,22 @@ import torch
 
 
 def _window(n: int, t0: float, rng: np.random.Generator):
-    from legs_f2f.runtime.obs_buffer import Observation, ObservationBuffer
+    """``n`` frames every 0.1 s from ``t0``, the tcp still, random 96² images; delivered 0.1 s
+    after the newest capture."""
+    from legs_f2f.runtime.obs_buffer import ObservationWindow
 
-    buf = ObservationBuffer()
     T = np.eye(4)
     T[:3, 3] = [0.35, 0.0, 0.45]
-    for i in range(n):
-        buf.push(
-            Observation(
-                t_capture=t0 + 0.1 * i,
-                t_arrival=t0 + 0.1 * i,
-                T_odom_tcp=T,
-                gripper_width=0.08,
-                image=rng.integers(0, 255, (96, 96, 3), dtype=np.uint8),
-            )
-        )
-    return buf.window(t0 + 0.1 * n, n)
+    ts = np.array([t0 + 0.1 * i for i in range(n)])
+    images = np.stack([rng.integers(0, 255, (96, 96, 3), dtype=np.uint8) for _ in range(n)])
+    return ObservationWindow.from_arrays(
+        float(ts[-1]),
+        ts,
+        np.stack([T] * n),
+        np.full(n, 0.08),
+        images,
+        t_delivered=t0 + 0.1 * n,
+    )
 
 
 def _pct(x: list[float]) -> dict:

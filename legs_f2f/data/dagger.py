@@ -95,18 +95,7 @@ class _Learner:
             raise EpisodeRunnerError(f"the learner plans at {t} s from a frame of {ts[-1]} s")
         T = np.stack([x[1] for x in h])
         w = np.array([x[2] for x in h])
-        window = ObservationWindow(
-            t=t,
-            t_delivered=t,
-            timestamps=ts,
-            T_odom_tcp=T,
-            gripper_width=w,
-            images=np.stack([x[3] for x in h]),
-            objects={},
-            object_vel={},
-            privileged={},
-            n_valid=len({float(x) for x in ts}),
-        )
+        window = ObservationWindow.from_arrays(t, ts, T, w, np.stack([x[3] for x in h]))
         H = r.horizon
         anchor_T, anchor_w = (T[-1], float(w[-1])) if r._anchor is None else r._anchor
         inp = PolicyInput(

@@ -124,6 +124,83 @@ class ObservationWindow:
     def __len__(self) -> int:
         return int(self.timestamps.shape[0])
 
+    @classmethod
+    def from_arrays(
+        cls,
+        t: float,
+        timestamps: np.ndarray,
+        T_odom_tcp: np.ndarray,
+        gripper_width: np.ndarray,
+        images: np.ndarray | None,
+        *,
+        t_delivered: float | None = None,
+    ) -> ObservationWindow:
+        """A window from recorded arrays, oldest frame first, without privileged state (what a
+        learned policy is given when it is fed a recording rather than a running buffer).
+
+        Padding is the caller's: a frame repeated at the start (as :meth:`ObservationBuffer.window`
+        pads) repeats its capture time, and ``n_valid`` counts the distinct capture times. The
+        arrays are used as given (not copied, not cast).
+
+        Args:
+            t: capture time of the newest frame, the observation time t_obs [s]; within 1e-9 s
+                of ``timestamps[-1]``.
+            timestamps: (T,) capture times [s], finite and non-decreasing, T >= 1.
+            T_odom_tcp: (T, 4, 4) tcp poses in odom.
+            gripper_width: (T,) gripper openings [m].
+            images: (T, H, W, 3) uint8 wrist-camera images, or None without images.
+            t_delivered: when the window is handed to the policy [s], >= ``t``; ``t`` when
+                None (no observation delay).
+
+        Returns:
+            The window, with empty ``objects``, ``object_vel`` and ``privileged``.
+
+        Raises:
+            ObservationError: if a shape, a dtype or a time does not hold as above.
+        """
+        ts = np.asarray(timestamps)
+        if ts.ndim != 1 or ts.shape[0] < 1 or not np.issubdtype(ts.dtype, np.floating):
+            raise ObservationError(
+                f"timestamps must be a (T,) float array with T >= 1, got {ts.shape} {ts.dtype}"
+            )
+        if not np.all(np.isfinite(ts)) or np.any(np.diff(ts) < 0):
+            raise ObservationError(f"timestamps must be finite and non-decreasing, got {ts}")
+        n = ts.shape[0]
+        T = np.asarray(T_odom_tcp)
+        if T.shape != (n, 4, 4):
+            raise ObservationError(f"T_odom_tcp must have shape {(n, 4, 4)}, got {T.shape}")
+        w = np.asarray(gripper_width)
+        if w.shape != (n,):
+            raise ObservationError(f"gripper_width must have shape {(n,)}, got {w.shape}")
+        if images is not None:
+            images = np.asarray(images)
+            if images.ndim != 4 or images.shape[0] != n or images.shape[3] != 3:
+                raise ObservationError(f"images must have shape ({n}, H, W, 3), got {images.shape}")
+            if images.dtype != np.uint8:
+                raise ObservationError(f"images must be uint8, got {images.dtype}")
+        t_delivered = t if t_delivered is None else t_delivered
+        if not (math.isfinite(t) and math.isfinite(t_delivered)) or t_delivered < t:
+            raise ObservationError(
+                f"t and t_delivered must be finite with t_delivered >= t, "
+                f"got {t!r}, {t_delivered!r}"
+            )
+        if abs(t - float(ts[-1])) > 1e-9:
+            raise ObservationError(
+                f"t = {t!r} s is not the newest frame's capture time {float(ts[-1])!r} s"
+            )
+        return cls(
+            t=t,
+            t_delivered=t_delivered,
+            timestamps=ts,
+            T_odom_tcp=T,
+            gripper_width=w,
+            images=images,
+            objects={},
+            object_vel={},
+            privileged={},
+            n_valid=len({float(x) for x in ts}),
+        )
+
     @property
     def age(self) -> float:
         """How old the newest frame is when delivered [s] (Δo, or more if none was new)."""
