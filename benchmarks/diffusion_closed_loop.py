@@ -25,12 +25,10 @@ import numpy as np
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
+    from _learned_runner import learned_runner
 
     from legs_f2f.runtime.latency import parse_latency
     from legs_f2f.runtime.learned_policy import load_bundle
-    from legs_f2f.runtime.modes import Mode, ModeConfig
-    from legs_f2f.runtime.planners import make_provider
-    from legs_f2f.runtime.runner import AsyncRunner, RunnerConfig
     from legs_f2f.scenes import make_scene
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -52,11 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     log = a.out.with_suffix(".jsonl").open("a")
     try:
         for m in a.modes.split(","):
-            mode = Mode(ModeConfig(name=m), lat, make_provider(m))
-            pol = bundle.policy_for_mode(m)
-            runner = AsyncRunner(
-                scene, pol, mode, RunnerConfig(render=True, image_size=(a.size, a.size))
-            )
+            runner = learned_runner(scene, bundle.policy_for_mode(m), m, lat, a.size)
             recs = []
             for i in range(a.episodes):
                 t0 = time.perf_counter()

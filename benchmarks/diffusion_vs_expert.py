@@ -23,12 +23,11 @@ import numpy as np
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
+    from _learned_runner import learned_runner
 
     from legs_f2f.runtime.latency import parse_latency
     from legs_f2f.runtime.learned_policy import load_bundle
-    from legs_f2f.runtime.modes import Mode, ModeConfig
-    from legs_f2f.runtime.planners import make_planner, make_provider
-    from legs_f2f.runtime.runner import AsyncRunner, RunnerConfig
+    from legs_f2f.runtime.planners import make_planner
     from legs_f2f.scenes import make_scene
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -70,8 +69,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             return x
 
-    mode = Mode(ModeConfig(name=a.mode), parse_latency(a.latency), make_provider(a.mode))
-    runner = AsyncRunner(scene, Both(), mode, RunnerConfig(render=True, image_size=(a.size,) * 2))
+    runner = learned_runner(scene, Both(), a.mode, parse_latency(a.latency), a.size)
     rows = []
     try:
         for seed in (int(s) for s in a.seeds.split(",")):
