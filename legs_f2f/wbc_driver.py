@@ -120,7 +120,6 @@ class WbcDriver:
             )
         self.spec = robot_spec(scene.robot)
         self.frames = RobotFrames(self.spec)
-        self._gi = self.spec.index(self.spec.gripper_joints)
         self.controller: WholeBodyController | None = None
         self.sensor: PoseSensor | None = None
         self.rejected = 0
@@ -186,14 +185,7 @@ class WbcDriver:
         ls = self.scene.sim.robot.read()
         est = ctrl.last_estimate
         T_odom_base = self._T_odom_base0 if est is None else est.T_odom_base
-        return RobotState(
-            t=ls.t,
-            T_odom_tcp=self.frames.T_odom_tcp(T_odom_base, ls.q),
-            gripper_width=float(np.sum(ls.q[self._gi])),
-            T_odom_base=T_odom_base,
-            joint_names=ls.joint_names,
-            q=ls.q,
-        )
+        return self.frames.robot_state(ls, T_odom_base)
 
     def T_world_odom_at(self, t: float) -> np.ndarray:
         """(4, 4) the true odom frame in world at ``t`` [s] (privileged: expert and scoring)."""

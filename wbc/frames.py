@@ -19,6 +19,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from wbc.messages import RobotState
+from wbc.protocol import LowState
 from wbc.robots import RobotSpec
 from wbc.se3 import inv_T, mat_to_quat, quat_wxyz_to_xyzw
 
@@ -127,6 +129,7 @@ class RobotFrames:
         self.T_base_imu.setflags(write=False)
         self.T_tcp_cam.setflags(write=False)
         self._T_arm_base_base = inv_T(self.T_base_arm_base)
+        self._gi: np.ndarray | None = None  # finger joint indices, found on first robot_state
 
     # --- construction helpers ----------------------------------------------------------
 
@@ -219,6 +222,31 @@ class RobotFrames:
     def T_odom_tcp(self, T_odom_base: np.ndarray, q_joints: np.ndarray) -> np.ndarray:
         """(4, 4) TCP in odom, given the base pose (4, 4) and joints (nj,)."""
         return np.asarray(T_odom_base, dtype=float) @ self.T_base_tcp(q_joints)
+
+    def robot_state(self, ls: LowState, T_odom_base: np.ndarray) -> RobotState:
+        """What the controller reports up for a measured state and an estimated base pose.
+
+        Args:
+            ls: the measured joints, ``ls.q`` (nj,) in spec order [rad] or [m], at ``ls.t`` [s].
+            T_odom_base: (4, 4) estimated base pose in odom.
+
+        Returns:
+            RobotState at ``ls.t``: T_odom_tcp (4, 4) from ``T_odom_base`` and the measured
+            joints, the gripper width (the finger joints' sum) [m], T_odom_base and ``ls.q``.
+
+        Raises:
+            RobotSpecError: if the spec's finger joints are not among its joints.
+        """
+        if self._gi is None:
+            self._gi = self.spec.index(self.spec.gripper_joints)
+        return RobotState(
+            t=ls.t,
+            T_odom_tcp=self.T_odom_tcp(T_odom_base, ls.q),
+            gripper_width=float(np.sum(ls.q[self._gi])),
+            T_odom_base=T_odom_base,
+            joint_names=ls.joint_names,
+            q=ls.q,
+        )
 
     def T_odom_cam(self, T_odom_base: np.ndarray, q_joints: np.ndarray) -> np.ndarray:
         """(4, 4) wrist camera (OpenCV axes) in odom: ``T_odom_tcp @ T_tcp_cam``."""

@@ -154,7 +154,6 @@ class Server:
         self.controller = WholeBodyController(self.spec, config.controller_config())
         self.frames = RobotFrames(self.spec)
         self.status = ServeStatus()
-        self._gi = self.spec.index(self.spec.gripper_joints)
         n = len(self.spec.joint_names)
         z = np.zeros(n)
         kd = config.damping_kd * self.spec.effort_limits
@@ -201,14 +200,7 @@ class Server:
     def _robot_state(self, ls: LowState) -> RobotState:
         est = self.controller.last_estimate
         T_odom_base = np.eye(4) if est is None else est.T_odom_base
-        return RobotState(
-            t=ls.t,
-            T_odom_tcp=self.frames.T_odom_tcp(T_odom_base, ls.q),
-            gripper_width=float(np.sum(ls.q[self._gi])),
-            T_odom_base=T_odom_base,
-            joint_names=ls.joint_names,
-            q=ls.q,
-        )
+        return self.frames.robot_state(ls, T_odom_base)
 
     def _wait_state(self, slice_s: float, t_stop: float) -> LowState | None:
         """Poll the links until a LowState comes, or stop (or ``t_stop``, monotonic s)."""

@@ -11,6 +11,7 @@ import wbc.frames
 from legs_f2f.models.go2_saber import T_BASE_ARM_BASE
 from legs_f2f.models.gripper import T_TCP_CAM
 from wbc.frames import FramesError, RobotFrames, base_velocity_world_to_body
+from wbc.protocol import LowState
 from wbc.robots import ROBOTS, robot_spec
 from wbc.se3 import inv_T, make_T, quat_to_mat, quat_xyzw_to_wxyz, so3_exp
 
@@ -65,6 +66,23 @@ def test_chain_composes(frames: RobotFrames):
         )
         r = T_bt[:3, :3]
         np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+
+
+def test_robot_state_reports_the_chain_and_the_finger_sum(frames: RobotFrames):
+    rng = np.random.default_rng(3)
+    spec = frames.spec
+    n = len(spec.joint_names)
+    q = _random_q(spec, rng)
+    T = _random_T(rng)
+    ls = LowState(t=1.25, joint_names=spec.joint_names, q=q, dq=np.zeros(n), tau=np.zeros(n))
+    st = frames.robot_state(ls, T)
+    assert st.t == 1.25 and st.joint_names == spec.joint_names
+    np.testing.assert_allclose(st.T_odom_tcp, T @ frames.T_base_tcp(q), atol=1e-12)
+    np.testing.assert_array_equal(st.T_odom_base, T)
+    np.testing.assert_array_equal(st.q, q)
+    assert st.gripper_width == pytest.approx(
+        sum(q[spec.joint_names.index(j)] for j in spec.gripper_joints)
+    )
 
 
 @pytest.mark.parametrize("name", ROBOTS)
