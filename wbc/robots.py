@@ -24,7 +24,15 @@ FEET = tuple(f"{leg}_foot" for leg in LEGS)
 # gripper looking forward; UR5e with the gripper pointing down over the table.
 GO2_STANCE = {"hip": 0.0, "thigh": 0.9, "calf": -1.8}
 SABER_STOW = (0.0, 0.5, 1.9, 0.0, -0.9, 0.0)
-UR5E_HOME = (0.0, -1.9, 1.9, -1.57, -1.57, 0.0)
+UR5E_JOINTS = (
+    "shoulder_pan_joint",
+    "shoulder_lift_joint",
+    "elbow_joint",
+    "wrist_1_joint",
+    "wrist_2_joint",
+    "wrist_3_joint",
+)
+UR5E_HOME = (0.0, -1.9, 1.9, -1.57, -1.57, 0.0)  # in UR5E_JOINTS order
 GRIPPER_OPEN_EACH = 0.03  # [m] per finger in the nominal posture (width 0.06 m)
 
 
@@ -92,16 +100,7 @@ def _nominal(name: str, joint: str) -> float:
         if joint.startswith(LEGS):
             return GO2_STANCE[joint.split("_")[1]]
         return SABER_STOW[int(joint[5]) - 1]
-    return UR5E_HOME[
-        (
-            "shoulder_pan_joint",
-            "shoulder_lift_joint",
-            "elbow_joint",
-            "wrist_1_joint",
-            "wrist_2_joint",
-            "wrist_3_joint",
-        ).index(joint)
-    ]
+    return UR5E_HOME[UR5E_JOINTS.index(joint)]
 
 
 def robot_spec(name: str, robots_dir_override: Path | str | None = None) -> RobotSpec:

@@ -17,6 +17,7 @@ import numpy as np
 
 from legs_f2f.models.description import Body, Geom, Inertial, Joint, Robot, weld
 from legs_f2f.models.gripper import build_gripper, robot_with_gripper
+from wbc.robots import UR5E_JOINTS
 from wbc.se3 import make_T, mat_to_quat, rot_x, rot_y
 
 D = (0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996)  # [m]
@@ -37,14 +38,7 @@ VELOCITY = np.pi  # [rad/s]
 LIMITS = ((-2 * np.pi, 2 * np.pi),) * 2 + ((-np.pi, np.pi),) + ((-2 * np.pi, 2 * np.pi),) * 3
 ARMATURE = (0.1, 0.1, 0.1, 0.04, 0.04, 0.04)  # [kg·m²] reflected rotor inertia (estimate)
 DAMPING = 0.5  # [N·m·s/rad] (estimate)
-JOINTS = (
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "elbow_joint",
-    "wrist_1_joint",
-    "wrist_2_joint",
-    "wrist_3_joint",
-)
+JOINTS = UR5E_JOINTS
 LINKS = (
     "shoulder_link",
     "upper_arm_link",
