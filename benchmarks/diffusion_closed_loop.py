@@ -47,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     lat = parse_latency(a.latency)
     scene = make_scene(a.scene, robot=a.robot)
     summary = []
+    a.out.parent.mkdir(parents=True, exist_ok=True)
     log = a.out.with_suffix(".jsonl").open("a")
     try:
         for m in a.modes.split(","):
