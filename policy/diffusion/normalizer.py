@@ -5,11 +5,16 @@ mapped affinely, ``x_n = (x − offset) · scale``:
 
     position   min-max over the training data to [-1, 1], the half-range at least
                ``min_half_range`` (a dimension that barely varies must not blow its noise up)
-    rot6d      left as is (already in [-1, 1])
+    rot6d      left as is (already in [-1, 1]), or (``rot_half_range``) min-max with the
+               half-range at least that floor
     gripper    a fixed range [0, ``GRIPPER_MAX``] m to [-1, 1]
 
 Min-max on rot6d dimensions that barely vary multiplied their noise by several hundred, so
-rotation is never rescaled.
+rotation is not rescaled by its own range alone. Left as is, though, a rot6d error of 0.05
+(3°) costs the loss what 1 mm of position does, and a closed loop that anchors each chunk on
+the previous one's pose (``vlash``, ``f2f``) adds those errors up: demonstrations that hold
+the orientation within 0.5° ended as learned runs rolled 15–20°. ``rot_half_range`` 0.1
+(about 6°) scales rotation by at most 10, as the position floor bounds position's gain.
 
 Actions are normalised per dimension (one (10,) map for every step of a chunk) or per step
 (an (N, 10) map, fitted on (M, N, 10) chunks, position half-range at least
@@ -78,9 +83,14 @@ class Normalizer:
         return 0 if self.action_offset.size == 10 else self.action_offset.size // 10
 
     @classmethod
-    def fit(cls, actions: np.ndarray, proprio: np.ndarray) -> Normalizer:
+    def fit(
+        cls, actions: np.ndarray, proprio: np.ndarray, *, rot_half_range: float | None = None
+    ) -> Normalizer:
         """From training data: actions (M, 10) (per dimension) or (M, N, 10) (per step),
-        proprio (M, 10·T)."""
+        proprio (M, 10·T); ``rot_half_range`` the floor of the rot6d half-range (None: rot6d
+        as is)."""
+        if rot_half_range is not None and not 0.0 < rot_half_range <= 1.0:
+            raise NormalizerError(f"rot_half_range must be in (0, 1], got {rot_half_range}")
         actions, proprio = np.asarray(actions, float), np.asarray(proprio, float)
         if actions.ndim not in (2, 3) or actions.shape[-1] != 10 or proprio.ndim != 2:
             raise NormalizerError(
@@ -96,6 +106,10 @@ class Normalizer:
             mid, half = (lo + hi) / 2, np.maximum((hi - lo) / 2, min_half)
             off = np.where(kind == 0, mid, np.where(kind == 2, GRIPPER_MAX / 2, 0.0))
             sc = np.where(kind == 0, 1.0 / half, np.where(kind == 2, 2.0 / GRIPPER_MAX, 1.0))
+            if rot_half_range is not None:
+                rot = kind == 1
+                off[rot] = mid[rot]
+                sc[rot] = 1.0 / np.maximum((hi - lo)[rot] / 2, rot_half_range)
             return off, sc
 
         if actions.ndim == 3:

@@ -300,7 +300,9 @@ def train(args: argparse.Namespace) -> dict:
     tr = torch.from_numpy(ss.train_ids)
     acts = ss.actions[tr].numpy()
     norm = Normalizer.fit(
-        acts if args.action_norm == "step" else acts.reshape(-1, 10), ss.proprio[tr].numpy()
+        acts if args.action_norm == "step" else acts.reshape(-1, 10),
+        ss.proprio[tr].numpy(),
+        rot_half_range=args.rot_half_range or None,
     )
     torch.manual_seed(args.seed)
     model = DiffusionPolicy(a, v, norm)
@@ -437,6 +439,12 @@ def parser() -> argparse.ArgumentParser:
         choices=("step", "dim"),
         default="step",
         help="normalise actions per chunk step (default) or per dimension",
+    )
+    ap.add_argument(
+        "--rot-half-range",
+        type=float,
+        default=0.0,
+        help="floor of the rot6d half-range when normalising (0: rot6d as is)",
     )
     ap.add_argument("--channels", default=None, help="U-Net channels, e.g. 32,64,128")
     ap.add_argument("--top-channels", type=int, default=None, help="keypoints of the top")

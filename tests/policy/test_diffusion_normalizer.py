@@ -40,3 +40,21 @@ def test_bad_input():
         Normalizer.fit(np.zeros((5, 9)), np.zeros((5, 20)))
     with pytest.raises(NormalizerError, match="missing"):
         Normalizer.from_dict({"action_offset": [0] * 10})
+
+
+def test_rotation_floor_scales_rot6d_by_at_most_its_inverse():
+    a, p = _data(np.random.default_rng(0))
+    n = Normalizer.fit(a, p, rot_half_range=0.1)
+    x = n.normalize_action(torch.from_numpy(a))
+    # a rot6d dim that barely varies: centred on its range, gain 1 / 0.1
+    np.testing.assert_allclose(n.action_scale[3:9], 10.0)
+    assert x[:, 3].abs().max() < 1e-3
+    np.testing.assert_allclose(n.unnormalize_action(x).numpy(), a, atol=1e-12)
+    # a rot6d dim that spans more than the floor: min-max to [-1, 1]
+    b = a.copy()
+    b[:, 4] = np.linspace(-1, 1, 500)
+    m = Normalizer.fit(b, p, rot_half_range=0.1)
+    y = m.normalize_action(torch.from_numpy(b))
+    assert y[:, 4].min() == pytest.approx(-1) and y[:, 4].max() == pytest.approx(1)
+    with pytest.raises(NormalizerError, match="rot_half_range"):
+        Normalizer.fit(a, p, rot_half_range=0.0)
