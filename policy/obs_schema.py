@@ -189,9 +189,9 @@ STORE: tuple[Field, ...] = (
         dtype="float32",
         frame="odom",
         unit="m|-|m",
-        doc="optional (DAgger stores of a future-anchored learner; L = H + the points of "
+        doc="optional (DAgger stores of a future-anchored learner; L = H + 1 + the points of "
         "expert_chunk): points 0..H-1 the running command at t..t+H-1, point H the "
-        "runtime's anchor s(t+H), then the expert's plan from it, one period apart",
+        "runtime's anchor s(t+H), then the expert's plan from it from t+H, one period apart",
     ),
 )
 """The per-step arrays of a demonstration store episode (``legs_f2f.data.recorder``)."""

@@ -26,8 +26,11 @@ the running command (the measured pose before any command, as
 :meth:`~legs_f2f.runtime.action_queue.ActionQueue.state_at` gives it), its chunk runs from t+H
 and the running command until then (the pose held before the first chunk), and it is asked
 again every ``n_action_steps`` steps. Every step then also records ``expert_future``
-(N, H + L, 10): points 0 … H-1 the running command at t … t+H-1, point H that anchor, and
-points H … the expert's plan from it at t+H. The expert's plan from the measured pose labels a
+(N, H + 1 + L, 10): points 0 … H-1 the running command at t … t+H-1, point H that anchor, and
+points H+1 … the expert's plan from it, from t+H on (the plan's first point is the anchor's
+position but the expert's own orientation, so the anchor is kept apart: the learner's chunks
+are relative to the anchor it was given, orientation drift included, and the label must say
+how to come back from it). The expert's plan from the measured pose labels a
 learner whose chunks start at the measured pose; a future-anchored learner acts from an anchor
 its own previous chunk chose, and when those chunks are slow so is the anchor (the proprio
 relative to it says "slow", and the next chunk copies it): only a label from that same anchor
@@ -229,8 +232,8 @@ class DaggerRunner(EpisodeRunner):
             self._anchor = pre[H]
             _, T_f, w_f = self.labeler.plan(scene, t + H * dt, pre[H][0])
             step["expert_future"] = chunk10(
-                np.concatenate([np.stack([x[0] for x in pre[:H]]), T_f]),
-                np.r_[[x[1] for x in pre[:H]], w_f],
+                np.concatenate([np.stack([x[0] for x in pre]), T_f]),
+                np.r_[[x[1] for x in pre], w_f],
             )
         self._history.append((t, T, float(step["gripper_width"]), step["frame"].rgb))
         del self._history[: -self.n_obs]

@@ -23,7 +23,7 @@ Per step (N steps, H×W images, K keypoints), in UMI's names and ours:
     expert_chunk               (N, L, 10)   float32 only in relabelled (DAgger) episodes: the
                                                     expert's plan from the step's measured
                                                     pose (position, rot6d, width)
-    expert_future              (N, H+L, 10) float32 only in DAgger episodes of a future-
+    expert_future              (N, H+1+L, 10) float32 only in DAgger episodes of a future-
                                                     anchored learner: the running command to
                                                     t+H, then the expert's plan from its
                                                     s(t+H) (legs_f2f.data.dagger)
@@ -112,8 +112,8 @@ class EpisodeRecorder:
             T_object: (4, 4) target object pose.
             expert_chunk: (L, 10) the expert's plan from this step (position, rot6d, width),
                 for relabelled (DAgger) episodes; every step of an episode has one or none.
-            expert_future: (H + L, 10) the running command to t+H and the expert's plan from
-                there (DAgger with a future-anchored learner); every step or none.
+            expert_future: (H + 1 + L, 10) the running command to t+H and the expert's plan
+                from there (DAgger with a future-anchored learner); every step or none.
         """
         T_tcp, T_object = np.asarray(T_tcp, float), np.asarray(T_object, float)
         if T_tcp.shape != (4, 4) or T_object.shape != (4, 4):

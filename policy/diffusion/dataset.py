@@ -16,9 +16,9 @@ A relabelled (DAgger) store also has ``expert_chunk`` (N, L, 10), the expert's p
 step's measured pose (:mod:`legs_f2f.data.dagger`): there the gripper was driven by a learner,
 so the recorded motion is not a demonstration, and a step's actions are the plan's points
 off … off+N-1 instead, with the s(t+H) anchor the plan's point H. A store whose learner was
-future-anchored also has ``expert_future`` (N, H+L, 10): point H is the s(t+H) the runtime
-gave that learner (from its own running command) and the points after it the expert's plan
-from there; a future-anchored variant of the same H takes its anchor and targets from it.
+future-anchored also has ``expert_future`` (N, H+1+L, 10): point H is the s(t+H) the runtime
+gave that learner (from its own running command), points H+1 … the expert's plan from there
+(from t+H on); a future-anchored variant of the same H takes its anchor and targets from it.
 
 Every frame goes through the frozen stem once (real and painted), and the features stay in
 memory as fp16; batches are then index lookups. Batches hold ``steps_per_episode`` time steps
@@ -437,11 +437,12 @@ class SampleSet:
         lab = np.flatnonzero(ep.future_labelled(v.horizon) & (ahead == v.horizon))
         if v.anchor == "future" and lab.size:
             # a future-anchored learner's steps: the anchor the runtime gave it (point H) and
-            # the expert's plan from there (cold-start steps keep the measured-pose plan)
+            # the expert's plan from there, from t+H (points H+1 …; cold-start steps keep the
+            # measured-pose plan)
             plan = ep.expert_future[lab].astype(np.float64)
             last = plan.shape[1] - 1
             rows = np.arange(len(lab))[:, None]
-            j = np.minimum(off[lab][:, None] + np.arange(arch.chunk_len), last)
+            j = np.minimum(off[lab][:, None] + 1 + np.arange(arch.chunk_len), last)
             T_plan = rot6d.pose9_to_matrix(plan[..., :9])
             T_act[lab], w_act[lab] = T_plan[rows, j], plan[rows, j, 9]
             Ta[lab] = T_plan[np.arange(len(lab)), v.horizon]

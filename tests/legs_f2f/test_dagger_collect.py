@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from legs_f2f.data.recorder import EpisodeRecorder, RecorderError
+from policy import rot6d
 
 BUNDLE = Path(__file__).resolve().parents[2] / "checkpoints" / "policy" / "carrot_handover"
 
@@ -137,7 +138,7 @@ def test_a_future_anchored_learner_runs_as_the_runtime_and_is_labelled_from_its_
         assert ev.done
         n = len(ep["timestamp"])
         fut, lab = ep["expert_future"], ep["expert_chunk"]
-        assert fut.shape == (n, H + LABEL_HORIZON, 10) and np.isfinite(fut).all()
+        assert fut.shape == (n, H + 1 + LABEL_HORIZON, 10) and np.isfinite(fut).all()
         calls = future_learner.calls
         ts = ep["timestamp"]
         # asked every 2 steps, from the frame just captured, for its chunk from t+H
@@ -146,8 +147,9 @@ def test_a_future_anchored_learner_runs_as_the_runtime_and_is_labelled_from_its_
             assert inp.mode == "vlash" and inp.horizon == H
             assert inp.obs.t == pytest.approx(ts[2 * k])
             assert inp.t_anchor == pytest.approx(ts[2 * k] + H * 0.1)
-            # the label's point H is the anchor the learner was given
-            np.testing.assert_allclose(fut[2 * k, H, :3], inp.anchor_T_odom_tcp[:3, 3], atol=1e-5)
+            # the label's point H is the anchor the learner was given, orientation included
+            got = rot6d.pose9_to_matrix(fut[2 * k, H, :9].astype(float))
+            np.testing.assert_allclose(got, inp.anchor_T_odom_tcp, atol=1e-5)
         # the first call: nothing runs yet, so the anchor (and the held command) is the
         # measured pose; the expert's measured-pose label is unchanged
         np.testing.assert_allclose(

@@ -85,13 +85,17 @@ def test_future_labels_give_a_future_variant_its_own_anchor_and_the_plan_from_it
     ep = _episodes()
     n = len(ep)
     H = 4
-    fut = np.full((n, H + 20, 10), np.nan, np.float32)
-    k = np.arange(H + 20)
-    for i in range(10, n):  # command to t+H along z (slow), then the plan along y from there
-        Tp = np.tile(ep.T[i], (H + 20, 1, 1))
-        Tp[:, 2, 3] = 0.001 * np.minimum(k, H)
-        Tp[:, 1, 3] = 0.05 * np.maximum(k - H, 0)
-        fut[i] = np.concatenate([rot6d.matrix_to_pose9(Tp), np.full((H + 20, 1), 0.02)], -1)
+    m = H + 1 + 20
+    fut = np.full((n, m, 10), np.nan, np.float32)
+    k = np.arange(20)
+    R_drift = rot6d.pose_to_matrix(np.zeros(3), np.array([0.0, 0.0, 0.2]))[:3, :3]  # 11°
+    for i in range(10, n):
+        Tp = np.tile(ep.T[i], (m, 1, 1))
+        Tp[: H + 1, 2, 3] = 0.001 * np.arange(H + 1)  # the slow command to t+H, and its anchor
+        Tp[H, :3, :3] = R_drift  # that anchor drifted in orientation
+        Tp[H + 1 :, 2, 3] = 0.001 * H  # the plan from it: along y, the expert's orientation
+        Tp[H + 1 :, 1, 3] = 0.05 * k
+        fut[i] = np.concatenate([rot6d.matrix_to_pose9(Tp), np.full((m, 1), 0.02)], -1)
     ep = dataclasses.replace(ep, expert_future=fut, future_horizon=np.full(n, H))
     assert ep.future_labelled(H).tolist() == [False] * 10 + [True] * 10
     assert not ep.future_labelled(3).any()
@@ -102,11 +106,15 @@ def test_future_labels_give_a_future_variant_its_own_anchor_and_the_plan_from_it
     assert v.horizon == H
     ss = SampleSet(ep, v, arch, f, f)
     got = ss.actions[i].numpy()
-    # relative to the learner's anchor (point H: 4 mm up the slow command), the plan along y
-    np.testing.assert_allclose(got[:, 1], 0.05 * np.arange(16), atol=1e-6)
-    np.testing.assert_allclose(got[:, 2], 0.0, atol=1e-6)
+    # relative to the learner's own anchor (point H, drifted), the plan's points H+1 …
+    T_anchor = rot6d.pose9_to_matrix(fut[i, H, :9].astype(float))
+    T_plan = rot6d.pose9_to_matrix(fut[i, H + 1 : H + 17, :9].astype(float))
+    want = rot6d.matrix_to_pose9(rot6d.relative(T_anchor, T_plan))
+    np.testing.assert_allclose(got[:, :9], want, atol=1e-5)
     np.testing.assert_allclose(got[:, 9], 0.02, atol=1e-6)
-    # the proprio is the measured pose relative to that anchor: 4 mm below it
+    # so the targets turn the drift back (the plan holds the expert's orientation) ...
+    assert np.abs(got[:, 3:9] - [1, 0, 0, 0, 1, 0]).max() > 0.1
+    # ... and the proprio is the measured pose relative to that anchor: 4 mm below it
     np.testing.assert_allclose(ss.proprio[i, 10 + 2].item(), -0.004, atol=1e-6)
     # umi keeps the measured-pose plan; a variant of another H falls back to it as well
     for vv in (variant("umi"), dataclasses.replace(v, horizon=3, action_offset_steps=3)):
