@@ -6,7 +6,9 @@
 At every inference of the learned policy, the mode's privileged planner (the scene's expert,
 reading the privileged state of the same window) plans from the same input. Per call: the
 distance between the two chunks' first poses (``d0``), their poses 4 steps on (``d4``) and
-the mean over the first 8 (what ``sync`` executes), and both gripper commands. This is the
+the mean over the first 8 (what ``sync`` executes), both gripper commands, and how far the
+measured tcp has turned from its first orientation of the episode (``rot``: the
+demonstrations hold it within 0.5°, so any turn is the learner's own). This is the
 on-policy error of behaviour cloning (the states are the learner's own), which the open-loop
 check on demonstrations does not see; the expert's plan is what a DAgger label would be.
 """
@@ -45,6 +47,14 @@ def main(argv: list[str] | None = None) -> int:
     learned = load_bundle(a.bundle).policy_for_mode(a.mode)
     expert = make_planner(a.scene, a.mode)
     calls: list[dict] = []
+    first_R: list[np.ndarray] = []
+
+    def turned(R: np.ndarray) -> float:
+        """Angle [deg] from the episode's first measured orientation."""
+        if not first_R:
+            first_R.append(R)
+        c = (np.trace(first_R[0].T @ R) - 1.0) / 2.0
+        return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
     class Both:
         """The learned policy acts; the expert plans from the same input alongside."""
@@ -65,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
                     "d8": float(np.linalg.norm(p[:n] - q[:n], axis=1).mean()),
                     "w_learned": float(x.gripper_width[0]),
                     "w_expert": float(e.gripper_width[0]),
+                    "rot": turned(np.asarray(inp.obs.T_odom_tcp[-1])[:3, :3]),
                 }
             )
             return x
@@ -74,29 +85,33 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for seed in (int(s) for s in a.seeds.split(",")):
             calls.clear()
+            first_R.clear()
             r = runner.run(seed)
-            d = {k: np.array([c[k] for c in calls]) for k in ("d0", "d4", "d8")}
+            d = {k: np.array([c[k] for c in calls]) for k in ("d0", "d4", "d8", "rot")}
             rows.append((seed, r.evaluation.success, r.evaluation.failure, d))
             print(
                 f"seed {seed}: success {r.evaluation.success} ({r.evaluation.failure}); "
                 f"{len(calls)} calls; median d0 {np.median(d['d0']) * 100:.1f} cm, "
                 f"d4 {np.median(d['d4']) * 100:.1f} cm, "
-                f"mean over 8 {np.median(d['d8']) * 100:.1f} cm"
+                f"mean over 8 {np.median(d['d8']) * 100:.1f} cm; turned at most "
+                f"{d['rot'].max():.1f}°"
             )
             if a.verbose:
                 for c in calls:
                     print(
                         f"  t {c['t']:.2f}: d0 {c['d0'] * 100:.1f} d4 {c['d4'] * 100:.1f} "
                         f"d8 {c['d8'] * 100:.1f} cm; width learned {c['w_learned']:.3f} "
-                        f"expert {c['w_expert']:.3f} m"
+                        f"expert {c['w_expert']:.3f} m; turned {c['rot']:.1f}°"
                     )
     finally:
         scene.close()
     all_ = {k: np.concatenate([r[3][k] for r in rows]) for k in ("d0", "d4", "d8")}
+    turn = [float(r[3]["rot"].max()) for r in rows]
     print(
         f"all: median d0 {np.median(all_['d0']) * 100:.1f} cm, d4 "
         f"{np.median(all_['d4']) * 100:.1f} cm, mean over 8 {np.median(all_['d8']) * 100:.1f} cm "
-        f"({sum(len(r[3]['d0']) for r in rows)} calls, {len(rows)} episodes)"
+        f"({sum(len(r[3]['d0']) for r in rows)} calls, {len(rows)} episodes); median of the "
+        f"episodes' largest turn {np.median(turn):.1f}°"
     )
     return 0
 
