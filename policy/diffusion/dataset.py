@@ -241,11 +241,9 @@ def load_episodes(
         parts.setdefault("split", []).append(ep_local >= n_ep - n_val)
         parts.setdefault("expert_chunk", []).append(d.get("expert_chunk"))
         parts.setdefault("expert_future", []).append(d.get("expert_future"))
-        fh = (
-            -1
-            if "expert_future" not in d
-            else d["expert_future"].shape[1] - d["expert_chunk"].shape[1]
-        )
+        fh = -1
+        if "expert_future" in d:
+            fh = future_label_horizon(d["expert_future"].shape[1], d["expert_chunk"].shape[1])
         parts.setdefault("future_horizon", []).append(np.full(n, fh))
         if flow:
             for k in FLOW_KEYS:
@@ -278,6 +276,22 @@ def load_episodes(
         expert_future=stacked["expert_future"],
         future_horizon=None if stacked["expert_future"] is None else cat["future_horizon"],
     )
+
+
+def future_label_horizon(n_future: int, n_chunk: int) -> int:
+    """H of a store's ``expert_future`` labels of ``n_future`` points beside ``expert_chunk``
+    labels of ``n_chunk``: the running command's H points and the anchor come first.
+
+    Raises:
+        DatasetError: the two do not fit that layout.
+    """
+    h = n_future - n_chunk - 1
+    if h < 1:
+        raise DatasetError(
+            f"expert_future has {n_future} points and expert_chunk {n_chunk}: expected "
+            "H + 1 more (the command to t+H and the anchor)"
+        )
+    return h
 
 
 def _stack_labels(labels: list[np.ndarray | None], T: list[np.ndarray]) -> np.ndarray | None:
@@ -515,6 +529,7 @@ __all__ = [
     "SampleSet",
     "StoreReader",
     "action_targets",
+    "future_label_horizon",
     "load_episodes",
     "paint_frames",
     "proprio_vector",

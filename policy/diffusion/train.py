@@ -297,6 +297,12 @@ def train(args: argparse.Namespace) -> dict:
     )
     distributed.release(dist_ctx)  # DDP
     t_prep = time.perf_counter() - t_prep
+    if dist_ctx.is_main:
+        n_fut = int(ss.ep.future_labelled(v.horizon).sum()) if v.anchor == "future" else 0
+        print(
+            f"{len(ss.ep)} frames: {int(ss.ep.labelled.sum())} relabelled by the expert's plan, "
+            f"{n_fut} by the plan from a future-anchored learner's own s(t+H)"
+        )
     tr = torch.from_numpy(ss.train_ids)
     acts = ss.actions[tr].numpy()
     norm = Normalizer.fit(

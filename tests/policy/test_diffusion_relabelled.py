@@ -5,11 +5,18 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 import torch
 
 from policy import rot6d
 from policy.diffusion.config import ArchConfig, variant
-from policy.diffusion.dataset import Episodes, SampleSet, action_targets
+from policy.diffusion.dataset import (
+    DatasetError,
+    Episodes,
+    SampleSet,
+    action_targets,
+    future_label_horizon,
+)
 
 
 def _episodes() -> Episodes:
@@ -124,3 +131,11 @@ def test_future_labels_give_a_future_variant_its_own_anchor_and_the_plan_from_it
         kk = np.minimum(off + np.arange(16), 19)
         y0 = 0.02 * vv.horizon if vv.anchor == "future" else 0.0
         np.testing.assert_allclose(got[:, 1], 0.02 * kk - y0, atol=1e-6)
+
+
+def test_a_stores_future_horizon_comes_from_the_two_label_lengths() -> None:
+    # the DAgger recorder's layout: H command points, the anchor, then L plan points
+    assert future_label_horizon(4 + 1 + 20, 20) == 4
+    assert future_label_horizon(2 + 1 + 16, 16) == 2
+    with pytest.raises(DatasetError, match="H \\+ 1 more"):
+        future_label_horizon(20, 20)
