@@ -39,6 +39,7 @@ _SETTINGS = (
     "learner",
     "beta",
     "learner_mode",
+    "label_tolerance",
 )
 
 
@@ -69,6 +70,8 @@ class CollectConfig:
             ``sync`` runs its ``umi``; ``vlash`` / ``f2f`` run that mode's checkpoint as the
             asynchronous runtime would at its trained latency H, and every step also gets the
             label from the runtime's s(t+H) (``expert_future``).
+        label_tolerance: with a learner, the labeller's
+            :attr:`~legs_f2f.experts.ExpertConfig.phase_tolerance`.
         workers: episodes recorded in parallel on Ray actors (1: serial, no Ray); the buffer
             is written in seed order by this process, so it is the serial run's.
         ray_address: an existing Ray cluster, or None for a local instance.
@@ -87,6 +90,7 @@ class CollectConfig:
     learner: Path | None = None
     beta: float = 0.3
     learner_mode: str = "sync"
+    label_tolerance: float = 1.0
     workers: int = 1
     ray_address: str | None = None
 
@@ -107,6 +111,8 @@ class CollectConfig:
             raise CollectError(f"--beta must be in [0, 1], got {self.beta}")
         if self.learner is not None and not Path(self.learner).is_dir():
             raise CollectError(f"--learner {self.learner} is not a policy bundle directory")
+        if not 1.0 <= self.label_tolerance <= 5.0:
+            raise CollectError(f"--label-tolerance must be in [1, 5], got {self.label_tolerance}")
         from legs_f2f.data.dagger import LEARNER_MODES
 
         if self.learner_mode not in LEARNER_MODES:
@@ -127,9 +133,13 @@ class CollectConfig:
         d["learner"] = None if self.learner is None else str(self.learner)
         d["beta"] = None if self.learner is None else self.beta
         d["learner_mode"] = None if self.learner is None else self.learner_mode
+        d["label_tolerance"] = None if self.learner is None else self.label_tolerance
         out = {k: d[k] for k in _SETTINGS}
+        # the stores collected before these settings existed hold neither
         if out["learner_mode"] in (None, "sync"):
-            del out["learner_mode"]  # the stores collected before the setting existed
+            del out["learner_mode"]
+        if out["label_tolerance"] in (None, 1.0):
+            del out["label_tolerance"]
         return out
 
 
@@ -187,6 +197,7 @@ class CollectWorker:
         learner: str | None = None,
         beta: float = 0.3,
         learner_mode: str = "sync",
+        label_tolerance: float = 1.0,
         seed: int = 0,
     ):
         from legs_f2f.data.episode_runner import EpisodeRunner
@@ -207,7 +218,14 @@ class CollectWorker:
             raise CollectError(f"--learner: {e}") from None
         horizon = policy.variant.horizon if learner_mode != "sync" else 0
         self.runner = DaggerRunner(
-            scene, policy, beta=beta, mode=learner_mode, horizon=horizon, seed=seed, **kw
+            scene,
+            policy,
+            beta=beta,
+            mode=learner_mode,
+            horizon=horizon,
+            phase_tolerance=label_tolerance,
+            seed=seed,
+            **kw,
         )
 
     def run(self, task: dict) -> dict:
@@ -240,6 +258,7 @@ def _episodes(cfg: CollectConfig, seeds: list[int]):
         learner=None if cfg.learner is None else str(cfg.learner),
         beta=cfg.beta,
         learner_mode=cfg.learner_mode,
+        label_tolerance=cfg.label_tolerance,
         seed=cfg.seed,
     )
     if seeds and parallel_request(cfg.workers, cfg.ray_address):
@@ -343,6 +362,12 @@ def main(argv: list[str] | None = None) -> int:
         "latency H, labelled also from the runtime's s(t+H))",
     )
     ap.add_argument(
+        "--label-tolerance",
+        type=float,
+        default=1.0,
+        help="DAgger: the labeller's phase tolerance (x the demonstrations' reach distances)",
+    )
+    ap.add_argument(
         "--workers", type=int, default=1, help="episodes in parallel on Ray (default 1: serial)"
     )
     ap.add_argument("--ray-address", default=None, help="join this Ray cluster (default: local)")
@@ -365,6 +390,7 @@ def main(argv: list[str] | None = None) -> int:
             learner=args.learner,
             beta=args.beta,
             learner_mode=args.learner_mode,
+            label_tolerance=args.label_tolerance,
             workers=args.workers,
             ray_address=args.ray_address,
         )

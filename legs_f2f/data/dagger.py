@@ -165,6 +165,8 @@ class DaggerRunner(EpisodeRunner):
         chunk_len: actions the learner is asked for.
         n_obs: frames of the learner's window (default 2 in sync; 8 otherwise, so that f2f's
             Flow2Future has 6 frames behind each of its 2).
+        phase_tolerance: the labeller's :attr:`ExpertConfig.phase_tolerance` (the expert
+            that drives a segment keeps the demonstrations' 1).
         seed: the beta draws' generator (with the episode seed, see :meth:`run`).
         fps, size, camera, flow_horizon: as :class:`EpisodeRunner`.
     """
@@ -180,6 +182,7 @@ class DaggerRunner(EpisodeRunner):
         n_action_steps: int | None = None,
         chunk_len: int = 16,
         n_obs: int | None = None,
+        phase_tolerance: float = 1.0,
         seed: int = 0,
         **kwargs: object,
     ) -> None:
@@ -209,7 +212,12 @@ class DaggerRunner(EpisodeRunner):
         self._anchor: tuple[np.ndarray, float] | None = None
         self.expert_horizon = self.expert.config.horizon
         self.labeler = make_expert(
-            scene, ExpertConfig(period_s=self._dt, horizon=max(LABEL_HORIZON, chunk_len))
+            scene,
+            ExpertConfig(
+                period_s=self._dt,
+                horizon=max(LABEL_HORIZON, chunk_len),
+                phase_tolerance=phase_tolerance,
+            ),
         )
         self._seed = int(seed)
         self.rng = np.random.default_rng(seed)

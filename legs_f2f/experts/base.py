@@ -48,12 +48,19 @@ class ExpertConfig:
         horizon: points per chunk.
         max_speed: TCP speed limit of the plans [m/s].
         reach_margin: how far inside the workspace box the plans stay [m].
+        phase_tolerance: multiplies the distances at which an expert counts a target as
+            reached and moves to its next phase (the handover experts: pre-grasp, grasp).
+            1 for demonstrations. A labeller of a learner's states (DAgger) takes more: a
+            learner that hovers a few centimetres off the pre-grasp never meets the
+            demonstrations' 2.4 cm, and its labels would then say "stay at the pre-grasp"
+            for ever, when the expert would be there in a step and then move in.
     """
 
     period_s: float = 0.1
     horizon: int = 10
     max_speed: float = 0.8
     reach_margin: float = 0.0
+    phase_tolerance: float = 1.0
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.period_s <= 1.0:
@@ -68,6 +75,10 @@ class ExpertConfig:
             raise ExpertConfigError(f"max_speed must be in [0.05, 3] m/s, got {self.max_speed}")
         if not 0.0 <= self.reach_margin <= 0.2:
             raise ExpertConfigError(f"reach_margin must be in [0, 0.2] m, got {self.reach_margin}")
+        if not 1.0 <= self.phase_tolerance <= 5.0:
+            raise ExpertConfigError(
+                f"phase_tolerance must be in [1, 5], got {self.phase_tolerance}"
+            )
 
 
 class ExpertPolicy(ABC):

@@ -80,11 +80,12 @@ class HandoverExpert(ExpertPolicy):
             return np.clip(grasp(tk) - self.standoff * approach, self.reach_lo, self.reach_hi)
 
         tcp = s.tcp_pose()[:3, 3]
+        at = AT * self.config.phase_tolerance
         if self.phase == Phase.TRACK:
             reachable = np.all(pre(t) == grasp(t) - self.standoff * approach)
-            if np.linalg.norm(v) < SLOW and reachable and np.linalg.norm(tcp - pre(t)) < 2 * AT:
+            if np.linalg.norm(v) < SLOW and reachable and np.linalg.norm(tcp - pre(t)) < 2 * at:
                 self.phase = Phase.REACH
-        if self.phase == Phase.REACH and np.linalg.norm(tcp - g0) < AT:
+        if self.phase == Phase.REACH and np.linalg.norm(tcp - g0) < at:
             self.phase, self._t_closed = Phase.CLOSE, t
         if self.phase == Phase.CLOSE and s.hand.phase == HandPhase.RELEASED:
             self.phase = Phase.AFTER

@@ -1,0 +1,36 @@
+"""A labeller's phase tolerance: the handover expert moves in from farther off the pre-grasp."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from legs_f2f.experts import ExpertConfig, ExpertConfigError, make_expert
+from legs_f2f.experts.handover import AT, Phase
+from legs_f2f.runtime.planners import _SceneView
+from legs_f2f.scenes import SCENES
+from wbc.se3 import make_T
+
+
+def _plan_from(off: float, tolerance: float) -> tuple[object, np.ndarray, np.ndarray]:
+    """The carrot expert's phase and plan from a tcp ``off`` [m] beside its pre-grasp."""
+    cfg = SCENES["carrot_handover"].config_cls()
+    ex = make_expert("carrot_handover", ExpertConfig(phase_tolerance=tolerance))
+    T_obj = make_T(np.eye(3), np.array([0.5, 0.0, 0.45]))  # held still at a handover point
+    g0 = ex.grasp_point(T_obj)
+    pre = g0 - ex.standoff * ex.rotation[:, 2]
+    T_tcp = make_T(ex.rotation, pre + np.array([0.0, off, 0.0]))
+    view = _SceneView("carrot_handover", cfg, 1.0, T_obj, np.zeros(6), T_tcp, {})
+    ex.reset(view)
+    _, T, _ = ex.plan(view, 1.0, T_tcp)
+    return ex.phase, T[-1, :3, 3], g0
+
+
+def test_a_wider_tolerance_moves_in_from_a_hover_the_demonstrations_would_not() -> None:
+    off = 3 * AT  # 3.6 cm off the pre-grasp: outside the demonstrations' 2 AT
+    phase, end, g0 = _plan_from(off, 1.0)
+    assert phase == Phase.TRACK and np.linalg.norm(end - g0) > 0.05  # stays behind
+    phase, end, g0 = _plan_from(off, 2.0)
+    assert phase == Phase.REACH and np.linalg.norm(end - g0) < 0.01  # on the grasp point
+    with pytest.raises(ExpertConfigError, match="phase_tolerance"):
+        ExpertConfig(phase_tolerance=0.5)
