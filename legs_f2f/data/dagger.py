@@ -165,8 +165,8 @@ class DaggerRunner(EpisodeRunner):
         chunk_len: actions the learner is asked for.
         n_obs: frames of the learner's window (default 2 in sync; 8 otherwise, so that f2f's
             Flow2Future has 6 frames behind each of its 2).
-        phase_tolerance: the labeller's :attr:`ExpertConfig.phase_tolerance` (the expert
-            that drives a segment keeps the demonstrations' 1).
+        phase_tolerance: the labeller's :attr:`ExpertConfig.phase_tolerance` (a segment the
+            expert drives executes the labeller's plan, so it acts with the same tolerance).
         seed: the beta draws' generator (with the episode seed, see :meth:`run`).
         fps, size, camera, flow_horizon: as :class:`EpisodeRunner`.
     """
