@@ -49,7 +49,8 @@ class ExpertConfig:
         max_speed: TCP speed limit of the plans [m/s].
         reach_margin: how far inside the workspace box the plans stay [m].
         phase_tolerance: multiplies the distances at which an expert counts a target as
-            reached and moves to its next phase (the handover experts: pre-grasp, grasp).
+            reached and moves to its next phase (handover: pre-grasp, grasp; interception:
+            aligned over the object, down at the grasp).
             1 for demonstrations. A labeller of a learner's states (DAgger) takes more: a
             learner that hovers a few centimetres off the pre-grasp never meets the
             demonstrations' 2.4 cm, and its labels would then say "stay at the pre-grasp"

@@ -109,16 +109,17 @@ class InterceptExpert(ExpertPolicy):
 
         inside = bool(np.all(g >= REACH_LO) and np.all(g <= REACH_HI))
         h = hover(t)
+        tol = self.config.phase_tolerance  # 1 in demonstrations (see ExpertConfig)
         if (
             self.phase == Phase.HOVER
             and inside
-            and np.linalg.norm((tcp - h)[:2]) < self.align
-            and abs(tcp[2] - h[2]) < 0.02
+            and np.linalg.norm((tcp - h)[:2]) < self.align * tol
+            and abs(tcp[2] - h[2]) < 0.02 * tol
         ):
             self.phase = Phase.DESCEND
         if self.phase == Phase.DESCEND and not inside:
             self.phase = Phase.HOVER
-        if self.phase == Phase.DESCEND and np.linalg.norm(tcp - g) < DOWN:
+        if self.phase == Phase.DESCEND and np.linalg.norm(tcp - g) < DOWN * tol:
             self.phase, self._t_phase = Phase.CLOSE, t
         if self.phase == Phase.CLOSE and t - self._t_phase >= CLOSE_S:
             self.phase, self._t_phase = Phase.AFTER, t
