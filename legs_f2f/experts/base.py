@@ -48,13 +48,14 @@ class ExpertConfig:
         horizon: points per chunk.
         max_speed: TCP speed limit of the plans [m/s].
         reach_margin: how far inside the workspace box the plans stay [m].
-        phase_tolerance: multiplies the distances at which an expert counts a target as
-            reached and moves to its next phase (handover: pre-grasp, grasp; interception:
-            aligned over the object, down at the grasp).
-            1 for demonstrations. A labeller of a learner's states (DAgger) takes more: a
-            learner that hovers a few centimetres off the pre-grasp never meets the
+        phase_tolerance: multiplies the distance at which an expert counts its waiting point
+            as reached and moves in (handover: the pre-grasp; interception: aligned above the
+            object); 1 for demonstrations. A labeller of a learner's states (DAgger) takes
+            more: a learner that hovers a few centimetres off the pre-grasp never meets the
             demonstrations' 2.4 cm, and its labels would then say "stay at the pre-grasp"
-            for ever, when the expert would be there in a step and then move in.
+            for ever, when the expert would be there in a step and then move in. Where the
+            fingers close stays the demonstrations' (labels closing 2.4 cm short of the grasp
+            taught the learner to close in front of the carrot).
     """
 
     period_s: float = 0.1

@@ -80,12 +80,12 @@ class HandoverExpert(ExpertPolicy):
             return np.clip(grasp(tk) - self.standoff * approach, self.reach_lo, self.reach_hi)
 
         tcp = s.tcp_pose()[:3, 3]
-        at = AT * self.config.phase_tolerance
+        at = 2 * AT * self.config.phase_tolerance  # the pre-grasp reached (1: demonstrations)
         if self.phase == Phase.TRACK:
             reachable = np.all(pre(t) == grasp(t) - self.standoff * approach)
-            if np.linalg.norm(v) < SLOW and reachable and np.linalg.norm(tcp - pre(t)) < 2 * at:
+            if np.linalg.norm(v) < SLOW and reachable and np.linalg.norm(tcp - pre(t)) < at:
                 self.phase = Phase.REACH
-        if self.phase == Phase.REACH and np.linalg.norm(tcp - g0) < at:
+        if self.phase == Phase.REACH and np.linalg.norm(tcp - g0) < AT:
             self.phase, self._t_closed = Phase.CLOSE, t
         if self.phase == Phase.CLOSE and s.hand.phase == HandPhase.RELEASED:
             self.phase = Phase.AFTER

@@ -119,7 +119,7 @@ class InterceptExpert(ExpertPolicy):
             self.phase = Phase.DESCEND
         if self.phase == Phase.DESCEND and not inside:
             self.phase = Phase.HOVER
-        if self.phase == Phase.DESCEND and np.linalg.norm(tcp - g) < DOWN * tol:
+        if self.phase == Phase.DESCEND and np.linalg.norm(tcp - g) < DOWN:
             self.phase, self._t_phase = Phase.CLOSE, t
         if self.phase == Phase.CLOSE and t - self._t_phase >= CLOSE_S:
             self.phase, self._t_phase = Phase.AFTER, t
