@@ -160,8 +160,13 @@ def test_a_future_anchored_learner_runs_as_the_runtime_and_is_labelled_from_its_
         inp1, _ = calls[1]
         _, out0 = calls[0]
         np.testing.assert_allclose(inp1.anchor_T_odom_tcp, out0.T_odom_tcp[2], atol=1e-9)
-        # the gripper follows that chunk from t+H: the measured pose 2 steps after it starts
-        # is near its point 2 (the floating gripper tracks within a few mm)
-        assert np.linalg.norm(ep["robot0_eef_pos"][H + 2] - out0.T_odom_tcp[2, :3, 3]) < 0.01
+        # the gripper is held until t+H, then follows that chunk: 2 steps after it starts
+        # the measured pose is far nearer its point 2 than the held start (the floating
+        # gripper lags a fast chunk by a centimetre or two)
+        pos = ep["robot0_eef_pos"]
+        assert np.linalg.norm(pos[H - 1] - pos[0]) < 0.005
+        travel = np.linalg.norm(out0.T_odom_tcp[2, :3, 3] - pos[0])
+        lag = np.linalg.norm(pos[H + 2] - out0.T_odom_tcp[2, :3, 3])
+        assert lag < max(0.01, 0.35 * travel), (lag, travel)
     finally:
         runner.close()
