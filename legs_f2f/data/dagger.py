@@ -92,7 +92,7 @@ class _Learner:
     def _learned(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         r = self.r
         h = r._history[-r.n_obs :]
-        h = [h[0]] * (self.r.n_obs - len(h)) + h
+        h = [h[0]] * (r.n_obs - len(h)) + h
         ts = np.array([x[0] for x in h])
         if abs(ts[-1] - t) > 1e-9:
             raise EpisodeRunnerError(f"the learner plans at {t} s from a frame of {ts[-1]} s")
@@ -100,7 +100,10 @@ class _Learner:
         w = np.array([x[2] for x in h])
         window = ObservationWindow.from_arrays(t, ts, T, w, np.stack([x[3] for x in h]))
         H = r.horizon
-        anchor_T, anchor_w = (T[-1], float(w[-1])) if r._anchor is None else r._anchor
+        # the running command to t+H as the step at t was captured (the measured pose before
+        # any command; sync: the measured pose), recorded there with its label
+        pre = r._command if H else [(T[-1], float(w[-1]))]
+        anchor_T, anchor_w = pre[H]
         inp = PolicyInput(
             mode=r.mode,
             obs=window,
@@ -117,13 +120,10 @@ class _Learner:
         if H == 0:
             return times, T_new, w_new
         # until t+H the running command (the pose held before the first one), then the chunk
-        pre_t = t + r._dt * np.arange(H)
-        pre = [self.command_state(x) for x in pre_t]
-        pre = [(T[-1], float(w[-1])) if x is None else x for x in pre]
         return (
-            np.r_[pre_t, times],
-            np.concatenate([np.stack([x[0] for x in pre]), T_new]),
-            np.r_[[x[1] for x in pre], w_new],
+            np.r_[t + r._dt * np.arange(H), times],
+            np.concatenate([np.stack([x[0] for x in pre[:H]]), T_new]),
+            np.r_[[x[1] for x in pre[:H]], w_new],
         )
 
     def act(self, t: float) -> EEChunk:
@@ -209,7 +209,8 @@ class DaggerRunner(EpisodeRunner):
         self.n_action_steps, self.chunk_len, self.n_obs = n_action_steps, chunk_len, n_obs
         self.mode, self.horizon = mode, int(horizon)
         self._actor_obj: _Learner | None = None
-        self._anchor: tuple[np.ndarray, float] | None = None
+        # the running command at t … t+H as the newest step was captured (future modes)
+        self._command: list[tuple[np.ndarray, float]] = []
         self.expert_horizon = self.expert.config.horizon
         self.labeler = make_expert(
             scene,
@@ -236,8 +237,7 @@ class DaggerRunner(EpisodeRunner):
         if self.horizon:
             H, dt, act = self.horizon, self._dt, self._actor_obj
             now = (T, float(step["gripper_width"]))
-            pre = [act.command_state(t + k * dt) or now for k in range(H + 1)]
-            self._anchor = pre[H]
+            self._command = pre = [act.command_state(t + k * dt) or now for k in range(H + 1)]
             _, T_f, w_f = self.labeler.plan(scene, t + H * dt, pre[H][0])
             step["expert_future"] = chunk10(
                 np.concatenate([np.stack([x[0] for x in pre]), T_f]),

@@ -440,25 +440,20 @@ class SampleSet:
         T_act, w_act = ep.T[k], ep.width_cmd[k]
         lab = np.flatnonzero(ep.labelled)
         if lab.size:  # relabelled steps: the expert's plan from the step's measured pose
-            plan = ep.expert_chunk[lab].astype(np.float64)
-            last = plan.shape[1] - 1
-            rows = np.arange(len(lab))[:, None]
-            j = np.minimum(off[lab][:, None] + np.arange(arch.chunk_len), last)
-            T_plan = rot6d.pose9_to_matrix(plan[..., :9])
-            T_act[lab], w_act[lab] = T_plan[rows, j], plan[rows, j, 9]
+            T_plan, T_act[lab], w_act[lab] = _plan_points(
+                ep.expert_chunk[lab], off[lab], arch.chunk_len
+            )
             fut = ahead[lab] > 0  # s(t+H) is the plan's point H (s(t) stays the measured pose)
+            last = T_plan.shape[1] - 1
             Ta[lab[fut]] = T_plan[np.flatnonzero(fut), np.minimum(ahead[lab][fut], last)]
         lab = np.flatnonzero(ep.future_labelled(v.horizon) & (ahead == v.horizon))
         if v.anchor == "future" and lab.size:
             # a future-anchored learner's steps: the anchor the runtime gave it (point H) and
             # the expert's plan from there, from t+H (points H+1 …; cold-start steps keep the
             # measured-pose plan)
-            plan = ep.expert_future[lab].astype(np.float64)
-            last = plan.shape[1] - 1
-            rows = np.arange(len(lab))[:, None]
-            j = np.minimum(off[lab][:, None] + 1 + np.arange(arch.chunk_len), last)
-            T_plan = rot6d.pose9_to_matrix(plan[..., :9])
-            T_act[lab], w_act[lab] = T_plan[rows, j], plan[rows, j, 9]
+            T_plan, T_act[lab], w_act[lab] = _plan_points(
+                ep.expert_future[lab], off[lab] + 1, arch.chunk_len
+            )
             Ta[lab] = T_plan[np.arange(len(lab)), v.horizon]
         self.proprio = torch.from_numpy(
             proprio_vector(
@@ -506,6 +501,18 @@ class SampleSet:
             pool = self._by_episode[eps[c]]
             out.append(rng.choice(pool, size=per_episode, replace=per_episode > len(pool)))
         return np.concatenate(out)[:batch_size]
+
+
+def _plan_points(
+    plan: np.ndarray, first: np.ndarray, n: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Labels (M, L, 10) -> their poses (M, L, 4, 4), and the poses (M, n, 4, 4) and widths
+    (M, n) of points ``first`` … ``first + n - 1`` of each (M,), the last point held."""
+    plan = plan.astype(np.float64)
+    T_plan = rot6d.pose9_to_matrix(plan[..., :9])
+    rows = np.arange(len(plan))[:, None]
+    j = np.minimum(first[:, None] + np.arange(n), plan.shape[1] - 1)
+    return T_plan, T_plan[rows, j], plan[rows, j, 9]
 
 
 def _shift(f: torch.Tensor, shift: np.ndarray) -> torch.Tensor:
