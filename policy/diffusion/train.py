@@ -271,6 +271,8 @@ def train(args: argparse.Namespace) -> dict:
             "the paper config is instantiated and timed here (benchmarks/diffusion_latency.py); "
             "training it needs a GPU and image batches, which this command does not build"
         )
+    if not 0.0 <= args.rot_half_range <= 1.0:  # before minutes of data loading
+        raise TrainError(f"--rot-half-range must be in [0, 1] (0: off), got {args.rot_half_range}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     backbone_dir = Path(args.backbone) if args.backbone else out.parent / "backbone"
