@@ -261,6 +261,7 @@ class LearnedPolicy:
             w.gripper_width[sel],
             self._T_start,
             observed=v.proprio_observed,
+            anchor_width=inp.anchor_gripper_width if v.anchor_width else None,
         )
         with torch.no_grad():
             x = preprocess_images(self._frames(inp), a.image_size)

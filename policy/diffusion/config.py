@@ -76,6 +76,13 @@ class VariantConfig:
             s(t+H) is the pose at t, and the actions are the demonstration's from t). Default
             0: tried with 4 (and ``proprio_observed=False``) on vlash and f2f_ap, 0/20 either
             way.
+        anchor_width: future-anchored variants: the gripper width of the proprio's anchor
+            entry is the anchor's own (the running command's width at t+H, as the runtime's
+            ``anchor_gripper_width`` gives it; the commanded width at t+H in a demonstration)
+            instead of the width measured at t. Without it a chunk that closes the fingers is
+            replaced, before the fingers move, by one sampled from the same open-gripper
+            state, so a close is a 0.2 s pulse; with it the policy sees the close it already
+            committed to.
     """
 
     name: str
@@ -92,6 +99,7 @@ class VariantConfig:
     num_keypoints: int = 4
     proprio_observed: bool = True
     cold_start_steps: int = 0
+    anchor_width: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -115,6 +123,10 @@ class VariantConfig:
         _int(self.cold_start_steps, "cold_start_steps", 0, 64)
         if not isinstance(self.proprio_observed, bool):
             raise ConfigError(f"proprio_observed must be a bool, got {self.proprio_observed!r}")
+        if not isinstance(self.anchor_width, bool):
+            raise ConfigError(f"anchor_width must be a bool, got {self.anchor_width!r}")
+        if self.anchor_width and self.anchor != "future":
+            raise ConfigError("anchor_width needs an s(t+H) anchor (anchor='future')")
         if self.contrastive_weight > 0 and self.image != "painted":
             raise ConfigError("the flow-contrastive loss needs painted images (image='painted')")
         if self.anchor == "future" and self.action_offset_steps != self.horizon:

@@ -335,6 +335,7 @@ def proprio_vector(
     T_start: np.ndarray,
     *,
     observed: bool = True,
+    anchor_width: np.ndarray | float | None = None,
 ) -> np.ndarray:
     """The proprio vector (…, 10·(Tp + 1)).
 
@@ -353,7 +354,8 @@ def proprio_vector(
     p9 = rot6d.matrix_to_pose9(rel)
     x = np.concatenate([p9, width[..., None]], axis=-1)
     ws = rot6d.matrix_to_pose9(rot6d.relative(T_start, np.asarray(T_anchor)[..., None, :, :]))
-    x = np.concatenate([x, np.concatenate([ws, width[..., -1:, None]], axis=-1)], axis=-2)
+    wa = width[..., -1:] if anchor_width is None else np.asarray(anchor_width, float)[..., None]
+    x = np.concatenate([x, np.concatenate([ws, wa[..., None]], axis=-1)], axis=-2)
     return x.reshape(*x.shape[:-2], -1)
 
 
@@ -432,6 +434,7 @@ class SampleSet:
             cold = ep.step < v.cold_start_steps
             off[cold] = ahead[cold] = 0
         Ta = ep.T[np.minimum(i + ahead, ep.end - 1)]
+        Wa = ep.width_cmd[np.minimum(i + ahead, ep.end - 1)]  # the anchor's commanded width
         k = np.clip(
             i[:, None] + off[:, None] + np.arange(arch.chunk_len),
             ep.start[:, None],
@@ -445,7 +448,9 @@ class SampleSet:
             )
             fut = ahead[lab] > 0  # s(t+H) is the plan's point H (s(t) stays the measured pose)
             last = T_plan.shape[1] - 1
-            Ta[lab[fut]] = T_plan[np.flatnonzero(fut), np.minimum(ahead[lab][fut], last)]
+            pick = np.flatnonzero(fut), np.minimum(ahead[lab][fut], last)
+            Ta[lab[fut]] = T_plan[pick]
+            Wa[lab[fut]] = ep.expert_chunk[lab[fut], pick[1], 9]
         lab = np.flatnonzero(ep.future_labelled(v.horizon) & (ahead == v.horizon))
         if v.anchor == "future" and lab.size:
             # a future-anchored learner's steps: the anchor the runtime gave it (point H) and
@@ -455,6 +460,7 @@ class SampleSet:
                 ep.expert_future[lab], off[lab] + 1, arch.chunk_len
             )
             Ta[lab] = T_plan[np.arange(len(lab)), v.horizon]
+            Wa[lab] = ep.expert_future[lab, v.horizon, 9]  # the learner's command at t+H
         self.proprio = torch.from_numpy(
             proprio_vector(
                 Ta,
@@ -462,6 +468,7 @@ class SampleSet:
                 ep.width[idx["proprio"]],
                 ep.T[ep.start],
                 observed=v.proprio_observed,
+                anchor_width=Wa if v.anchor_width else None,
             )
         ).float()
         self.actions = torch.from_numpy(action_targets(Ta, T_act, w_act)).float()

@@ -260,6 +260,10 @@ def val_loss(model: DiffusionPolicy, ss: SampleSet, n: int = 512) -> dict:
 def train(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     v, a = variant(args.variant), arch(args.config)
+    if args.anchor_width:
+        if v.anchor != "future":
+            raise TrainError(f"--anchor-width needs a future-anchored variant; {v.name!r} is not")
+        v = dataclasses.replace(v, anchor_width=True)
     if args.channels:
         a = dataclasses.replace(a, unet_channels=tuple(int(c) for c in args.channels.split(",")))
     if args.top_channels:
@@ -453,6 +457,12 @@ def parser() -> argparse.ArgumentParser:
         type=float,
         default=0.0,
         help="floor of the rot6d half-range when normalising (0: rot6d as is)",
+    )
+    ap.add_argument(
+        "--anchor-width",
+        action="store_true",
+        help="future-anchored variants: the anchor's gripper width in the proprio "
+        "(VariantConfig.anchor_width)",
     )
     ap.add_argument("--channels", default=None, help="U-Net channels, e.g. 32,64,128")
     ap.add_argument("--top-channels", type=int, default=None, help="keypoints of the top")

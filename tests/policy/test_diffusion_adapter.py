@@ -154,3 +154,38 @@ def test_adapter_returns_a_chunk_in_odom(tmp_path):
     with pytest.raises(LearnedPolicyError, match=r"t\+4 steps; mode 'vlash' asks from t\+0"):
         v(dataclasses.replace(_input("vlash", w0)))
     assert len(v(_input("vlash", w0, anchor_offset=4))) == 16
+
+
+def test_anchor_width_variant_reads_the_anchors_width_and_round_trips(tmp_path):
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    a = rng.normal(scale=0.05, size=(64, 10))
+    a[:, 3:9] += [1, 0, 0, 0, 1, 0]
+    norm = Normalizer.fit(a, np.concatenate([a, a, a], axis=1))
+    v = dataclasses.replace(variant("vlash"), anchor_width=True)
+    save_policy(tmp_path / "vlash", DiffusionPolicy(TINY, v, norm), {"flow": {"source": None}})
+    _save(tmp_path, "umi")
+    pol = load_bundle(tmp_path).policy_for_mode("vlash")
+    assert pol.model.variant.anchor_width
+    seen = []
+    sample = pol.model.sample
+
+    def spy(feats, proprio, *rest):  # noqa: ANN001, ANN202
+        seen.append(proprio[0, -1].item())
+        return sample(feats, proprio, *rest)
+
+    pol.model.sample = spy
+    w0 = _window(np.eye(4))  # measured widths 0.08
+    for g in (0.0, 0.05):
+        pol.reset(7)
+        pol(dataclasses.replace(_input("vlash", w0, anchor_offset=4), anchor_gripper_width=g))
+    assert seen == pytest.approx([0.0, 0.05])
+    # without the option the newest measured width stands there whatever the anchor's is
+    _save(tmp_path, "vlash")
+    pol = load_bundle(tmp_path).policy_for_mode("vlash")
+    seen.clear()
+    sample = pol.model.sample
+    pol.model.sample = spy
+    pol(dataclasses.replace(_input("vlash", w0, anchor_offset=4), anchor_gripper_width=0.0))
+    assert seen == pytest.approx([0.08])

@@ -139,3 +139,35 @@ def test_a_stores_future_horizon_comes_from_the_two_label_lengths() -> None:
     assert future_label_horizon(2 + 1 + 16, 16) == 2
     with pytest.raises(DatasetError, match="H \\+ 1 more"):
         future_label_horizon(20, 20)
+
+
+def test_anchor_width_is_the_anchors_commanded_width_for_every_kind_of_label() -> None:
+    ep = _episodes()
+    n, H = len(ep), 4
+    cmd = np.where(np.arange(n) % 10 >= 5, 0.0, 0.08)  # the demonstration closes at step 5
+    ep = dataclasses.replace(ep, width_cmd=cmd)  # the measured width stays 0.08 throughout
+    arch = ArchConfig(name="cpu")
+    f = torch.zeros(n, 1, 1, 1)
+    v = dataclasses.replace(variant("vlash"), anchor_width=True)
+    last = slice(-1, None)  # the anchor entry's width is the proprio's last number
+    off = SampleSet(ep, variant("vlash"), arch, f, f).proprio[:, last].numpy().ravel()
+    np.testing.assert_allclose(off, 0.08)  # without the option: the measured width at t
+    got = SampleSet(ep, v, arch, f, f).proprio[:, last].numpy().ravel()
+    # a demonstration step: the command at t+H (clipped into the episode)
+    np.testing.assert_allclose(got[:10], cmd[np.minimum(np.arange(10) + H, 9)])
+    # an expert_chunk step: the plan's point H
+    np.testing.assert_allclose(got[10:], 0.03, atol=1e-6)
+    # an expert_future step: the learner's own command at t+H (point H)
+    m = H + 1 + 20
+    fut = np.full((n, m, 10), np.nan, np.float32)
+    for i in range(10, n):
+        fut[i] = np.concatenate(
+            [rot6d.matrix_to_pose9(np.tile(ep.T[i], (m, 1, 1))), np.full((m, 1), 0.05)], -1
+        )
+        fut[i, H, 9] = 0.01 * (i - 10)
+    ep = dataclasses.replace(ep, expert_future=fut, future_horizon=np.full(n, H))
+    got = SampleSet(ep, v, arch, f, f).proprio[:, last].numpy().ravel()
+    np.testing.assert_allclose(got[10:], 0.01 * np.arange(10), atol=1e-6)
+    # the option is refused where there is no s(t+H) anchor
+    with pytest.raises(Exception, match="anchor_width needs"):
+        dataclasses.replace(variant("umi"), anchor_width=True)
