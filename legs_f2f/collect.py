@@ -40,6 +40,7 @@ _SETTINGS = (
     "beta",
     "learner_mode",
     "label_tolerance",
+    "label_planned_close",
 )
 
 
@@ -72,6 +73,8 @@ class CollectConfig:
             label from the runtime's s(t+H) (``expert_future``).
         label_tolerance: with a learner, the labeller's
             :attr:`~legs_f2f.experts.ExpertConfig.phase_tolerance`.
+        label_planned_close: with a learner, the labeller's
+            :attr:`~legs_f2f.experts.ExpertConfig.planned_close`.
         workers: episodes recorded in parallel on Ray actors (1: serial, no Ray); the buffer
             is written in seed order by this process, so it is the serial run's.
         ray_address: an existing Ray cluster, or None for a local instance.
@@ -91,6 +94,7 @@ class CollectConfig:
     beta: float = 0.3
     learner_mode: str = "sync"
     label_tolerance: float = 1.0
+    label_planned_close: bool = False
     workers: int = 1
     ray_address: str | None = None
 
@@ -113,6 +117,8 @@ class CollectConfig:
             raise CollectError(f"--learner {self.learner} is not a policy bundle directory")
         if not 1.0 <= self.label_tolerance <= 5.0:
             raise CollectError(f"--label-tolerance must be in [1, 5], got {self.label_tolerance}")
+        if self.label_planned_close and self.learner is None:
+            raise CollectError("--label-planned-close labels a learner's states: give --learner")
         from legs_f2f.data.dagger import LEARNER_MODES
 
         if self.learner_mode not in LEARNER_MODES:
@@ -134,12 +140,15 @@ class CollectConfig:
         d["beta"] = None if self.learner is None else self.beta
         d["learner_mode"] = None if self.learner is None else self.learner_mode
         d["label_tolerance"] = None if self.learner is None else self.label_tolerance
+        d["label_planned_close"] = self.label_planned_close
         out = {k: d[k] for k in _SETTINGS}
         # the stores collected before these settings existed hold neither
         if out["learner_mode"] in (None, "sync"):
             del out["learner_mode"]
         if out["label_tolerance"] in (None, 1.0):
             del out["label_tolerance"]
+        if not out["label_planned_close"]:
+            del out["label_planned_close"]
         return out
 
 
@@ -198,6 +207,7 @@ class CollectWorker:
         beta: float = 0.3,
         learner_mode: str = "sync",
         label_tolerance: float = 1.0,
+        label_planned_close: bool = False,
         seed: int = 0,
     ):
         from legs_f2f.data.episode_runner import EpisodeRunner
@@ -224,6 +234,7 @@ class CollectWorker:
             mode=learner_mode,
             horizon=horizon,
             phase_tolerance=label_tolerance,
+            planned_close=label_planned_close,
             seed=seed,
             **kw,
         )
@@ -259,6 +270,7 @@ def _episodes(cfg: CollectConfig, seeds: list[int]):
         beta=cfg.beta,
         learner_mode=cfg.learner_mode,
         label_tolerance=cfg.label_tolerance,
+        label_planned_close=cfg.label_planned_close,
         seed=cfg.seed,
     )
     if seeds and parallel_request(cfg.workers, cfg.ray_address):
@@ -368,6 +380,11 @@ def main(argv: list[str] | None = None) -> int:
         help="DAgger: the labeller's phase tolerance (x the demonstrations' reach distances)",
     )
     ap.add_argument(
+        "--label-planned-close",
+        action="store_true",
+        help="DAgger: the labeller's plans close the fingers where they reach the grasp",
+    )
+    ap.add_argument(
         "--workers", type=int, default=1, help="episodes in parallel on Ray (default 1: serial)"
     )
     ap.add_argument("--ray-address", default=None, help="join this Ray cluster (default: local)")
@@ -391,6 +408,7 @@ def main(argv: list[str] | None = None) -> int:
             beta=args.beta,
             learner_mode=args.learner_mode,
             label_tolerance=args.label_tolerance,
+            label_planned_close=args.label_planned_close,
             workers=args.workers,
             ray_address=args.ray_address,
         )

@@ -167,6 +167,8 @@ class DaggerRunner(EpisodeRunner):
             Flow2Future has 6 frames behind each of its 2).
         phase_tolerance: the labeller's :attr:`ExpertConfig.phase_tolerance` (a segment the
             expert drives executes the labeller's plan, so it acts with the same tolerance).
+        planned_close: the labeller's :attr:`ExpertConfig.planned_close` (its plans close
+            the fingers where they reach the grasp).
         seed: the beta draws' generator (with the episode seed, see :meth:`run`).
         fps, size, camera, flow_horizon: as :class:`EpisodeRunner`.
     """
@@ -183,6 +185,7 @@ class DaggerRunner(EpisodeRunner):
         chunk_len: int = 16,
         n_obs: int | None = None,
         phase_tolerance: float = 1.0,
+        planned_close: bool = False,
         seed: int = 0,
         **kwargs: object,
     ) -> None:
@@ -218,6 +221,7 @@ class DaggerRunner(EpisodeRunner):
                 period_s=self._dt,
                 horizon=max(LABEL_HORIZON, chunk_len),
                 phase_tolerance=phase_tolerance,
+                planned_close=planned_close,
             ),
         )
         self._seed = int(seed)

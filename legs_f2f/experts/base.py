@@ -31,6 +31,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from legs_f2f.models.gripper import STROKE
 from legs_f2f.scenes.base import Scene
 from wbc.messages import EEChunk
 
@@ -56,6 +57,12 @@ class ExpertConfig:
             for ever, when the expert would be there in a step and then move in. Where the
             fingers close stays the demonstrations' (labels closing 2.4 cm short of the grasp
             taught the learner to close in front of the carrot).
+        planned_close: the plan closes the fingers at the point where it reaches the grasp,
+            instead of at the first plan made after the tcp got there (False for
+            demonstrations: their recorded commands already close on time). A labeller of a
+            learner's states takes True: otherwise every label made on the way in says "open
+            for the whole chunk", so a learner that predicts from t+H, or that stops a
+            centimetre short, is never told to close.
     """
 
     period_s: float = 0.1
@@ -63,6 +70,7 @@ class ExpertConfig:
     max_speed: float = 0.8
     reach_margin: float = 0.0
     phase_tolerance: float = 1.0
+    planned_close: bool = False
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.period_s <= 1.0:
@@ -81,6 +89,8 @@ class ExpertConfig:
             raise ExpertConfigError(
                 f"phase_tolerance must be in [1, 5], got {self.phase_tolerance}"
             )
+        if not isinstance(self.planned_close, bool):
+            raise ExpertConfigError(f"planned_close must be a bool, got {self.planned_close!r}")
 
 
 class ExpertPolicy(ABC):
@@ -203,6 +213,23 @@ class ExpertPolicy(ABC):
         T_world[:, 3, 3] = 1.0
         self._last = (times, np.asarray(pos, float).copy())
         return times, T_world, np.broadcast_to(np.asarray(width, float), (n,)).copy()
+
+    def reach_widths(self, pos: np.ndarray, grasp: np.ndarray, within: float) -> np.ndarray:
+        """(N,) widths of a plan moving onto the grasp: open, or with
+        :attr:`ExpertConfig.planned_close` shut from its first point within ``within`` [m] of
+        the grasp point (where the live expert switches to closing).
+
+        Args:
+            pos: (N, 3) the plan's positions [m].
+            grasp: (N, 3) the grasp point at the same times [m].
+            within: the expert's close distance [m].
+        """
+        w = np.full(len(pos), STROKE)
+        if self.config.planned_close:
+            at = np.flatnonzero(np.linalg.norm(pos - grasp, axis=1) < within)
+            if at.size:
+                w[at[0] :] = 0.0
+        return w
 
     def commanded_position(self, t: float) -> np.ndarray:
         """(3,) where the last chunk put the TCP at ``t`` (linear between its points), or the

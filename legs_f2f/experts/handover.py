@@ -93,7 +93,9 @@ class HandoverExpert(ExpertPolicy):
         if self.phase == Phase.TRACK:
             return self.pursue(t, times, pre), self.rotation, STROKE
         if self.phase == Phase.REACH:
-            return self.pursue(t, times, grasp, self.reach_speed), self.rotation, STROKE
+            pos = self.pursue(t, times, grasp, self.reach_speed)
+            w = self.reach_widths(pos, np.stack([grasp(tk) for tk in times]), AT)
+            return pos, self.rotation, w
         if self.phase == Phase.CLOSE:
             if s.hand.phase == HandPhase.WITHDRAW:  # too late: let it go
                 return self.pursue(t, times, pre), self.rotation, STROKE

@@ -126,7 +126,9 @@ class InterceptExpert(ExpertPolicy):
         if self.phase == Phase.HOVER:
             return self.pursue(t, times, hover, SPEED), self.rotation, STROKE
         if self.phase == Phase.DESCEND:
-            return self.pursue(t, times, grasp, SPEED), self.rotation, STROKE
+            pos = self.pursue(t, times, grasp, SPEED)
+            w = self.reach_widths(pos, np.stack([grasp(tk) for tk in times]), DOWN)
+            return pos, self.rotation, w
         if self.phase == Phase.CLOSE:
             return self.pursue(t, times, grasp, SPEED), self.rotation, 0.0
         return self._after(t, times)

@@ -34,3 +34,27 @@ def test_a_wider_tolerance_moves_in_from_a_hover_the_demonstrations_would_not() 
     assert phase == Phase.REACH and np.linalg.norm(end - g0) < 0.01  # on the grasp point
     with pytest.raises(ExpertConfigError, match="phase_tolerance"):
         ExpertConfig(phase_tolerance=0.5)
+
+
+def test_a_planned_close_shuts_the_fingers_where_the_plan_reaches_the_grasp() -> None:
+    from legs_f2f.models.gripper import STROKE
+
+    cfg = SCENES["carrot_handover"].config_cls()
+    T_obj = make_T(np.eye(3), np.array([0.5, 0.0, 0.45]))
+    widths = {}
+    for planned in (False, True):
+        ex = make_expert("carrot_handover", ExpertConfig(horizon=16, planned_close=planned))
+        g0 = ex.grasp_point(T_obj)
+        T_tcp = make_T(ex.rotation, g0 - ex.standoff * ex.rotation[:, 2])  # on the pre-grasp
+        view = _SceneView("carrot_handover", cfg, 1.0, T_obj, np.zeros(6), T_tcp, {})
+        ex.reset(view)
+        _, T, w = ex.plan(view, 1.0, T_tcp)
+        assert ex.phase == Phase.REACH
+        widths[planned] = w
+        d = np.linalg.norm(T[:, :3, 3] - g0, axis=1)
+    assert np.all(widths[False] == STROKE)  # the demonstrations' plan: open all the way in
+    k = int(np.flatnonzero(widths[True] == 0.0)[0])
+    assert 0 < k < 16 and np.all(widths[True][:k] == STROKE) and np.all(widths[True][k:] == 0)
+    assert d[k] < AT <= d[k - 1]  # shut from the first point within AT of the grasp
+    with pytest.raises(ExpertConfigError, match="planned_close"):
+        ExpertConfig(planned_close=1)
