@@ -196,6 +196,9 @@ def test_collect_resumes_with_the_right_seeds(tmp_path, monkeypatch, capsys) -> 
     assert "holds carrot_handover version 0, the current version is" in capsys.readouterr().err
     assert collect.main(["nope", "--out", str(tmp_path / "n.zarr"), "--episodes", "1"]) == 2
     assert "valid scenes: carrot_handover" in capsys.readouterr().err
+    # a labeller's option without a learner to label
+    assert collect.main([*args, "--episodes", "1", "--label-planned-close"]) == 2
+    assert "--label-planned-close labels a learner's states" in capsys.readouterr().err
 
 
 def test_runner_records_the_episode_run_episode_runs() -> None:
