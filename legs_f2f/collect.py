@@ -41,6 +41,7 @@ _SETTINGS = (
     "learner_mode",
     "label_tolerance",
     "label_planned_close",
+    "label_adopt_grasp",
 )
 
 
@@ -75,6 +76,8 @@ class CollectConfig:
             :attr:`~legs_f2f.experts.ExpertConfig.phase_tolerance`.
         label_planned_close: with a learner, the labeller's
             :attr:`~legs_f2f.experts.ExpertConfig.planned_close`.
+        label_adopt_grasp: with a learner, the labeller's
+            :attr:`~legs_f2f.experts.ExpertConfig.adopt_grasp`.
         workers: episodes recorded in parallel on Ray actors (1: serial, no Ray); the buffer
             is written in seed order by this process, so it is the serial run's.
         ray_address: an existing Ray cluster, or None for a local instance.
@@ -95,6 +98,7 @@ class CollectConfig:
     learner_mode: str = "sync"
     label_tolerance: float = 1.0
     label_planned_close: bool = False
+    label_adopt_grasp: bool = False
     workers: int = 1
     ray_address: str | None = None
 
@@ -117,8 +121,12 @@ class CollectConfig:
             raise CollectError(f"--learner {self.learner} is not a policy bundle directory")
         if not 1.0 <= self.label_tolerance <= 5.0:
             raise CollectError(f"--label-tolerance must be in [1, 5], got {self.label_tolerance}")
-        if self.label_planned_close and self.learner is None:
-            raise CollectError("--label-planned-close labels a learner's states: give --learner")
+        for flag, on in (
+            ("--label-planned-close", self.label_planned_close),
+            ("--label-adopt-grasp", self.label_adopt_grasp),
+        ):
+            if on and self.learner is None:
+                raise CollectError(f"{flag} labels a learner's states: give --learner")
         from legs_f2f.data.dagger import LEARNER_MODES
 
         if self.learner_mode not in LEARNER_MODES:
@@ -141,14 +149,16 @@ class CollectConfig:
         d["learner_mode"] = None if self.learner is None else self.learner_mode
         d["label_tolerance"] = None if self.learner is None else self.label_tolerance
         d["label_planned_close"] = self.label_planned_close
+        d["label_adopt_grasp"] = self.label_adopt_grasp
         out = {k: d[k] for k in _SETTINGS}
         # the stores collected before these settings existed hold neither
         if out["learner_mode"] in (None, "sync"):
             del out["learner_mode"]
         if out["label_tolerance"] in (None, 1.0):
             del out["label_tolerance"]
-        if not out["label_planned_close"]:
-            del out["label_planned_close"]
+        for k in ("label_planned_close", "label_adopt_grasp"):
+            if not out[k]:
+                del out[k]
         return out
 
 
@@ -208,6 +218,7 @@ class CollectWorker:
         learner_mode: str = "sync",
         label_tolerance: float = 1.0,
         label_planned_close: bool = False,
+        label_adopt_grasp: bool = False,
         seed: int = 0,
     ):
         from legs_f2f.data.episode_runner import EpisodeRunner
@@ -235,6 +246,7 @@ class CollectWorker:
             horizon=horizon,
             phase_tolerance=label_tolerance,
             planned_close=label_planned_close,
+            adopt_grasp=label_adopt_grasp,
             seed=seed,
             **kw,
         )
@@ -271,6 +283,7 @@ def _episodes(cfg: CollectConfig, seeds: list[int]):
         learner_mode=cfg.learner_mode,
         label_tolerance=cfg.label_tolerance,
         label_planned_close=cfg.label_planned_close,
+        label_adopt_grasp=cfg.label_adopt_grasp,
         seed=cfg.seed,
     )
     if seeds and parallel_request(cfg.workers, cfg.ray_address):
@@ -385,6 +398,11 @@ def main(argv: list[str] | None = None) -> int:
         help="DAgger: the labeller's plans close the fingers where they reach the grasp",
     )
     ap.add_argument(
+        "--label-adopt-grasp",
+        action="store_true",
+        help="DAgger: the labeller keeps a grasp the learner holds instead of opening it",
+    )
+    ap.add_argument(
         "--workers", type=int, default=1, help="episodes in parallel on Ray (default 1: serial)"
     )
     ap.add_argument("--ray-address", default=None, help="join this Ray cluster (default: local)")
@@ -409,6 +427,7 @@ def main(argv: list[str] | None = None) -> int:
             learner_mode=args.learner_mode,
             label_tolerance=args.label_tolerance,
             label_planned_close=args.label_planned_close,
+            label_adopt_grasp=args.label_adopt_grasp,
             workers=args.workers,
             ray_address=args.ray_address,
         )

@@ -169,6 +169,8 @@ class DaggerRunner(EpisodeRunner):
             expert drives executes the labeller's plan, so it acts with the same tolerance).
         planned_close: the labeller's :attr:`ExpertConfig.planned_close` (its plans close
             the fingers where they reach the grasp).
+        adopt_grasp: the labeller's :attr:`ExpertConfig.adopt_grasp` (a grasp the learner
+            holds is kept, not opened).
         seed: the beta draws' generator (with the episode seed, see :meth:`run`).
         fps, size, camera, flow_horizon: as :class:`EpisodeRunner`.
     """
@@ -186,6 +188,7 @@ class DaggerRunner(EpisodeRunner):
         n_obs: int | None = None,
         phase_tolerance: float = 1.0,
         planned_close: bool = False,
+        adopt_grasp: bool = False,
         seed: int = 0,
         **kwargs: object,
     ) -> None:
@@ -222,6 +225,7 @@ class DaggerRunner(EpisodeRunner):
                 horizon=max(LABEL_HORIZON, chunk_len),
                 phase_tolerance=phase_tolerance,
                 planned_close=planned_close,
+                adopt_grasp=adopt_grasp,
             ),
         )
         self._seed = int(seed)

@@ -63,6 +63,12 @@ class ExpertConfig:
             learner's states takes True: otherwise every label made on the way in says "open
             for the whole chunk", so a learner that predicts from t+H, or that stops a
             centimetre short, is never told to close.
+        adopt_grasp: a grasp the fingers already hold counts as the expert's own: it keeps
+            them shut (and goes on with the task) instead of planning from a phase that says
+            "open" (False for demonstrations, where the fingers shut only when the expert
+            shut them). A labeller of a learner's states takes True: otherwise a learner that
+            closed a centimetre off the grasp point, holding the object all the same, is
+            told to open its fingers and drops it.
     """
 
     period_s: float = 0.1
@@ -71,6 +77,7 @@ class ExpertConfig:
     reach_margin: float = 0.0
     phase_tolerance: float = 1.0
     planned_close: bool = False
+    adopt_grasp: bool = False
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.period_s <= 1.0:
@@ -91,6 +98,8 @@ class ExpertConfig:
             )
         if not isinstance(self.planned_close, bool):
             raise ExpertConfigError(f"planned_close must be a bool, got {self.planned_close!r}")
+        if not isinstance(self.adopt_grasp, bool):
+            raise ExpertConfigError(f"adopt_grasp must be a bool, got {self.adopt_grasp!r}")
 
 
 class ExpertPolicy(ABC):

@@ -52,6 +52,7 @@ class HandoverExpert(ExpertPolicy):
     def _reset(self) -> None:
         self.phase = Phase.TRACK
         self._t_closed: float | None = None
+        self._held_at: np.ndarray | None = None  # an adopted grasp's tcp (adopt_grasp)
         self.gaze = Gaze()
         self.gaze.reset(self.scene.tcp_start())
 
@@ -87,6 +88,9 @@ class HandoverExpert(ExpertPolicy):
                 self.phase = Phase.REACH
         if self.phase == Phase.REACH and np.linalg.norm(tcp - g0) < AT:
             self.phase, self._t_closed = Phase.CLOSE, t
+        if self.config.adopt_grasp and self.phase in (Phase.TRACK, Phase.REACH) and s.holding():
+            self.phase, self._t_closed = Phase.CLOSE, t  # the learner's grasp: keep it
+            self._held_at = tcp.copy()  # where it holds, not where the expert would have
         if self.phase == Phase.CLOSE and s.hand.phase == HandPhase.RELEASED:
             self.phase = Phase.AFTER
             self._t_after = t
@@ -99,5 +103,6 @@ class HandoverExpert(ExpertPolicy):
         if self.phase == Phase.CLOSE:
             if s.hand.phase == HandPhase.WITHDRAW:  # too late: let it go
                 return self.pursue(t, times, pre), self.rotation, STROKE
-            return self.pursue(t, times, lambda tk: g0), self.rotation, 0.0
+            at = g0 if self._held_at is None else self._held_at
+            return self.pursue(t, times, lambda tk: at), self.rotation, 0.0
         return self._after(t, times)

@@ -121,6 +121,8 @@ class InterceptExpert(ExpertPolicy):
             self.phase = Phase.HOVER
         if self.phase == Phase.DESCEND and np.linalg.norm(tcp - g) < DOWN:
             self.phase, self._t_phase = Phase.CLOSE, t
+        if self.config.adopt_grasp and self.phase in (Phase.HOVER, Phase.DESCEND) and s.holding():
+            self.phase, self._t_phase = Phase.CLOSE, t  # the learner's grasp: keep it
         if self.phase == Phase.CLOSE and t - self._t_phase >= CLOSE_S:
             self.phase, self._t_phase = Phase.AFTER, t
         if self.phase == Phase.HOVER:

@@ -9,6 +9,7 @@ from legs_f2f.experts import ExpertConfig, ExpertConfigError, make_expert
 from legs_f2f.experts.handover import AT, Phase
 from legs_f2f.runtime.planners import _SceneView
 from legs_f2f.scenes import SCENES
+from legs_f2f.scenes.human_hand import HandPhase
 from wbc.se3 import make_T
 
 
@@ -58,3 +59,32 @@ def test_a_planned_close_shuts_the_fingers_where_the_plan_reaches_the_grasp() ->
     assert d[k] < AT <= d[k - 1]  # shut from the first point within AT of the grasp
     with pytest.raises(ExpertConfigError, match="planned_close"):
         ExpertConfig(planned_close=1)
+
+
+def test_an_adopted_grasp_keeps_the_fingers_shut_where_the_learner_holds() -> None:
+    from legs_f2f.models.gripper import STROKE
+
+    cfg = SCENES["carrot_handover"].config_cls()
+    T_obj = make_T(np.eye(3), np.array([0.5, 0.0, 0.45]))
+    for adopt in (False, True):
+        ex = make_expert("carrot_handover", ExpertConfig(adopt_grasp=adopt))
+        g0 = ex.grasp_point(T_obj)
+        T_tcp = make_T(ex.rotation, g0 + np.array([0.0, 0.015, 0.0]))  # 1.5 cm off, holding
+        view = _SceneView(
+            "carrot_handover",
+            cfg,
+            1.0,
+            T_obj,
+            np.zeros(6),
+            T_tcp,
+            {"holding": True, "hand_phase": HandPhase.OFFER},
+        )
+        ex.reset(view)
+        _, T, w = ex.plan(view, 1.0, T_tcp)
+        if not adopt:  # the demonstrations' expert: not its grasp, so "open, go round"
+            assert ex.phase == Phase.TRACK and np.all(w == STROKE)
+        else:  # the learner's grasp is kept, where it is
+            assert ex.phase == Phase.CLOSE and np.all(w == 0.0)
+            np.testing.assert_allclose(T[:, :3, 3], np.tile(T_tcp[:3, 3], (len(T), 1)), atol=1e-9)
+    with pytest.raises(ExpertConfigError, match="adopt_grasp"):
+        ExpertConfig(adopt_grasp="yes")
