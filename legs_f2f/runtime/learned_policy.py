@@ -27,9 +27,14 @@ One inference (the processor, LeRobot's split: the model maps tensors to tensors
                 ─▶ DDIM (16 steps; rtc: guided by the running chunk) ─▶ (N, 10) relative
                 ─▶ T_odom_tcp = T_odom_anchor @ T_anchor_k, width clipped to [0, max]
 
-Every call of an episode starts DDIM from the same initial noise (drawn from the episode
-seed), so the sampler is a deterministic function of the observation: consecutive chunks
-from similar observations agree instead of hopping between the modes of the distribution.
+Every call draws its initial DDIM noise from (episode seed, call index) (``noise="call"``,
+the default), so a run is reproducible and each call samples the action distribution afresh.
+``noise="episode"`` starts every call of an episode from the same noise instead: the sampler
+is then a deterministic function of the observation, and consecutive chunks from similar
+observations agree, but a decision between modes (close the fingers or not) is the same at
+every call from a still state, so a learner hovering at the grasp point with noise that
+falls on "open" never closes (carrot handover, e1 checkpoints, 20 seeds: vlash 2/20 with
+the episode's noise, 4/20 with the call's).
 
 The anchor is the mode's (``inp.anchor_T_odom_tcp``: s(t) or s(t+H)) for the variants
 trained on it; a variant trained with the s(t) anchor (``no_future_state``) takes the newest
@@ -65,6 +70,8 @@ MODE_VARIANTS = {
     "oracle": "f2f_ap",
 }
 """The variant each inference mode runs."""
+NOISE_MODES = ("call", "episode")
+"""Where a call's initial DDIM noise comes from (see the module docstring)."""
 
 
 class BundleError(ValueError):
@@ -85,6 +92,8 @@ class LearnedPolicy:
             uint8) -> (keypoints (B, K, 2), flow (B, K, 2), valid (B, K))`` [px]; None for
             the real-image variants and for ``oracle`` (which labels the true flow from
             ``inp.future.object_masks``).
+        noise: where each call's initial DDIM noise comes from, one of
+            :data:`NOISE_MODES` (see the module docstring).
 
     Raises:
         BundleError: a checkpoint that cannot be loaded, a painted variant in ``f2f``
@@ -92,7 +101,13 @@ class LearnedPolicy:
             K < 4 variant whose checkpoint did not paint the first K keypoints.
     """
 
-    def __init__(self, ckpt: Path, mode: str, flow_source: object | None = None) -> None:
+    def __init__(
+        self, ckpt: Path, mode: str, flow_source: object | None = None, noise: str = "call"
+    ) -> None:
+        if noise not in NOISE_MODES:
+            raise BundleError(f"noise must be one of {NOISE_MODES}, got {noise!r}")
+        self.noise = noise
+        self._calls = 0
         try:
             self.model, self.config = load_policy(Path(ckpt))
         except CheckpointError as e:
@@ -136,6 +151,7 @@ class LearnedPolicy:
 
     def reset(self, seed: int) -> None:
         self._seed = int(seed)
+        self._calls = 0
         self._flow_cache.clear()
         self._T_start = None
         self._tracker = None
@@ -239,6 +255,13 @@ class LearnedPolicy:
             out.append(self._paint(f, kp, fl, style=v.paint_style, valid=va))
         return np.stack(out)
 
+    def _noise_seed(self) -> int:
+        """The seed of this call's initial DDIM noise (see the module docstring)."""
+        if self.noise == "episode":
+            return self._seed
+        self._calls += 1
+        return int(np.random.SeedSequence([self._seed, self._calls]).generate_state(1)[0])
+
     def __call__(self, inp: PolicyInput) -> ActionChunk:
         v, a = self.variant, self.model.arch
         offset = round((inp.t_anchor - inp.obs.t) / inp.dt)
@@ -281,7 +304,7 @@ class LearnedPolicy:
             self.model.sample(
                 feats,
                 torch.from_numpy(proprio).float()[None],
-                torch.Generator().manual_seed(self._seed),  # the same noise every call
+                torch.Generator().manual_seed(self._noise_seed()),
                 guide,
                 weights,
             )[0]
@@ -304,8 +327,9 @@ class Bundle:
     path: Path
     variants: dict[str, Path] = field(default_factory=dict)
 
-    def policy_for_mode(self, mode: str) -> LearnedPolicy:
-        """The policy that serves ``mode`` (see :data:`MODE_VARIANTS`).
+    def policy_for_mode(self, mode: str, noise: str = "call") -> LearnedPolicy:
+        """The policy that serves ``mode`` (see :data:`MODE_VARIANTS`), drawing its DDIM
+        noise per ``noise`` (``call`` or ``episode``, see the module docstring).
 
         Raises:
             BundleError: an unknown mode, or the bundle lacks the mode's variant.
@@ -322,7 +346,7 @@ class Bundle:
         flow_source = None
         if mode == "f2f" and read_config(d)["variant"]["image"] == "painted":
             flow_source = _flow2future_source(d)
-        return LearnedPolicy(d, mode, flow_source)
+        return LearnedPolicy(d, mode, flow_source, noise)
 
 
 def flow2future_dir(ckpt: Path) -> Path:
@@ -391,6 +415,7 @@ def load_bundle(path: str | Path) -> Bundle:
 
 __all__ = [
     "MODE_VARIANTS",
+    "NOISE_MODES",
     "Bundle",
     "BundleError",
     "LearnedPolicy",

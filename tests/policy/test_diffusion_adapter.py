@@ -189,3 +189,23 @@ def test_anchor_width_variant_reads_the_anchors_width_and_round_trips(tmp_path):
     pol.model.sample = spy
     pol(dataclasses.replace(_input("vlash", w0, anchor_offset=4), anchor_gripper_width=0.0))
     assert seen == pytest.approx([0.08])
+
+
+def test_noise_per_call_is_fresh_and_replays_after_a_reset(tmp_path):
+    torch.set_num_threads(1)
+    _save(tmp_path, "umi")
+    b = load_bundle(tmp_path)
+    w0 = _window(np.eye(4))
+
+    def two(pol):  # noqa: ANN001, ANN202
+        pol.reset(3)
+        return [pol(_input("sync", w0)).T_odom_tcp for _ in range(2)]
+
+    a, b1 = two(b.policy_for_mode("sync")), two(b.policy_for_mode("sync"))
+    assert not np.allclose(a[0], a[1])  # "call" (the default): each call samples afresh
+    np.testing.assert_array_equal(a[0], b1[0])  # and a reset replays the same draws
+    np.testing.assert_array_equal(a[1], b1[1])
+    e = two(b.policy_for_mode("sync", noise="episode"))
+    np.testing.assert_array_equal(e[0], e[1])  # "episode": the same noise at every call
+    with pytest.raises(BundleError, match="noise must be one of"):
+        b.policy_for_mode("sync", noise="fresh")
