@@ -148,8 +148,6 @@ class CollectConfig:
         d["beta"] = None if self.learner is None else self.beta
         d["learner_mode"] = None if self.learner is None else self.learner_mode
         d["label_tolerance"] = None if self.learner is None else self.label_tolerance
-        d["label_planned_close"] = self.label_planned_close
-        d["label_adopt_grasp"] = self.label_adopt_grasp
         out = {k: d[k] for k in _SETTINGS}
         # the stores collected before these settings existed hold neither
         if out["learner_mode"] in (None, "sync"):

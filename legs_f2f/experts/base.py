@@ -223,19 +223,28 @@ class ExpertPolicy(ABC):
         self._last = (times, np.asarray(pos, float).copy())
         return times, T_world, np.broadcast_to(np.asarray(width, float), (n,)).copy()
 
-    def reach_widths(self, pos: np.ndarray, grasp: np.ndarray, within: float) -> np.ndarray:
+    def reach_widths(
+        self,
+        pos: np.ndarray,
+        times: np.ndarray,
+        grasp: Callable[[float], np.ndarray],
+        within: float,
+    ) -> np.ndarray:
         """(N,) widths of a plan moving onto the grasp: open, or with
         :attr:`ExpertConfig.planned_close` shut from its first point within ``within`` [m] of
         the grasp point (where the live expert switches to closing).
 
         Args:
             pos: (N, 3) the plan's positions [m].
-            grasp: (N, 3) the grasp point at the same times [m].
+            times: (N,) their times [s].
+            grasp: the grasp point at a time, ``t [s] -> (3,)`` [m] (only read with
+                ``planned_close``).
             within: the expert's close distance [m].
         """
         w = np.full(len(pos), STROKE)
         if self.config.planned_close:
-            at = np.flatnonzero(np.linalg.norm(pos - grasp, axis=1) < within)
+            g = np.stack([grasp(tk) for tk in times])
+            at = np.flatnonzero(np.linalg.norm(pos - g, axis=1) < within)
             if at.size:
                 w[at[0] :] = 0.0
         return w

@@ -98,11 +98,11 @@ class HandoverExpert(ExpertPolicy):
             return self.pursue(t, times, pre), self.rotation, STROKE
         if self.phase == Phase.REACH:
             pos = self.pursue(t, times, grasp, self.reach_speed)
-            w = self.reach_widths(pos, np.stack([grasp(tk) for tk in times]), AT)
+            w = self.reach_widths(pos, times, grasp, AT)
             return pos, self.rotation, w
         if self.phase == Phase.CLOSE:
             if s.hand.phase == HandPhase.WITHDRAW:  # too late: let it go
                 return self.pursue(t, times, pre), self.rotation, STROKE
-            at = g0 if self._held_at is None else self._held_at
-            return self.pursue(t, times, lambda tk: at), self.rotation, 0.0
+            hold = g0 if self._held_at is None else self._held_at
+            return self.pursue(t, times, lambda tk: hold), self.rotation, 0.0
         return self._after(t, times)

@@ -129,7 +129,7 @@ class InterceptExpert(ExpertPolicy):
             return self.pursue(t, times, hover, SPEED), self.rotation, STROKE
         if self.phase == Phase.DESCEND:
             pos = self.pursue(t, times, grasp, SPEED)
-            w = self.reach_widths(pos, np.stack([grasp(tk) for tk in times]), DOWN)
+            w = self.reach_widths(pos, times, grasp, DOWN)
             return pos, self.rotation, w
         if self.phase == Phase.CLOSE:
             return self.pursue(t, times, grasp, SPEED), self.rotation, 0.0
