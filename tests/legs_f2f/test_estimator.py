@@ -174,9 +174,9 @@ def test_update_is_cheap(spec):
     states = [_still_state(spec, 0.002 * k) for k in range(3000)]
     dts = []
     for ls in states:
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         est.update(ls)
-        dts.append(time.perf_counter() - t0)
+        dts.append(time.thread_time() - t0)
     med = np.median(dts[500:]) * 1e6
     print(f"StateEstimator.update median {med:.1f} us")
     # [µs] ≈ 33 µs measured here (benchmarks/wbc_tick_profile.py gives the figure); the bound

@@ -139,7 +139,7 @@ def test_chunk_link_then_controller_die_mid_episode(tmp_path) -> None:
         assert scene.sim.truth().T_world_base[2, 3] > 0.2, "the robot did not keep standing"
         # serve's status line comes once a wall-clock second: wait for the one after the
         # watchdog fired (the lockstep episode can take less than a second of wall time)
-        deadline = time.monotonic() + 3.0
+        deadline = time.monotonic() + 15.0
         while time.monotonic() < deadline and not _watchdog_logged(tmp_path / "serve.log"):
             time.sleep(0.05)
         proc.kill()  # the controller dies

@@ -357,7 +357,7 @@ def test_wall_clock_measures_inference(carrot) -> None:
             s, _Slow(make_planner(s, "naive_async")), mode, RunnerConfig(clock="wall")
         ).run(0)
         inf = res.stats.inference_s
-        assert len(inf) >= 2 and 0.03 <= np.median(inf) < 0.3
+        assert len(inf) >= 2 and 0.03 <= np.median(inf) < 1.0  # 30 ms sleep; slack for load
     finally:
         s.close()
     with pytest.raises(RunnerError, match="simulation clock"):

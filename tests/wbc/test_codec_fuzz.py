@@ -1,8 +1,11 @@
 """wbc.messages.decode under a hostile client: every input ends in the message or in
 MessageError, within a few milliseconds, with an error text of bounded length.
 
-Timing bounds carry a wide margin (the promise is "a few ms" on a quiet core; this
-machine is shared): each decode below must finish within ``DECODE_BOUND_S``.
+Timing bounds are on the thread's CPU time (preemption by other processes on a shared
+machine is not the codec's cost) and carry a wide margin (the promise is "a few ms" on a
+quiet core): each decode below must cost less than ``DECODE_BOUND_S``. The properties do not
+shrink a failing example: a failure is reported as found, at once, rather than after minutes
+of shrinking on a machine that may be slow.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from wbc import se3
@@ -27,13 +30,14 @@ from wbc.messages import (
 )
 from wbc.wire_fuzz import KINDS, hostile_messages
 
-DECODE_BOUND_S = 0.025  # [s] worst decode of any hostile input (goal: a few ms; x5 margin)
+DECODE_BOUND_S = 0.025  # [s of CPU] worst decode of any hostile input (goal: a few ms; x5)
 MAX_ERROR_TEXT = 600  # [characters] longest error text a hostile message may cause
 
 FUZZ = settings(
     derandomize=True,
     deadline=None,
     max_examples=200,
+    phases=(Phase.explicit, Phase.reuse, Phase.generate),
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
 
@@ -64,19 +68,19 @@ GOOD = [encode(_chunk(8, 0)), encode(_chunk(256, 1)), encode(_state(0))]
 
 
 def _decode_once(data) -> tuple[object, float]:
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     try:
         out: object = decode(data)
     except MessageError as e:
         out = e
-    return out, time.perf_counter() - t0
+    return out, time.thread_time() - t0
 
 
 def _decode_timed(data) -> tuple[object, float]:
-    """(message or MessageError, seconds); anything else escapes and fails the test.
+    """(message or MessageError, CPU seconds); anything else escapes and fails the test.
 
-    A decode slower than the bound is timed twice more and the fastest kept: on a shared
-    machine one sample can be preempted; a decode that is really slow stays slow.
+    A decode slower than the bound is timed twice more and the fastest kept (a cache or a
+    page fault can cost one sample); a decode that is really slow stays slow.
     """
     out, dt = _decode_once(data)
     for _ in range(2):
