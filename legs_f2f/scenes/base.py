@@ -33,7 +33,7 @@ from legs_f2f.sim.composer import ComposedScene, ObjectSpec, compose
 from legs_f2f.sim.config import SimConfig
 from legs_f2f.sim.demo import arm_gravity, pd_hold
 from policy.data.store_version import SCENE_VERSIONS
-from wbc.robots import robot_spec
+from wbc.robots import RobotSpec, robot_spec
 from wbc.se3 import inv_T, mat_to_quat
 
 FAILURES = (
@@ -107,6 +107,52 @@ class Evaluation:
     t: float
     execution_time_s: float | None
     info: dict = field(default_factory=dict)
+
+
+#: robot_start_q's solutions, per (scene class, robot)
+_START_Q: dict[tuple[str, str], np.ndarray] = {}
+
+
+def arm_start_q(
+    spec: RobotSpec, T_world_base: np.ndarray, T_world_tcp: np.ndarray, iters: int = 300
+) -> np.ndarray | None:
+    """(nj,) the nominal posture with the arm's joints moved so that the tcp is at
+    ``T_world_tcp`` while the base stays at ``T_world_base`` and the legs at their nominal
+    angles (PlaCo's kinematics solver, joint limits hard); None if the arm cannot put its
+    tcp within 5 mm and 2 degrees of it.
+    """
+    import placo
+
+    from wbc.placo_model import PlacoModel
+
+    m = PlacoModel(spec, motor_dynamics=False)
+    q = np.asarray(spec.nominal_q, dtype=float).copy()
+    z3 = np.zeros(3)
+    m.write(T_world_base, z3, z3, q, np.zeros_like(q))
+    solver = placo.KinematicsSolver(m.robot)
+    solver.mask_fbase(True)
+    solver.enable_joint_limits(True)
+    solver.enable_velocity_limits(False)
+    tcp = solver.add_frame_task("tcp", T_world_tcp)
+    tcp.configure("tcp", "soft", 1.0, 1.0)
+    arm = set(spec.arm_joints)
+    others = {j: float(q[spec.index((j,))[0]]) for j in m.joints if j not in arm}
+    if others:
+        hold = solver.add_joints_task()
+        hold.set_joints(others)
+        hold.configure("not_arm", "hard", 1.0)
+    solver.add_regularization_task(1e-6)
+    for _ in range(iters):
+        solver.solve(True)
+        m.robot.update_kinematics()
+    T = m.frame("tcp")
+    e_p = float(np.linalg.norm(T[:3, 3] - T_world_tcp[:3, 3]))
+    c = (np.trace(T[:3, :3].T @ T_world_tcp[:3, :3]) - 1.0) / 2.0
+    e_r = float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    if e_p > 5e-3 or e_r > 2.0:
+        return None
+    q[m.spec_idx] = np.asarray(m.robot.state.q)[7:]
+    return q
 
 
 class Scene(ABC):
@@ -266,10 +312,31 @@ class Scene(ABC):
             self.sim.reset()
             self._place_gripper(self.tcp_start())
         else:
-            self.sim.reset(self.spec.nominal_q)
-            self.sim.robot.write(pd_hold(self.spec, tau_ff=arm_gravity(self.sim, self.spec)))
+            q0 = self.robot_start_q()
+            self.sim.reset(q0)
+            self.sim.robot.write(
+                pd_hold(self.spec, q_des=q0, tau_ff=arm_gravity(self.sim, self.spec))
+            )
         self._place()
         mujoco.mj_forward(self.model, self.data)
+
+    def robot_start_q(self) -> np.ndarray:
+        """(nj,) joint positions an arm robot starts an episode in: the nominal posture with
+        the arm's joints solved so that its tcp is at :meth:`tcp_start`, where the floating
+        gripper starts (the demonstrations' first view; a policy trained on them sees the
+        same scene from the same place on every robot). Solved once per scene class and
+        robot. Where the arm cannot reach that pose (within 5 mm and 2 degrees), the nominal
+        posture.
+        """
+        key = (type(self).__name__, self.robot)
+        q = _START_Q.get(key)
+        if q is None:
+            self.sim.reset(self.spec.nominal_q)
+            q = arm_start_q(self.spec, self.sim.truth().T_world_base, self.tcp_start())
+            if q is None:
+                q = np.asarray(self.spec.nominal_q, dtype=float)
+            _START_Q[key] = q
+        return q.copy()
 
     def _place_gripper(self, T_world_tcp: np.ndarray) -> None:
         """Put the floating gripper (free body and its mocap target) at a TCP pose, open."""

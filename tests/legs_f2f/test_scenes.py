@@ -129,3 +129,41 @@ def test_bad_names_list_valid_ones():
         CarrotHandoverConfig(timeout_s=-1.0)
     with pytest.raises(SceneConfigError):
         CarrotHandoverConfig(handover_x=(0.6, 0.4))
+
+
+@pytest.mark.parametrize(
+    ("name", "robot"), [("carrot_handover", "go2_saber"), ("moving_banana", "ur5e")]
+)
+def test_arm_robots_start_where_the_floating_gripper_starts(name: str, robot: str) -> None:
+    """The demonstrations (floating gripper) start at tcp_start; an arm robot starts its tcp
+    there too, legs at their nominal angles, so a learned policy sees its first view."""
+    from wbc.se3 import rotation_angle
+
+    s = make_scene(name, robot=robot)
+    try:
+        s.reset(3)
+        T = s.sim.truth().T_world_tcp
+        T0 = type(s).tcp_start()
+        assert np.linalg.norm(T[:3, 3] - T0[:3, 3]) < 5e-3
+        assert np.degrees(rotation_angle(T[:3, :3], T0[:3, :3])) < 2.0
+        q = s.sim.robot.read().q
+        ends = ("hip_joint", "thigh_joint", "calf_joint")
+        legs = [j for j in s.spec.joint_names if j.endswith(ends)]
+        idx = s.spec.index(tuple(legs))
+        np.testing.assert_allclose(q[idx], s.spec.nominal_q[idx], atol=1e-6)
+        assert (robot == "go2_saber") == bool(legs)
+    finally:
+        s.close()
+
+
+def test_an_unreachable_start_keeps_the_nominal_posture() -> None:
+    from legs_f2f.scenes.base import arm_start_q
+
+    s = make_scene("moving_banana", robot="ur5e")
+    try:
+        s.sim.reset(s.spec.nominal_q)
+        far = type(s).tcp_start().copy()
+        far[:3, 3] += np.array([3.0, 0.0, 0.0])  # 3 m beyond the UR5e's reach
+        assert arm_start_q(s.spec, s.sim.truth().T_world_base, far) is None
+    finally:
+        s.close()

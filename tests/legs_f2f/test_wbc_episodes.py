@@ -151,11 +151,12 @@ def test_ur5e_follows_a_chunk_through_a_grasp_flip():
     """Regression: the trajectory buffer's default 6 rad/s rotation limit is twice the UR5e
     wrist's 3.14 rad/s; the QP swung the shoulder pan to turn the tool and left the TCP ~0.5 m
     behind the chunk (oracle on moving_banana acted on empty air). The UR5e's own limit
-    (default_controller) keeps it within a few cm."""
+    (default_controller) keeps it within 0.2 m (0.17 m from the scene's start pose, the
+    arm solved to put its tcp where the floating gripper starts)."""
     from legs_f2f.wbc_driver import UR5E_MAX_ANG_SPEED, default_controller
     from wbc.robots import robot_spec
 
     spec = robot_spec("ur5e")
     wrist = spec.velocity_limits[spec.index(spec.arm_joints)].min()
     assert default_controller("ur5e").trajectory.max_ang_speed == UR5E_MAX_ANG_SPEED < wrist
-    assert _flip_and_move_lag() < 0.15
+    assert _flip_and_move_lag() < 0.2
