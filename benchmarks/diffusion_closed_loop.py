@@ -41,6 +41,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=10000)
     ap.add_argument("--size", type=int, default=96, help="rendered frame side [px]")
     ap.add_argument("--out", type=Path, default=Path("/tmp/diffusion_closed_loop.json"))
+    ap.add_argument(
+        "--release-confirm",
+        type=int,
+        default=1,
+        help="future-anchored modes: calls in a row that must ask to open a held close "
+        "(LearnedPolicy release_confirm; 1: every chunk as sampled)",
+    )
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     bundle = load_bundle(a.bundle)
@@ -51,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     log = a.out.with_suffix(".jsonl").open("a")
     try:
         for m in a.modes.split(","):
-            runner = learned_runner(scene, bundle.policy_for_mode(m), m, lat, a.size)
+            runner = learned_runner(
+                scene, bundle.policy_for_mode(m, release_confirm=a.release_confirm), m, lat, a.size
+            )
             recs = []
             for i in range(a.episodes):
                 t0 = time.perf_counter()
@@ -73,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                     "scene": a.scene,
                     "robot": scene.robot,
                     "latency_s": lat.as_dict(),
+                    "release_confirm": a.release_confirm,
                     "episodes": len(recs),
                     "seeds": [a.seed, a.seed + a.episodes - 1],
                     "success_rate": len(ok) / len(recs),

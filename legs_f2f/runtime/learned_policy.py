@@ -36,6 +36,21 @@ every call from a still state, so a learner hovering at the grasp point with noi
 falls on "open" never closes (carrot handover, e1 checkpoints, 20 seeds: vlash 2/20 with
 the episode's noise, 4/20 with the call's).
 
+A future-anchored variant may be asked to confirm a release (``release_confirm`` k > 1,
+off by default): while the running command holds the fingers shut at t+H
+(``inp.anchor_gripper_width`` <= :data:`RELEASE_CLOSED`) and the newest measured width says
+they stopped on an object (in (:data:`RELEASE_EMPTY`, :data:`RELEASE_HELD`]: not shut on
+nothing, not still open), a chunk that opens them (median
+width > :data:`RELEASE_OPEN`) is followed only when it is the k-th such call in a row; until
+then its widths are held at the anchor's (any width over it, such as a one-action spike at
+the chunk's start, too). A sampled "open" is then a vote, not a command: on the carrot
+handover (shipped e2 bundle, seeds 10000-10049) a call with the carrot held and the anchor
+shut samples an opening chunk in 19 % (f2f) / 10 % (vlash) of calls, and at five calls a
+second the hold of 1 s after the release rarely survived that; with k = 2, the same seeds:
+f2f 8/50 -> 14/50, vlash 15/50 -> 16/50. It costs a real release (k - 1) calls (0.2 s each
+at the paper's latency); the variants anchored on s(t) get no running command and are not
+touched.
+
 The anchor is the mode's (``inp.anchor_T_odom_tcp``: s(t) or s(t+H)) for the variants
 trained on it; a variant trained with the s(t) anchor (``no_future_state``) takes the newest
 frame's pose. The adapter reads only the images and the robot state of the window, never the
@@ -72,6 +87,16 @@ MODE_VARIANTS = {
 """The variant each inference mode runs."""
 NOISE_MODES = ("call", "episode")
 """Where a call's initial DDIM noise comes from (see the module docstring)."""
+RELEASE_CLOSED = 0.01
+"""[m] an anchor width at or under this: the running command holds the fingers shut."""
+RELEASE_EMPTY = 0.01
+"""[m] a newest measured width at or under this: the fingers closed on nothing (no release
+confirmation: a close that missed may reopen at once)."""
+RELEASE_HELD = 0.06
+"""[m] a newest measured width over this: the fingers have not been seen to stop on an
+object yet (no release confirmation either)."""
+RELEASE_OPEN = 0.04
+"""[m] a chunk whose median width is over this asks to open the fingers."""
 
 
 class BundleError(ValueError):
@@ -94,19 +119,36 @@ class LearnedPolicy:
             ``inp.future.object_masks``).
         noise: where each call's initial DDIM noise comes from, one of
             :data:`NOISE_MODES` (see the module docstring).
+        release_confirm: future-anchored variants: the calls in a row that must ask to
+            open fingers the running command holds shut before a chunk opens them (1: every
+            chunk is followed as sampled; see the module docstring).
 
     Raises:
         BundleError: a checkpoint that cannot be loaded, a painted variant in ``f2f``
-            without a flow source, a flow source in ``oracle``, an unknown painter, or a
-            K < 4 variant whose checkpoint did not paint the first K keypoints.
+            without a flow source, a flow source in ``oracle``, an unknown painter, a
+            K < 4 variant whose checkpoint did not paint the first K keypoints, or a
+            ``release_confirm`` that is not an int >= 1.
     """
 
     def __init__(
-        self, ckpt: Path, mode: str, flow_source: object | None = None, noise: str = "call"
+        self,
+        ckpt: Path,
+        mode: str,
+        flow_source: object | None = None,
+        noise: str = "call",
+        release_confirm: int = 1,
     ) -> None:
         if noise not in NOISE_MODES:
             raise BundleError(f"noise must be one of {NOISE_MODES}, got {noise!r}")
+        if (
+            isinstance(release_confirm, bool)
+            or not isinstance(release_confirm, int | np.integer)
+            or release_confirm < 1
+        ):
+            raise BundleError(f"release_confirm must be an int >= 1, got {release_confirm!r}")
         self.noise = noise
+        self.release_confirm = int(release_confirm)
+        self._open_asks = 0  # calls in a row that asked to open a held close
         self._calls = 0
         try:
             self.model, self.config = load_policy(Path(ckpt))
@@ -152,6 +194,7 @@ class LearnedPolicy:
     def reset(self, seed: int) -> None:
         self._seed = int(seed)
         self._calls = 0
+        self._open_asks = 0
         self._flow_cache.clear()
         self._T_start = None
         self._tracker = None
@@ -262,6 +305,25 @@ class LearnedPolicy:
         self._calls += 1
         return int(np.random.SeedSequence([self._seed, self._calls]).generate_state(1)[0])
 
+    def _confirm_release(self, inp: PolicyInput, width: np.ndarray) -> np.ndarray:
+        """The chunk's widths with a release of a held close confirmed (see the module
+        docstring): held at the anchor's until ``release_confirm`` calls in a row ask."""
+        if self.release_confirm <= 1 or self.variant.anchor != "future":
+            return width
+        a = float(inp.anchor_gripper_width)
+        seen = float(inp.obs.gripper_width[-1])
+        if a > RELEASE_CLOSED or not RELEASE_EMPTY < seen <= RELEASE_HELD:
+            self._open_asks = 0
+            return width
+        if float(np.median(width)) > RELEASE_OPEN:
+            self._open_asks += 1
+            if self._open_asks >= self.release_confirm:
+                self._open_asks = 0
+                return width
+        else:
+            self._open_asks = 0
+        return np.minimum(width, max(a, 0.0))
+
     def __call__(self, inp: PolicyInput) -> ActionChunk:
         v, a = self.variant, self.model.arch
         offset = round((inp.t_anchor - inp.obs.t) / inp.dt)
@@ -312,7 +374,8 @@ class LearnedPolicy:
             .numpy()[: inp.chunk_len]
         )
         T = rot6d.absolute(T_anchor, rot6d.pose9_to_matrix(rel[:, :9]))
-        return ActionChunk(T_odom_tcp=T, gripper_width=np.clip(rel[:, 9], 0.0, GRIPPER_MAX))
+        width = self._confirm_release(inp, np.clip(rel[:, 9], 0.0, GRIPPER_MAX))
+        return ActionChunk(T_odom_tcp=T, gripper_width=width)
 
 
 @dataclass(kw_only=True)
@@ -327,9 +390,12 @@ class Bundle:
     path: Path
     variants: dict[str, Path] = field(default_factory=dict)
 
-    def policy_for_mode(self, mode: str, noise: str = "call") -> LearnedPolicy:
+    def policy_for_mode(
+        self, mode: str, noise: str = "call", release_confirm: int = 1
+    ) -> LearnedPolicy:
         """The policy that serves ``mode`` (see :data:`MODE_VARIANTS`), drawing its DDIM
-        noise per ``noise`` (``call`` or ``episode``, see the module docstring).
+        noise per ``noise`` (``call`` or ``episode``) and confirming releases over
+        ``release_confirm`` calls (see the module docstring).
 
         Raises:
             BundleError: an unknown mode, or the bundle lacks the mode's variant.
@@ -346,7 +412,7 @@ class Bundle:
         flow_source = None
         if mode == "f2f" and read_config(d)["variant"]["image"] == "painted":
             flow_source = _flow2future_source(d)
-        return LearnedPolicy(d, mode, flow_source, noise)
+        return LearnedPolicy(d, mode, flow_source, noise, release_confirm)
 
 
 def flow2future_dir(ckpt: Path) -> Path:
@@ -416,6 +482,10 @@ def load_bundle(path: str | Path) -> Bundle:
 __all__ = [
     "MODE_VARIANTS",
     "NOISE_MODES",
+    "RELEASE_CLOSED",
+    "RELEASE_EMPTY",
+    "RELEASE_HELD",
+    "RELEASE_OPEN",
     "Bundle",
     "BundleError",
     "LearnedPolicy",

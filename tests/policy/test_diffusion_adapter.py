@@ -209,3 +209,51 @@ def test_noise_per_call_is_fresh_and_replays_after_a_reset(tmp_path):
     np.testing.assert_array_equal(e[0], e[1])  # "episode": the same noise at every call
     with pytest.raises(BundleError, match="noise must be one of"):
         b.policy_for_mode("sync", noise="fresh")
+
+
+def test_release_confirm_holds_a_held_close_until_calls_in_a_row_ask(tmp_path):
+    """A future-anchored chunk that opens fingers the running command holds shut on something
+    is followed only at the ``release_confirm``-th call in a row that asks (the carrot drops:
+    a single sampled "open" at a chunk seam let go of a held carrot)."""
+    torch.set_num_threads(1)
+    _save(tmp_path, "umi")
+    _save(tmp_path, "vlash")
+    b = load_bundle(tmp_path)
+    s = np.linspace(0, 1, 16)
+    T = rot6d.pose_to_matrix(np.c_[0.1 * s, 0 * s, 0 * s], np.c_[0 * s, 0 * s, 0 * s])
+    opening = np.c_[rot6d.matrix_to_pose9(T), np.full(16, 0.08)]  # the policy says "open"
+
+    def held(width: float, anchor: float) -> PolicyInput:
+        w = _window(np.eye(4))
+        w = dataclasses.replace(w, gripper_width=np.full(len(w), width))
+        return dataclasses.replace(_input("vlash", w, anchor_offset=4), anchor_gripper_width=anchor)
+
+    def policy(k: int):  # noqa: ANN202
+        pol = b.policy_for_mode("vlash", release_confirm=k)
+        x0 = pol.model.normalizer.normalize_action(torch.from_numpy(opening).float())[None]
+        pol.model.unet = _PointMass(x0, pol.model.ddim)
+        pol.reset(7)
+        return pol
+
+    # the default follows every chunk as sampled: the held carrot is let go at once
+    assert policy(1)(held(0.024, 0.0)).gripper_width.min() > 0.07
+    pol = policy(2)
+    first = pol(held(0.024, 0.0))  # fingers shut on the carrot, the anchor shut
+    np.testing.assert_array_equal(first.gripper_width, 0.0)  # held at the anchor's width
+    assert pol(held(0.024, 0.0)).gripper_width.min() > 0.07  # the second ask in a row opens
+    pol.reset(7)  # a new episode counts afresh
+    assert pol(held(0.024, 0.002)).gripper_width.max() == pytest.approx(0.002)
+    # a close that shut on nothing or is not seen to have stopped on an object yet, or a
+    # running command that is open, is not held
+    assert policy(2)(held(0.0, 0.0)).gripper_width.min() > 0.07
+    assert policy(2)(held(0.08, 0.0)).gripper_width.min() > 0.07
+    assert policy(2)(held(0.024, 0.08)).gripper_width.min() > 0.07
+    # a variant anchored on s(t) has no running command to keep
+    pol = b.policy_for_mode("sync", release_confirm=2)
+    x0 = pol.model.normalizer.normalize_action(torch.from_numpy(opening).float())[None]
+    pol.model.unet = _PointMass(x0, pol.model.ddim)
+    w = dataclasses.replace(_window(np.eye(4)), gripper_width=np.full(2, 0.024))
+    sync_in = dataclasses.replace(_input("sync", w), anchor_gripper_width=0.0)
+    assert pol(sync_in).gripper_width.min() > 0.07
+    with pytest.raises(BundleError, match="release_confirm must be an int >= 1"):
+        b.policy_for_mode("vlash", release_confirm=0)
