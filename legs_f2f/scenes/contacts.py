@@ -6,8 +6,14 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from legs_f2f.models.gripper import FINGER_JOINTS
+
 FINGER_PADS = ("finger_left_pad", "finger_right_pad")
 MIN_GRIP_FORCE = 0.2  # [N] normal force below which a finger is not counted as touching
+#: [m] finger opening (sum of the two finger joints) under which the fingers are shut: pads
+#: that touch the object then touch it with their edges, in front of it or beside it, not
+#: with the object between them (every handover object is 24 mm or more across the fingers)
+MIN_HELD_OPENING = 0.008
 
 
 class ContactSensor:
@@ -24,6 +30,7 @@ class ContactSensor:
         self._right = model.geom(FINGER_PADS[1]).id
         self._obj = frozenset(int(g) for g in object_geoms)
         self._f6 = np.zeros(6)
+        self._finger_q = [int(model.joint(j).qposadr[0]) for j in FINGER_JOINTS]
 
     def finger_forces(self, data: mujoco.MjData) -> tuple[float, float]:
         """Normal force of the left and right finger pad on the object [N]."""
@@ -50,6 +57,21 @@ class ContactSensor:
         """True when both finger pads press on the object with at least ``min_force`` [N]."""
         fl, fr = self.finger_forces(data)
         return fl >= min_force and fr >= min_force
+
+    def opening(self, data: mujoco.MjData) -> float:
+        """The fingers' opening: the sum of the two finger joints [m]."""
+        return float(sum(data.qpos[a] for a in self._finger_q))
+
+    def held_between(
+        self,
+        data: mujoco.MjData,
+        min_force: float = MIN_GRIP_FORCE,
+        min_opening: float = MIN_HELD_OPENING,
+    ) -> bool:
+        """True when both pads press on the object (``min_force`` [N]) with the object between
+        the fingers: their opening is at least ``min_opening`` [m]. Shut fingers whose pads
+        brush the object (a close in front of it or beside it) do not hold it."""
+        return self.opening(data) >= min_opening and self.holding(data, min_force)
 
     def touching(self, data: mujoco.MjData, geoms: np.ndarray | frozenset[int]) -> bool:
         """True when the object is in contact with any of ``geoms``."""

@@ -5,7 +5,8 @@ the solver enforces against gravity and the robot's fingers, not a pose overwrit
 is blind: it follows a path drawn at reset, whatever the robot does::
 
     wait t_delay ─ approach (quadratic Bézier, minimum-jerk timing, mean speed v) ─ hold still
-      └ both finger pads press on the object for confirm_s ─> let go (weld off), retract
+      └ both finger pads press on the object, held between the fingers, for confirm_s
+                                                           ─> let go (weld off), retract
       └ patience_s passes without that                     ─> retract with the object
 
 The hand's geoms do not collide, so it never shoves the gripper; it is seen by the cameras.
@@ -206,7 +207,7 @@ class HumanHand:
         Args:
             t: simulated time [s].
             data: the simulation data (mocap pose and weld are written).
-            holding: both finger pads press on the object now.
+            holding: both finger pads press on the object now, with it between the fingers.
         """
         c = self.config
         if self.phase in (HandPhase.WAIT, HandPhase.APPROACH, HandPhase.OFFER):

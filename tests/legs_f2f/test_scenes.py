@@ -167,3 +167,33 @@ def test_an_unreachable_start_keeps_the_nominal_posture() -> None:
         assert arm_start_q(s.spec, s.sim.truth().T_world_base, far) is None
     finally:
         s.close()
+
+
+def test_the_hand_lets_go_only_of_an_object_held_between_the_fingers(monkeypatch) -> None:
+    """Shut fingers whose pads brush the carrot (a close in front of it or beside it) do not
+    hold it: the human keeps it. The same pad forces with the carrot between the fingers do."""
+    from legs_f2f.scenes.contacts import MIN_HELD_OPENING
+
+    s = make_scene("carrot_handover", robot="gripper")
+    try:
+        s.reset(0)
+        c = s.contacts
+        monkeypatch.setattr(type(c), "finger_forces", lambda self, data: (2.0, 2.0))
+        adr = [s.model.joint(j).qposadr[0] for j in ("finger_left_joint", "finger_right_joint")]
+        for half, held in ((0.0, False), (0.5 * MIN_HELD_OPENING - 1e-4, False), (0.012, True)):
+            s.data.qpos[adr] = half
+            assert c.opening(s.data) == pytest.approx(2 * half)
+            assert c.holding(s.data)  # the pads press either way
+            assert c.held_between(s.data) is held
+        n = int(round(2 * HandConfig().confirm_s / s.sim.config.control_dt))
+        for _ in range(n):  # twice confirm_s shut, pads on the carrot: the hand keeps it
+            s.data.qpos[adr] = 0.0
+            s.step()
+            assert c.opening(s.data) < MIN_HELD_OPENING
+        assert s.hand.phase.value != "released"
+        for _ in range(n):  # the carrot between the fingers: it lets go
+            s.data.qpos[adr] = 0.012
+            s.step()
+        assert s.hand.phase.value == "released"
+    finally:
+        s.close()
