@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     from _learned_runner import learned_runner
 
     from legs_f2f.runtime.latency import parse_latency
-    from legs_f2f.runtime.learned_policy import load_bundle
+    from legs_f2f.runtime.learned_policy import RELEASE_CONFIRM, load_bundle
     from legs_f2f.scenes import make_scene
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -44,9 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--release-confirm",
         type=int,
-        default=1,
+        default=RELEASE_CONFIRM,
         help="future-anchored modes: calls in a row that must ask to open a held close "
-        "(LearnedPolicy release_confirm; 1: every chunk as sampled)",
+        f"(LearnedPolicy release_confirm, default {RELEASE_CONFIRM}; 1: every chunk as sampled)",
     )
     a = ap.parse_args(argv)
     torch.set_num_threads(1)

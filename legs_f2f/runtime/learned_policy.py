@@ -36,20 +36,20 @@ every call from a still state, so a learner hovering at the grasp point with noi
 falls on "open" never closes (carrot handover, e1 checkpoints, 20 seeds: vlash 2/20 with
 the episode's noise, 4/20 with the call's).
 
-A future-anchored variant may be asked to confirm a release (``release_confirm`` k > 1,
-off by default): while the running command holds the fingers shut at t+H
-(``inp.anchor_gripper_width`` <= :data:`RELEASE_CLOSED`) and the newest measured width says
-they stopped on an object (in (:data:`RELEASE_EMPTY`, :data:`RELEASE_HELD`]: not shut on
-nothing, not still open), a chunk that opens them (median
-width > :data:`RELEASE_OPEN`) is followed only when it is the k-th such call in a row; until
-then its widths are held at the anchor's (any width over it, such as a one-action spike at
-the chunk's start, too). A sampled "open" is then a vote, not a command: on the carrot
-handover (shipped e2 bundle, seeds 10000-10049) a call with the carrot held and the anchor
-shut samples an opening chunk in 19 % (f2f) / 10 % (vlash) of calls, and at five calls a
-second the hold of 1 s after the release rarely survived that; with k = 2, the same seeds:
-f2f 8/50 -> 14/50, vlash 15/50 -> 16/50. It costs a real release (k - 1) calls (0.2 s each
-at the paper's latency); the variants anchored on s(t) get no running command and are not
-touched.
+A future-anchored variant confirms a release (``release_confirm`` k, by default
+:data:`RELEASE_CONFIRM` = 2; k = 1 follows every chunk as sampled): while the running
+command holds the fingers shut at t+H (``inp.anchor_gripper_width`` <=
+:data:`RELEASE_CLOSED`) and the newest measured width says they stopped on an object (in
+(:data:`RELEASE_EMPTY`, :data:`RELEASE_HELD`]: not shut on nothing, not still open), a chunk
+that opens them (median width > :data:`RELEASE_OPEN`) is followed only when it is the k-th
+such call in a row; until then its widths are held at the anchor's (any width over it, such
+as a one-action spike at the chunk's start, too). A sampled "open" is then a vote, not a
+command: on the carrot handover (shipped e2 bundle, seeds 10000-10049) a call with the carrot
+held and the anchor shut samples an opening chunk in 19 % (f2f) / 10 % (vlash) of calls, and
+at five calls a second the hold of 1 s after the release rarely survived that; with k = 2,
+the same seeds: f2f 8/50 -> 14/50, vlash 15/50 -> 16/50. It costs a real release (k - 1)
+calls (0.2 s each at the paper's latency); the variants anchored on s(t) get no running
+command and are not touched.
 
 The anchor is the mode's (``inp.anchor_T_odom_tcp``: s(t) or s(t+H)) for the variants
 trained on it; a variant trained with the s(t) anchor (``no_future_state``) takes the newest
@@ -87,6 +87,8 @@ MODE_VARIANTS = {
 """The variant each inference mode runs."""
 NOISE_MODES = ("call", "episode")
 """Where a call's initial DDIM noise comes from (see the module docstring)."""
+RELEASE_CONFIRM = 2
+"""Calls in a row that must ask to open a held close (see the module docstring)."""
 RELEASE_CLOSED = 0.01
 """[m] an anchor width at or under this: the running command holds the fingers shut."""
 RELEASE_EMPTY = 0.01
@@ -136,7 +138,7 @@ class LearnedPolicy:
         mode: str,
         flow_source: object | None = None,
         noise: str = "call",
-        release_confirm: int = 1,
+        release_confirm: int = RELEASE_CONFIRM,
     ) -> None:
         if noise not in NOISE_MODES:
             raise BundleError(f"noise must be one of {NOISE_MODES}, got {noise!r}")
@@ -391,7 +393,7 @@ class Bundle:
     variants: dict[str, Path] = field(default_factory=dict)
 
     def policy_for_mode(
-        self, mode: str, noise: str = "call", release_confirm: int = 1
+        self, mode: str, noise: str = "call", release_confirm: int = RELEASE_CONFIRM
     ) -> LearnedPolicy:
         """The policy that serves ``mode`` (see :data:`MODE_VARIANTS`), drawing its DDIM
         noise per ``noise`` (``call`` or ``episode``) and confirming releases over

@@ -235,7 +235,7 @@ def test_release_confirm_holds_a_held_close_until_calls_in_a_row_ask(tmp_path):
         pol.reset(7)
         return pol
 
-    # the default follows every chunk as sampled: the held carrot is let go at once
+    # k = 1 follows every chunk as sampled: the held carrot is let go at once
     assert policy(1)(held(0.024, 0.0)).gripper_width.min() > 0.07
     pol = policy(2)
     first = pol(held(0.024, 0.0))  # fingers shut on the carrot, the anchor shut
