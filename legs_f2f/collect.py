@@ -42,6 +42,7 @@ _SETTINGS = (
     "label_tolerance",
     "label_planned_close",
     "label_adopt_grasp",
+    "label_regrasp",
 )
 
 
@@ -78,6 +79,8 @@ class CollectConfig:
             :attr:`~legs_f2f.experts.ExpertConfig.planned_close`.
         label_adopt_grasp: with a learner, the labeller's
             :attr:`~legs_f2f.experts.ExpertConfig.adopt_grasp`.
+        label_regrasp: with a learner, the labeller's
+            :attr:`~legs_f2f.experts.ExpertConfig.regrasp`.
         workers: episodes recorded in parallel on Ray actors (1: serial, no Ray); the buffer
             is written in seed order by this process, so it is the serial run's.
         ray_address: an existing Ray cluster, or None for a local instance.
@@ -99,6 +102,7 @@ class CollectConfig:
     label_tolerance: float = 1.0
     label_planned_close: bool = False
     label_adopt_grasp: bool = False
+    label_regrasp: bool = False
     workers: int = 1
     ray_address: str | None = None
 
@@ -124,6 +128,7 @@ class CollectConfig:
         for flag, on in (
             ("--label-planned-close", self.label_planned_close),
             ("--label-adopt-grasp", self.label_adopt_grasp),
+            ("--label-regrasp", self.label_regrasp),
         ):
             if on and self.learner is None:
                 raise CollectError(f"{flag} labels a learner's states: give --learner")
@@ -154,7 +159,7 @@ class CollectConfig:
             del out["learner_mode"]
         if out["label_tolerance"] in (None, 1.0):
             del out["label_tolerance"]
-        for k in ("label_planned_close", "label_adopt_grasp"):
+        for k in ("label_planned_close", "label_adopt_grasp", "label_regrasp"):
             if not out[k]:
                 del out[k]
         return out
@@ -217,6 +222,7 @@ class CollectWorker:
         label_tolerance: float = 1.0,
         label_planned_close: bool = False,
         label_adopt_grasp: bool = False,
+        label_regrasp: bool = False,
         seed: int = 0,
     ):
         from legs_f2f.data.episode_runner import EpisodeRunner
@@ -245,6 +251,7 @@ class CollectWorker:
             phase_tolerance=label_tolerance,
             planned_close=label_planned_close,
             adopt_grasp=label_adopt_grasp,
+            regrasp=label_regrasp,
             seed=seed,
             **kw,
         )
@@ -282,6 +289,7 @@ def _episodes(cfg: CollectConfig, seeds: list[int]):
         label_tolerance=cfg.label_tolerance,
         label_planned_close=cfg.label_planned_close,
         label_adopt_grasp=cfg.label_adopt_grasp,
+        label_regrasp=cfg.label_regrasp,
         seed=cfg.seed,
     )
     if seeds and parallel_request(cfg.workers, cfg.ray_address):
@@ -401,6 +409,12 @@ def main(argv: list[str] | None = None) -> int:
         help="DAgger: the labeller keeps a grasp the learner holds instead of opening it",
     )
     ap.add_argument(
+        "--label-regrasp",
+        action="store_true",
+        help="DAgger: the labeller gives up a close of the learner's that holds nothing and "
+        "approaches again",
+    )
+    ap.add_argument(
         "--workers", type=int, default=1, help="episodes in parallel on Ray (default 1: serial)"
     )
     ap.add_argument("--ray-address", default=None, help="join this Ray cluster (default: local)")
@@ -426,6 +440,7 @@ def main(argv: list[str] | None = None) -> int:
             label_tolerance=args.label_tolerance,
             label_planned_close=args.label_planned_close,
             label_adopt_grasp=args.label_adopt_grasp,
+            label_regrasp=args.label_regrasp,
             workers=args.workers,
             ray_address=args.ray_address,
         )

@@ -169,6 +169,8 @@ class DaggerRunner(EpisodeRunner):
             expert drives executes the labeller's plan, so it acts with the same tolerance).
         planned_close: the labeller's :attr:`ExpertConfig.planned_close` (its plans close
             the fingers where they reach the grasp).
+        regrasp: the labeller's :attr:`ExpertConfig.regrasp` (a close of the learner's that
+            holds nothing is given up and approached again).
         adopt_grasp: the labeller's :attr:`ExpertConfig.adopt_grasp` (a grasp the learner
             holds is kept, not opened).
         seed: the beta draws' generator (with the episode seed, see :meth:`run`).
@@ -189,6 +191,7 @@ class DaggerRunner(EpisodeRunner):
         phase_tolerance: float = 1.0,
         planned_close: bool = False,
         adopt_grasp: bool = False,
+        regrasp: bool = False,
         seed: int = 0,
         **kwargs: object,
     ) -> None:
@@ -226,6 +229,7 @@ class DaggerRunner(EpisodeRunner):
                 phase_tolerance=phase_tolerance,
                 planned_close=planned_close,
                 adopt_grasp=adopt_grasp,
+                regrasp=regrasp,
             ),
         )
         self._seed = int(seed)

@@ -69,6 +69,12 @@ class ExpertConfig:
             shut them). A labeller of a learner's states takes True: otherwise a learner that
             closed a centimetre off the grasp point, holding the object all the same, is
             told to open its fingers and drops it.
+        regrasp: a close that holds nothing once the fingers have had time to shut (a close
+            in front of the object or beside it) is given up: the plan opens the fingers and
+            goes back to the pre-grasp to approach again (handover experts; False for
+            demonstrations, whose closes hold). A labeller of a learner's states takes True:
+            otherwise a learner that shut its fingers in front of the carrot is told to keep
+            them shut there.
     """
 
     period_s: float = 0.1
@@ -78,6 +84,7 @@ class ExpertConfig:
     phase_tolerance: float = 1.0
     planned_close: bool = False
     adopt_grasp: bool = False
+    regrasp: bool = False
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.period_s <= 1.0:
@@ -100,6 +107,8 @@ class ExpertConfig:
             raise ExpertConfigError(f"planned_close must be a bool, got {self.planned_close!r}")
         if not isinstance(self.adopt_grasp, bool):
             raise ExpertConfigError(f"adopt_grasp must be a bool, got {self.adopt_grasp!r}")
+        if not isinstance(self.regrasp, bool):
+            raise ExpertConfigError(f"regrasp must be a bool, got {self.regrasp!r}")
 
 
 class ExpertPolicy(ABC):

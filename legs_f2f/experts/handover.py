@@ -6,6 +6,7 @@ Phases (the object's state is read from the simulator, the hand's plan is not us
              fingers open; go on once the object is slow and the pre-grasp is reached
     reach    move onto the grasp point (constant-velocity prediction of the object)
     close    fingers shut (width 0) at the grasp point; go on once the human let go
+             (``regrasp``: back to track if the fingers hold nothing CLOSE_WAIT_S after)
     after    the subclass's task with the object (retreat, place, …)
 
 Until the object has been in the wrist camera's view the expert goes to the scene's look
@@ -91,6 +92,14 @@ class HandoverExpert(ExpertPolicy):
         if self.config.adopt_grasp and self.phase in (Phase.TRACK, Phase.REACH) and s.holding():
             self.phase, self._t_closed = Phase.CLOSE, t  # the learner's grasp: keep it
             self._held_at = tcp.copy()  # where it holds, not where the expert would have
+        if (
+            self.config.regrasp
+            and self.phase == Phase.CLOSE
+            and t - self._t_closed > CLOSE_WAIT_S
+            and s.hand.phase != HandPhase.RELEASED
+            and not s.holding()
+        ):
+            self.phase, self._held_at = Phase.TRACK, None  # a close that missed: again
         if self.phase == Phase.CLOSE and s.hand.phase == HandPhase.RELEASED:
             self.phase = Phase.AFTER
             self._t_after = t

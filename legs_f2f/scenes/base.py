@@ -413,8 +413,10 @@ class Scene(ABC):
         )
 
     def holding(self) -> bool:
-        """True when both finger pads press on the target object."""
-        return self.contacts.holding(self.data)
+        """True when the fingers hold the target object: both pads press on it with the object
+        between them (shut fingers whose pads brush it after a close in front of it or beside
+        it do not hold it; :meth:`ContactSensor.held_between`)."""
+        return self.contacts.held_between(self.data)
 
     def target_pose(self) -> np.ndarray:
         """(4, 4) T_world_target (ground truth)."""

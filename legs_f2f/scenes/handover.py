@@ -103,9 +103,9 @@ class HandoverScene(Scene):
         self.data.qpos[a + 3 : a + 7] = mat_to_quat(T_obj[:3, :3])
 
     def _physics_step(self) -> None:
-        # The human lets go when the carrot is gripped: both pads on it with the object
-        # between the fingers (shut fingers brushing it with their pads do not hold it).
-        self.hand.update(self.time, self.data, self.contacts.held_between(self.data))
+        # The human lets go when the object is held: both pads on it with it between the
+        # fingers (shut fingers brushing it with their pads do not hold it).
+        self.hand.update(self.time, self.data, self.holding())
 
     def _released_and_held(self) -> tuple | None:
         """The default rule; returns a verdict, None while undecided, or ``"held"`` once the

@@ -88,3 +88,38 @@ def test_an_adopted_grasp_keeps_the_fingers_shut_where_the_learner_holds() -> No
             np.testing.assert_allclose(T[:, :3, 3], np.tile(T_tcp[:3, 3], (len(T), 1)), atol=1e-9)
     with pytest.raises(ExpertConfigError, match="adopt_grasp"):
         ExpertConfig(adopt_grasp="yes")
+
+
+def test_regrasp_gives_up_a_close_that_holds_nothing() -> None:
+    """A learner shut its fingers 1 cm in front of the carrot (holding nothing): the labeller
+    with ``regrasp`` opens them and backs off to approach again; without it, and before the
+    fingers have had CLOSE_WAIT_S to shut, it keeps them shut."""
+    from legs_f2f.experts.handover import CLOSE_WAIT_S
+    from legs_f2f.models.gripper import STROKE
+
+    cfg = SCENES["carrot_handover"].config_cls()
+    T_obj = make_T(np.eye(3), np.array([0.5, 0.0, 0.45]))
+    for regrasp, dt, again in (
+        (False, 1.0, False),
+        (True, 0.5 * CLOSE_WAIT_S, False),
+        (True, 1.0, True),
+    ):
+        ex = make_expert("carrot_handover", ExpertConfig(regrasp=regrasp))
+        g0 = ex.grasp_point(T_obj)
+        T_tcp = make_T(ex.rotation, g0 - 0.01 * ex.rotation[:, 2])  # 1 cm short
+        priv = {"holding": False, "hand_phase": HandPhase.OFFER}
+        view = _SceneView("carrot_handover", cfg, 1.0, T_obj, np.zeros(6), T_tcp, priv)
+        ex.reset(view)
+        ex.plan(view, 1.0, T_tcp)
+        ex.phase, ex._t_closed = Phase.CLOSE, 1.0  # it closed here at t = 1 s
+        t = 1.0 + dt
+        view = _SceneView("carrot_handover", cfg, t, T_obj, np.zeros(6), T_tcp, priv)
+        _, T, w = ex.plan(view, t, T_tcp)
+        if again:
+            assert ex.phase in (Phase.TRACK, Phase.REACH) and w[0] == STROKE
+            pre = g0 - ex.standoff * ex.rotation[:, 2]
+            assert np.linalg.norm(T[-1, :3, 3] - pre) < np.linalg.norm(T_tcp[:3, 3] - pre)
+        else:
+            assert ex.phase == Phase.CLOSE and np.all(w == 0.0)
+    with pytest.raises(ExpertConfigError, match="regrasp"):
+        ExpertConfig(regrasp=1)
