@@ -235,4 +235,11 @@ def test_sim_cli_runs_the_episode_with_the_controller_out_of_process(tmp_path) -
         rc, out = _finish(proc)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "success rate 1.00" in r.stdout, r.stdout[-2000:]
-    assert rc == 0 and "0 refused" in out
+    assert rc == 0 and "stopped after" in out, out[-2000:]
+    # as in-process, the stance monitor may defer chunks (a foot unloaded while the trunk
+    # leans); every refusal must be such a deferral, none a bad chunk
+    m = re.search(r"(\d+) chunks, (\d+) refused", out)
+    assert m, out[-2000:]
+    refusals = [ln for ln in (tmp_path / "serve.log").read_text().splitlines() if "refused:" in ln]
+    assert len(refusals) == int(m.group(2))
+    assert all("chunk deferred" in ln for ln in refusals), refusals
