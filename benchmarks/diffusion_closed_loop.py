@@ -48,6 +48,13 @@ def main(argv: list[str] | None = None) -> int:
         help="future-anchored modes: calls in a row that must ask to open a held close "
         f"(LearnedPolicy release_confirm, default {RELEASE_CONFIRM}; 1: every chunk as sampled)",
     )
+    ap.add_argument(
+        "--candidates",
+        type=int,
+        default=1,
+        help="future-anchored modes: chunks sampled per call, the one closest to the previous "
+        "chunk kept (LearnedPolicy candidates; 1: one sample)",
+    )
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     bundle = load_bundle(a.bundle)
@@ -59,7 +66,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for m in a.modes.split(","):
             runner = learned_runner(
-                scene, bundle.policy_for_mode(m, release_confirm=a.release_confirm), m, lat, a.size
+                scene,
+                bundle.policy_for_mode(
+                    m, release_confirm=a.release_confirm, candidates=a.candidates
+                ),
+                m,
+                lat,
+                a.size,
             )
             recs = []
             for i in range(a.episodes):
@@ -83,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
                     "robot": scene.robot,
                     "latency_s": lat.as_dict(),
                     "release_confirm": a.release_confirm,
+                    "candidates": a.candidates,
                     "episodes": len(recs),
                     "seeds": [a.seed, a.seed + a.episodes - 1],
                     "success_rate": len(ok) / len(recs),

@@ -124,12 +124,16 @@ class LearnedPolicy:
         release_confirm: future-anchored variants: the calls in a row that must ask to
             open fingers the running command holds shut before a chunk opens them (1: every
             chunk is followed as sampled; see the module docstring).
+        candidates: future-anchored variants: chunks sampled per call (one batch); the one
+            whose positions keep closest to this policy's previous chunk over the times both
+            cover is returned (1: the one sample). Successive calls of a multimodal policy
+            otherwise pick different modes (in and out of the grasp) and the tcp swings.
 
     Raises:
         BundleError: a checkpoint that cannot be loaded, a painted variant in ``f2f``
             without a flow source, a flow source in ``oracle``, an unknown painter, a
             K < 4 variant whose checkpoint did not paint the first K keypoints, or a
-            ``release_confirm`` that is not an int >= 1.
+            ``release_confirm`` or ``candidates`` that is not an int >= 1.
     """
 
     def __init__(
@@ -139,6 +143,7 @@ class LearnedPolicy:
         flow_source: object | None = None,
         noise: str = "call",
         release_confirm: int = RELEASE_CONFIRM,
+        candidates: int = 1,
     ) -> None:
         if noise not in NOISE_MODES:
             raise BundleError(f"noise must be one of {NOISE_MODES}, got {noise!r}")
@@ -148,7 +153,15 @@ class LearnedPolicy:
             or release_confirm < 1
         ):
             raise BundleError(f"release_confirm must be an int >= 1, got {release_confirm!r}")
+        if (
+            isinstance(candidates, bool)
+            or not isinstance(candidates, int | np.integer)
+            or (candidates < 1)
+        ):
+            raise BundleError(f"candidates must be an int >= 1, got {candidates!r}")
         self.noise = noise
+        self.candidates = int(candidates)
+        self._prev: tuple[np.ndarray, np.ndarray] | None = None  # (times, positions) last chunk
         self.release_confirm = int(release_confirm)
         self._open_asks = 0  # calls in a row that asked to open a held close
         self._calls = 0
@@ -197,6 +210,7 @@ class LearnedPolicy:
         self._seed = int(seed)
         self._calls = 0
         self._open_asks = 0
+        self._prev = None
         self._flow_cache.clear()
         self._T_start = None
         self._tracker = None
@@ -364,18 +378,30 @@ class LearnedPolicy:
             wts[:n] = inp.guidance.weights[:n]
             guide = torch.from_numpy(g).float()[None]
             weights = torch.from_numpy(wts).float()[None]
+        k = self.candidates if v.anchor == "future" else 1
         rel = (
             self.model.sample(
-                feats,
-                torch.from_numpy(proprio).float()[None],
+                feats.repeat(k, *([1] * (feats.dim() - 1))),
+                torch.from_numpy(proprio).float()[None].repeat(k, 1),
                 torch.Generator().manual_seed(self._noise_seed()),
-                guide,
-                weights,
-            )[0]
+                None if guide is None else guide.repeat(k, 1, 1),
+                None if weights is None else weights.repeat(k, 1),
+            )
             .double()
-            .numpy()[: inp.chunk_len]
+            .numpy()[:, : inp.chunk_len]
         )
-        T = rot6d.absolute(T_anchor, rot6d.pose9_to_matrix(rel[:, :9]))
+        times = inp.t_anchor + inp.dt * np.arange(inp.chunk_len)
+        Ts = [rot6d.absolute(T_anchor, rot6d.pose9_to_matrix(r[:, :9])) for r in rel]
+        best = 0
+        if k > 1 and self._prev is not None:
+            t_prev, p_prev = self._prev
+            both = (times >= t_prev[0] - 1e-9) & (times <= t_prev[-1] + 1e-9)
+            if both.any():
+                ref = np.stack([np.interp(times[both], t_prev, p_prev[:, j]) for j in range(3)], 1)
+                cost = [float(np.linalg.norm(T[both, :3, 3] - ref, axis=1).mean()) for T in Ts]
+                best = int(np.argmin(cost))
+        T, rel = Ts[best], rel[best]
+        self._prev = (times, T[:, :3, 3].copy())
         width = self._confirm_release(inp, np.clip(rel[:, 9], 0.0, GRIPPER_MAX))
         return ActionChunk(T_odom_tcp=T, gripper_width=width)
 
@@ -393,7 +419,11 @@ class Bundle:
     variants: dict[str, Path] = field(default_factory=dict)
 
     def policy_for_mode(
-        self, mode: str, noise: str = "call", release_confirm: int = RELEASE_CONFIRM
+        self,
+        mode: str,
+        noise: str = "call",
+        release_confirm: int = RELEASE_CONFIRM,
+        candidates: int = 1,
     ) -> LearnedPolicy:
         """The policy that serves ``mode`` (see :data:`MODE_VARIANTS`), drawing its DDIM
         noise per ``noise`` (``call`` or ``episode``) and confirming releases over
@@ -414,7 +444,7 @@ class Bundle:
         flow_source = None
         if mode == "f2f" and read_config(d)["variant"]["image"] == "painted":
             flow_source = _flow2future_source(d)
-        return LearnedPolicy(d, mode, flow_source, noise, release_confirm)
+        return LearnedPolicy(d, mode, flow_source, noise, release_confirm, candidates)
 
 
 def flow2future_dir(ckpt: Path) -> Path:

@@ -257,3 +257,56 @@ def test_release_confirm_holds_a_held_close_until_calls_in_a_row_ask(tmp_path):
     assert pol(sync_in).gripper_width.min() > 0.07
     with pytest.raises(BundleError, match="release_confirm must be an int >= 1"):
         b.policy_for_mode("vlash", release_confirm=0)
+
+
+class _Modes(torch.nn.Module):
+    """The exact denoiser of sample b in a batch being chunk ``x0s[b % len(x0s)]``: a policy
+    with several modes, each candidate drawing one of them."""
+
+    def __init__(self, x0s: list[torch.Tensor], ddim) -> None:
+        super().__init__()
+        self.x0s, self.ac, self.pred = x0s, ddim.alphas_cumprod, ddim.prediction
+
+    def forward(self, x, k, cond):
+        x0 = torch.cat([self.x0s[b % len(self.x0s)] for b in range(len(x))])
+        if self.pred == "sample":
+            return x0
+        a = self.ac[k].view(-1, 1, 1)
+        return (x - a.sqrt() * x0) / (1 - a).sqrt()
+
+
+def test_candidates_keep_the_chunk_closest_to_the_previous_one(tmp_path):
+    """Of the chunks sampled in one call, the one whose positions stay closest to the previous
+    chunk over the times both cover is returned: a policy that would go in and back out of the
+    grasp on alternate calls keeps to one of them."""
+    torch.set_num_threads(1)
+    _save(tmp_path, "umi")
+    _save(tmp_path, "vlash")
+    b = load_bundle(tmp_path)
+    s = np.linspace(0, 1, 16)
+
+    def chunk(dx: float) -> np.ndarray:  # a line of dx in x, fingers open
+        T = rot6d.pose_to_matrix(np.c_[dx * s, 0 * s, 0 * s], np.c_[0 * s, 0 * s, 0 * s])
+        return np.c_[rot6d.matrix_to_pose9(T), np.full(16, 0.08)]
+
+    inp = _input("vlash", _window(np.eye(4)), anchor_offset=4)
+
+    def policy(k: int, modes: list[float]):  # noqa: ANN202
+        pol = b.policy_for_mode("vlash", candidates=k)
+        norm = pol.model.normalizer
+        x0s = [norm.normalize_action(torch.from_numpy(chunk(d)).float())[None] for d in modes]
+        pol.model.unet = _Modes(x0s, pol.model.ddim)
+        pol.reset(3)
+        return pol
+
+    pol = policy(3, [0.10, -0.10, 0.02])
+    first = pol(inp).T_odom_tcp[:, 0, 3]  # no previous chunk: the first sample
+    x0 = inp.anchor_T_odom_tcp[0, 3]
+    np.testing.assert_allclose(first[-1] - x0, 0.10, atol=2e-3)
+    pol.model.unet.x0s = pol.model.unet.x0s[::-1]  # the next call: modes in another order
+    again = pol(inp).T_odom_tcp[:, 0, 3]
+    np.testing.assert_allclose(again[-1] - x0, 0.10, atol=2e-3)  # kept to "+10 cm"
+    one = policy(1, [-0.10])  # one candidate: the sample as drawn
+    np.testing.assert_allclose(one(inp).T_odom_tcp[-1, 0, 3] - x0, -0.10, atol=2e-3)
+    with pytest.raises(BundleError, match="candidates must be an int >= 1"):
+        b.policy_for_mode("vlash", candidates=0)
