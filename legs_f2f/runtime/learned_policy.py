@@ -379,13 +379,15 @@ class LearnedPolicy:
             guide = torch.from_numpy(g).float()[None]
             weights = torch.from_numpy(wts).float()[None]
         k = self.candidates if v.anchor == "future" else 1
+        pro = torch.from_numpy(proprio).float()[None]
+        if k > 1:  # (k = 1 keeps the tensors as they are: bit for bit the one-sample path)
+            feats = feats.repeat(k, *([1] * (feats.dim() - 1)))
+            pro = pro.repeat(k, 1)
+            guide = None if guide is None else guide.repeat(k, 1, 1)
+            weights = None if weights is None else weights.repeat(k, 1)
         rel = (
             self.model.sample(
-                feats.repeat(k, *([1] * (feats.dim() - 1))),
-                torch.from_numpy(proprio).float()[None].repeat(k, 1),
-                torch.Generator().manual_seed(self._noise_seed()),
-                None if guide is None else guide.repeat(k, 1, 1),
-                None if weights is None else weights.repeat(k, 1),
+                feats, pro, torch.Generator().manual_seed(self._noise_seed()), guide, weights
             )
             .double()
             .numpy()[:, : inp.chunk_len]
