@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     from _learned_runner import learned_runner
 
     from legs_f2f.runtime.latency import parse_latency
-    from legs_f2f.runtime.learned_policy import RELEASE_CONFIRM, load_bundle
+    from legs_f2f.runtime.learned_policy import CANDIDATES, RELEASE_CONFIRM, load_bundle
     from legs_f2f.scenes import make_scene
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -51,9 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--candidates",
         type=int,
-        default=1,
+        default=CANDIDATES,
         help="future-anchored modes: chunks sampled per call, the one closest to the previous "
-        "chunk kept (LearnedPolicy candidates; 1: one sample)",
+        f"chunk kept (LearnedPolicy candidates, default {CANDIDATES}; 1: one sample)",
     )
     a = ap.parse_args(argv)
     torch.set_num_threads(1)

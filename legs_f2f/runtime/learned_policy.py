@@ -87,6 +87,9 @@ MODE_VARIANTS = {
 """The variant each inference mode runs."""
 NOISE_MODES = ("call", "episode")
 """Where a call's initial DDIM noise comes from (see the module docstring)."""
+CANDIDATES = 4
+"""Chunks a future-anchored variant samples per call, the one closest to its previous chunk
+kept (see :class:`LearnedPolicy`)."""
 RELEASE_CONFIRM = 2
 """Calls in a row that must ask to open a held close (see the module docstring)."""
 RELEASE_CLOSED = 0.01
@@ -127,7 +130,9 @@ class LearnedPolicy:
         candidates: future-anchored variants: chunks sampled per call (one batch); the one
             whose positions keep closest to this policy's previous chunk over the times both
             cover is returned (1: the one sample). Successive calls of a multimodal policy
-            otherwise pick different modes (in and out of the grasp) and the tcp swings.
+            otherwise pick different modes (in and out of the grasp) and the tcp swings
+            through the grasp point (carrot handover, shipped e3 `f2f_ap`, 150 seeds: K = 1
+            52/150, K = 4 84/150; K = 8 kept to a hover, 9/50).
 
     Raises:
         BundleError: a checkpoint that cannot be loaded, a painted variant in ``f2f``
@@ -143,7 +148,7 @@ class LearnedPolicy:
         flow_source: object | None = None,
         noise: str = "call",
         release_confirm: int = RELEASE_CONFIRM,
-        candidates: int = 1,
+        candidates: int = CANDIDATES,
     ) -> None:
         if noise not in NOISE_MODES:
             raise BundleError(f"noise must be one of {NOISE_MODES}, got {noise!r}")
@@ -425,7 +430,7 @@ class Bundle:
         mode: str,
         noise: str = "call",
         release_confirm: int = RELEASE_CONFIRM,
-        candidates: int = 1,
+        candidates: int = CANDIDATES,
     ) -> LearnedPolicy:
         """The policy that serves ``mode`` (see :data:`MODE_VARIANTS`), drawing its DDIM
         noise per ``noise`` (``call`` or ``episode``) and confirming releases over
