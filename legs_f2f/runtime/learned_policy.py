@@ -152,18 +152,9 @@ class LearnedPolicy:
     ) -> None:
         if noise not in NOISE_MODES:
             raise BundleError(f"noise must be one of {NOISE_MODES}, got {noise!r}")
-        if (
-            isinstance(release_confirm, bool)
-            or not isinstance(release_confirm, int | np.integer)
-            or release_confirm < 1
-        ):
-            raise BundleError(f"release_confirm must be an int >= 1, got {release_confirm!r}")
-        if (
-            isinstance(candidates, bool)
-            or not isinstance(candidates, int | np.integer)
-            or (candidates < 1)
-        ):
-            raise BundleError(f"candidates must be an int >= 1, got {candidates!r}")
+        for name, n in (("release_confirm", release_confirm), ("candidates", candidates)):
+            if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+                raise BundleError(f"{name} must be an int >= 1, got {n!r}")
         self.noise = noise
         self.candidates = int(candidates)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None  # (times, positions) last chunk
@@ -433,8 +424,9 @@ class Bundle:
         candidates: int = CANDIDATES,
     ) -> LearnedPolicy:
         """The policy that serves ``mode`` (see :data:`MODE_VARIANTS`), drawing its DDIM
-        noise per ``noise`` (``call`` or ``episode``) and confirming releases over
-        ``release_confirm`` calls (see the module docstring).
+        noise per ``noise`` (``call`` or ``episode``), confirming releases over
+        ``release_confirm`` calls and keeping the most consistent of ``candidates`` chunks
+        (see :class:`LearnedPolicy`).
 
         Raises:
             BundleError: an unknown mode, or the bundle lacks the mode's variant.
@@ -519,8 +511,10 @@ def load_bundle(path: str | Path) -> Bundle:
 
 
 __all__ = [
+    "CANDIDATES",
     "MODE_VARIANTS",
     "NOISE_MODES",
+    "RELEASE_CONFIRM",
     "RELEASE_CLOSED",
     "RELEASE_EMPTY",
     "RELEASE_HELD",

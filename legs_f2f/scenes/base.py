@@ -34,7 +34,7 @@ from legs_f2f.sim.config import SimConfig
 from legs_f2f.sim.demo import arm_gravity, pd_hold
 from policy.data.store_version import SCENE_VERSIONS
 from wbc.robots import RobotSpec, robot_spec
-from wbc.se3 import inv_T, mat_to_quat
+from wbc.se3 import inv_T, mat_to_quat, rotation_angle
 
 FAILURES = (
     "missed",  # never grasped: the object went by / the human took it back
@@ -147,8 +147,7 @@ def arm_start_q(
         m.robot.update_kinematics()
     T = m.frame("tcp")
     e_p = float(np.linalg.norm(T[:3, 3] - T_world_tcp[:3, 3]))
-    c = (np.trace(T[:3, :3].T @ T_world_tcp[:3, :3]) - 1.0) / 2.0
-    e_r = float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    e_r = np.degrees(rotation_angle(T[:3, :3], T_world_tcp[:3, :3]))
     if e_p > 5e-3 or e_r > 2.0:
         return None
     q[m.spec_idx] = np.asarray(m.robot.state.q)[7:]
