@@ -28,7 +28,13 @@ def main(argv: list[str] | None = None) -> int:
     from _learned_runner import learned_runner
 
     from legs_f2f.runtime.latency import parse_latency
-    from legs_f2f.runtime.learned_policy import CANDIDATES, RELEASE_CONFIRM, load_bundle
+    from legs_f2f.runtime.learned_policy import (
+        CANDIDATES,
+        RELEASE_CONFIRM,
+        SELECTION,
+        SELECTIONS,
+        load_bundle,
+    )
     from legs_f2f.scenes import make_scene
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -52,8 +58,14 @@ def main(argv: list[str] | None = None) -> int:
         "--candidates",
         type=int,
         default=CANDIDATES,
-        help="future-anchored modes: chunks sampled per call, the one closest to the previous "
-        f"chunk kept (LearnedPolicy candidates, default {CANDIDATES}; 1: one sample)",
+        help="chunks sampled per call, one kept by --selection (LearnedPolicy candidates, "
+        f"default {CANDIDATES}; 1: one sample)",
+    )
+    ap.add_argument(
+        "--selection",
+        choices=SELECTIONS,
+        default=SELECTION,
+        help=f"how one of the candidates is kept (LearnedPolicy selection, default {SELECTION})",
     )
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -68,7 +80,10 @@ def main(argv: list[str] | None = None) -> int:
             runner = learned_runner(
                 scene,
                 bundle.policy_for_mode(
-                    m, release_confirm=a.release_confirm, candidates=a.candidates
+                    m,
+                    release_confirm=a.release_confirm,
+                    candidates=a.candidates,
+                    selection=a.selection,
                 ),
                 m,
                 lat,
@@ -97,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
                     "latency_s": lat.as_dict(),
                     "release_confirm": a.release_confirm,
                     "candidates": a.candidates,
+                    "selection": a.selection,
                     "episodes": len(recs),
                     "seeds": [a.seed, a.seed + a.episodes - 1],
                     "success_rate": len(ok) / len(recs),

@@ -51,7 +51,7 @@ def _pct(x: list[float]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from legs_f2f.runtime.learned_policy import load_bundle
+    from legs_f2f.runtime.learned_policy import CANDIDATES, SELECTION, SELECTIONS, load_bundle
     from legs_f2f.runtime.policy_interface import PolicyInput
     from policy.diffusion.config import arch, variant
     from policy.diffusion.normalizer import Normalizer
@@ -63,15 +63,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--calls", type=int, default=50)
     ap.add_argument("--paper-calls", type=int, default=5)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument(
+        "--candidates",
+        default=str(CANDIDATES),
+        help="comma-separated chunks sampled per call to time, in turns on the same windows "
+        f"(default {CANDIDATES})",
+    )
+    ap.add_argument("--selection", choices=SELECTIONS, default=SELECTION)
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     out = {}
     if a.bundle:
-        pol = load_bundle(a.bundle).policy_for_mode(a.mode)
-        pol.reset(0)
-        off = pol.variant.action_offset_steps
-        times = []
+        ks = [int(k) for k in a.candidates.split(",")]
+        bundle = load_bundle(a.bundle)
+        pols = {k: bundle.policy_for_mode(a.mode, candidates=k, selection=a.selection) for k in ks}
+        times = {k: [] for k in ks}
+        for pol in pols.values():
+            pol.reset(0)
+        off = pols[ks[0]].variant.action_offset_steps
         for i in range(a.calls + 2):
             w = _window(6, 0.1 * i, rng)
             inp = PolicyInput(
@@ -85,12 +95,24 @@ def main(argv: list[str] | None = None) -> int:
                 anchor_gripper_width=0.08,
             )
             # consecutive windows overlap by 5 frames: the adapter reuses the prediction
-            # of every frame it has seen (keyed by capture time)
-            t0 = time.perf_counter()
-            pol(inp)
-            if i >= 2:
-                times.append(time.perf_counter() - t0)
-        out["cpu"] = {"mode": a.mode, "variant": pol.variant.name, "calls": a.calls, **_pct(times)}
+            # of every frame it has seen (keyed by capture time); the candidate counts take
+            # turns on the same window, so their ratio is measured under the same load
+            for k, pol in pols.items():
+                t0 = time.perf_counter()
+                pol(inp)
+                if i >= 2:
+                    times[k].append(time.perf_counter() - t0)
+        for k in ks:
+            key = "cpu" if k == CANDIDATES else f"cpu_candidates_{k}"
+            name = pols[k].variant.name
+            out[key] = {
+                "mode": a.mode,
+                "variant": name,
+                "candidates": k,
+                "selection": a.selection,
+                "calls": a.calls,
+                **_pct(times[k]),
+            }
     pa = arch("paper")
     v = variant("f2f_ap")
     z = np.zeros((4, 10))

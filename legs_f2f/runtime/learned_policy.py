@@ -88,8 +88,11 @@ MODE_VARIANTS = {
 NOISE_MODES = ("call", "episode")
 """Where a call's initial DDIM noise comes from (see the module docstring)."""
 CANDIDATES = 4
-"""Chunks a future-anchored variant samples per call, the one closest to its previous chunk
-kept (see :class:`LearnedPolicy`)."""
+"""Chunks sampled per call, one of them kept by the selection (see :class:`LearnedPolicy`)."""
+SELECTIONS = ("consistent", "medoid", "both")
+"""How one of a call's candidate chunks is kept (see :meth:`LearnedPolicy._select`)."""
+SELECTION = "medoid"
+"""The default of :data:`SELECTIONS`."""
 RELEASE_CONFIRM = 2
 """Calls in a row that must ask to open a held close (see the module docstring)."""
 RELEASE_CLOSED = 0.01
@@ -127,18 +130,21 @@ class LearnedPolicy:
         release_confirm: future-anchored variants: the calls in a row that must ask to
             open fingers the running command holds shut before a chunk opens them (1: every
             chunk is followed as sampled; see the module docstring).
-        candidates: future-anchored variants: chunks sampled per call (one batch); the one
-            whose positions keep closest to this policy's previous chunk over the times both
-            cover is returned (1: the one sample). Successive calls of a multimodal policy
-            otherwise pick different modes (in and out of the grasp) and the tcp swings
-            through the grasp point (carrot handover, shipped e3 `f2f_ap`, 150 seeds: K = 1
-            52/150, K = 4 84/150; K = 8 kept to a hover, 9/50).
+        candidates: chunks sampled per call (one batch), of which ``selection`` keeps one
+            (1: the one sample, bit for bit the single-sample path). A multimodal policy
+            sampled once per call picks a mode per call (in or out of the grasp, ahead of or
+            behind the carrot) and the tcp swings between them through the grasp point.
+        selection: which candidate is kept, one of :data:`SELECTIONS` (see
+            :meth:`_select`). Carrot handover, shipped e3 `f2f_ap`, seeds 10000-10149, K = 4:
+            ``consistent`` 84/150, ``medoid`` 98/150, ``both`` 91/150 (one sample: 52/150);
+            ``consistent`` with K = 8 kept to a hover (9/50).
 
     Raises:
         BundleError: a checkpoint that cannot be loaded, a painted variant in ``f2f``
             without a flow source, a flow source in ``oracle``, an unknown painter, a
             K < 4 variant whose checkpoint did not paint the first K keypoints, or a
-            ``release_confirm`` or ``candidates`` that is not an int >= 1.
+            ``release_confirm`` or ``candidates`` that is not an int >= 1, an unknown
+            ``selection``.
     """
 
     def __init__(
@@ -149,9 +155,13 @@ class LearnedPolicy:
         noise: str = "call",
         release_confirm: int = RELEASE_CONFIRM,
         candidates: int = CANDIDATES,
+        selection: str = SELECTION,
     ) -> None:
         if noise not in NOISE_MODES:
             raise BundleError(f"noise must be one of {NOISE_MODES}, got {noise!r}")
+        if selection not in SELECTIONS:
+            raise BundleError(f"selection must be one of {SELECTIONS}, got {selection!r}")
+        self.selection = selection
         for name, n in (("release_confirm", release_confirm), ("candidates", candidates)):
             if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
                 raise BundleError(f"{name} must be an int >= 1, got {n!r}")
@@ -336,6 +346,25 @@ class LearnedPolicy:
             self._open_asks = 0
         return np.minimum(width, max(a, 0.0))
 
+    def _select(self, times: np.ndarray, Ts: list[np.ndarray], rel: np.ndarray) -> int:
+        """Index of the candidate chunk to follow (``selection``): ``consistent``, the one
+        whose positions keep closest to the previous chunk's over the times both cover;
+        ``medoid``, the one closest on average to the other candidates (the majority's
+        mode); ``both``, the sum of the two mean distances [m]."""
+        k = len(Ts)
+        cost = np.zeros(k)
+        if self.selection in ("consistent", "both") and self._prev is not None:
+            t_prev, p_prev = self._prev
+            both = (times >= t_prev[0] - 1e-9) & (times <= t_prev[-1] + 1e-9)
+            if both.any():
+                ref = np.stack([np.interp(times[both], t_prev, p_prev[:, j]) for j in range(3)], 1)
+                cost += [float(np.linalg.norm(T[both, :3, 3] - ref, axis=1).mean()) for T in Ts]
+        if self.selection in ("medoid", "both"):
+            p = np.stack([T[:, :3, 3] for T in Ts])  # (k, N, 3)
+            d = np.linalg.norm(p[:, None] - p[None], axis=-1).mean(-1)  # (k, k)
+            cost += d.sum(1) / (k - 1)
+        return int(np.argmin(cost))
+
     def __call__(self, inp: PolicyInput) -> ActionChunk:
         v, a = self.variant, self.model.arch
         offset = round((inp.t_anchor - inp.obs.t) / inp.dt)
@@ -374,7 +403,7 @@ class LearnedPolicy:
             wts[:n] = inp.guidance.weights[:n]
             guide = torch.from_numpy(g).float()[None]
             weights = torch.from_numpy(wts).float()[None]
-        k = self.candidates if v.anchor == "future" else 1
+        k = self.candidates
         pro = torch.from_numpy(proprio).float()[None]
         if k > 1:  # (k = 1 keeps the tensors as they are: bit for bit the one-sample path)
             feats = feats.repeat(k, *([1] * (feats.dim() - 1)))
@@ -390,14 +419,7 @@ class LearnedPolicy:
         )
         times = inp.t_anchor + inp.dt * np.arange(inp.chunk_len)
         Ts = [rot6d.absolute(T_anchor, rot6d.pose9_to_matrix(r[:, :9])) for r in rel]
-        best = 0
-        if k > 1 and self._prev is not None:
-            t_prev, p_prev = self._prev
-            both = (times >= t_prev[0] - 1e-9) & (times <= t_prev[-1] + 1e-9)
-            if both.any():
-                ref = np.stack([np.interp(times[both], t_prev, p_prev[:, j]) for j in range(3)], 1)
-                cost = [float(np.linalg.norm(T[both, :3, 3] - ref, axis=1).mean()) for T in Ts]
-                best = int(np.argmin(cost))
+        best = self._select(times, Ts, rel) if k > 1 else 0
         T, rel = Ts[best], rel[best]
         self._prev = (times, T[:, :3, 3].copy())
         width = self._confirm_release(inp, np.clip(rel[:, 9], 0.0, GRIPPER_MAX))
@@ -422,10 +444,11 @@ class Bundle:
         noise: str = "call",
         release_confirm: int = RELEASE_CONFIRM,
         candidates: int = CANDIDATES,
+        selection: str = SELECTION,
     ) -> LearnedPolicy:
         """The policy that serves ``mode`` (see :data:`MODE_VARIANTS`), drawing its DDIM
         noise per ``noise`` (``call`` or ``episode``), confirming releases over
-        ``release_confirm`` calls and keeping the most consistent of ``candidates`` chunks
+        ``release_confirm`` calls and keeping one of ``candidates`` chunks by ``selection``
         (see :class:`LearnedPolicy`).
 
         Raises:
@@ -443,7 +466,7 @@ class Bundle:
         flow_source = None
         if mode == "f2f" and read_config(d)["variant"]["image"] == "painted":
             flow_source = _flow2future_source(d)
-        return LearnedPolicy(d, mode, flow_source, noise, release_confirm, candidates)
+        return LearnedPolicy(d, mode, flow_source, noise, release_confirm, candidates, selection)
 
 
 def flow2future_dir(ckpt: Path) -> Path:

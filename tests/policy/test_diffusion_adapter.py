@@ -292,7 +292,7 @@ def test_candidates_keep_the_chunk_closest_to_the_previous_one(tmp_path):
     inp = _input("vlash", _window(np.eye(4)), anchor_offset=4)
 
     def policy(k: int, modes: list[float]):  # noqa: ANN202
-        pol = b.policy_for_mode("vlash", candidates=k)
+        pol = b.policy_for_mode("vlash", candidates=k, selection="consistent")
         norm = pol.model.normalizer
         x0s = [norm.normalize_action(torch.from_numpy(chunk(d)).float())[None] for d in modes]
         pol.model.unet = _Modes(x0s, pol.model.ddim)
@@ -310,3 +310,51 @@ def test_candidates_keep_the_chunk_closest_to_the_previous_one(tmp_path):
     np.testing.assert_allclose(one(inp).T_odom_tcp[-1, 0, 3] - x0, -0.10, atol=2e-3)
     with pytest.raises(BundleError, match="candidates must be an int >= 1"):
         b.policy_for_mode("vlash", candidates=0)
+
+
+def test_medoid_selection_keeps_the_majoritys_chunk(tmp_path):
+    """``selection="medoid"`` returns the candidate closest on average to the others (the
+    mode most samples agree on), from the first call on; ``both`` adds the distance to the
+    previous chunk; an unknown selection is a clear error."""
+    torch.set_num_threads(1)
+    _save(tmp_path, "umi")
+    _save(tmp_path, "vlash")
+    b = load_bundle(tmp_path)
+    s = np.linspace(0, 1, 16)
+
+    def chunk(dx: float) -> np.ndarray:
+        T = rot6d.pose_to_matrix(np.c_[dx * s, 0 * s, 0 * s], np.c_[0 * s, 0 * s, 0 * s])
+        return np.c_[rot6d.matrix_to_pose9(T), np.full(16, 0.08)]
+
+    inp = _input("vlash", _window(np.eye(4)), anchor_offset=4)
+    x0 = inp.anchor_T_odom_tcp[0, 3]
+
+    def policy(selection: str, modes: list[float]):  # noqa: ANN202
+        pol = b.policy_for_mode("vlash", candidates=len(modes), selection=selection)
+        norm = pol.model.normalizer
+        x0s = [norm.normalize_action(torch.from_numpy(chunk(d)).float())[None] for d in modes]
+        pol.model.unet = _Modes(x0s, pol.model.ddim)
+        pol.reset(3)
+        return pol
+
+    modes = [0.10, -0.10, 0.02, 0.03, 0.025]
+    pol = policy("medoid", modes)
+    np.testing.assert_allclose(pol(inp).T_odom_tcp[-1, 0, 3] - x0, 0.025, atol=2e-3)
+    # the majority's chunk again although the previous chunk was closer to another
+    pol.model.unet.x0s = pol.model.unet.x0s[::-1]
+    np.testing.assert_allclose(pol(inp).T_odom_tcp[-1, 0, 3] - x0, 0.025, atol=2e-3)
+    # "both": from the first call on the medoid; then the distance to the previous chunk
+    # (at -3 cm) outweighs a majority that went elsewhere (+10 cm), which "medoid" follows
+    for selection, kept in (("both", -0.03), ("medoid", 0.10)):
+        pol = policy(selection, [0.10, 0.10, -0.03, -0.03, -0.03])
+        np.testing.assert_allclose(pol(inp).T_odom_tcp[-1, 0, 3] - x0, -0.03, atol=2e-3)
+        norm = pol.model.normalizer
+        pol.model.unet.x0s = [
+            norm.normalize_action(torch.from_numpy(chunk(d)).float())[None]
+            for d in (-0.03, 0.10, 0.10, 0.10, 0.11)
+        ]
+        np.testing.assert_allclose(pol(inp).T_odom_tcp[-1, 0, 3] - x0, kept, atol=2e-3)
+    pol = policy("consistent", [0.10, -0.10, 0.02])
+    np.testing.assert_allclose(pol(inp).T_odom_tcp[-1, 0, 3] - x0, 0.10, atol=2e-3)
+    with pytest.raises(BundleError, match="selection must be one of"):
+        b.policy_for_mode("vlash", selection="best")
