@@ -346,7 +346,7 @@ class LearnedPolicy:
             self._open_asks = 0
         return np.minimum(width, max(a, 0.0))
 
-    def _select(self, times: np.ndarray, Ts: list[np.ndarray], rel: np.ndarray) -> int:
+    def _select(self, times: np.ndarray, Ts: list[np.ndarray]) -> int:
         """Index of the candidate chunk to follow (``selection``): ``consistent``, the one
         whose positions keep closest to the previous chunk's over the times both cover;
         ``medoid``, the one closest on average to the other candidates (the majority's
@@ -355,10 +355,10 @@ class LearnedPolicy:
         cost = np.zeros(k)
         if self.selection in ("consistent", "both") and self._prev is not None:
             t_prev, p_prev = self._prev
-            both = (times >= t_prev[0] - 1e-9) & (times <= t_prev[-1] + 1e-9)
-            if both.any():
-                ref = np.stack([np.interp(times[both], t_prev, p_prev[:, j]) for j in range(3)], 1)
-                cost += [float(np.linalg.norm(T[both, :3, 3] - ref, axis=1).mean()) for T in Ts]
+            over = (times >= t_prev[0] - 1e-9) & (times <= t_prev[-1] + 1e-9)  # times both cover
+            if over.any():
+                ref = np.stack([np.interp(times[over], t_prev, p_prev[:, j]) for j in range(3)], 1)
+                cost += [float(np.linalg.norm(T[over, :3, 3] - ref, axis=1).mean()) for T in Ts]
         if self.selection in ("medoid", "both"):
             p = np.stack([T[:, :3, 3] for T in Ts])  # (k, N, 3)
             d = np.linalg.norm(p[:, None] - p[None], axis=-1).mean(-1)  # (k, k)
@@ -419,7 +419,7 @@ class LearnedPolicy:
         )
         times = inp.t_anchor + inp.dt * np.arange(inp.chunk_len)
         Ts = [rot6d.absolute(T_anchor, rot6d.pose9_to_matrix(r[:, :9])) for r in rel]
-        best = self._select(times, Ts, rel) if k > 1 else 0
+        best = self._select(times, Ts) if k > 1 else 0
         T, rel = Ts[best], rel[best]
         self._prev = (times, T[:, :3, 3].copy())
         width = self._confirm_release(inp, np.clip(rel[:, 9], 0.0, GRIPPER_MAX))
