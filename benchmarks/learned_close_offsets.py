@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     from _learned_runner import learned_runner
 
     from legs_f2f.runtime.latency import parse_latency
-    from legs_f2f.runtime.learned_policy import load_bundle
+    from legs_f2f.runtime.learned_policy import BundleError, load_bundle
     from legs_f2f.runtime.planners import make_planner
     from legs_f2f.scenes import make_scene
 
@@ -93,7 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     if a.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {a.episodes}")
     torch.set_num_threads(1)
-    bundle = load_bundle(a.bundle)
+    try:
+        bundle = load_bundle(a.bundle)
+    except BundleError as e:
+        ap.error(str(e))
     lat = parse_latency(a.latency)
     scene = make_scene(a.scene, robot=a.robot)
     out: dict = {"scene": a.scene, "robot": scene.robot, "seeds": [a.seed, a.seed + a.episodes - 1]}
