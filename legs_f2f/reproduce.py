@@ -20,6 +20,11 @@ scratch; an interrupted one is resumed (collection, both trainings and evaluatio
 on their own). ``OUT/study.json`` holds the settings. Every run ends with a summary of what
 exists and what is missing. ``--workers N`` / ``--ray-address`` run collection and
 evaluation episodes on Ray; ``--nproc N`` trains through ``torchrun`` (DDP).
+
+Settings (:class:`StudySettings`): the defaults, or ``--tiny``; ``--settings FILE`` (a JSON
+object) and ``--set KEY=VALUE`` override fields. ``OUT/study.json`` records them, and a
+rerun without ``--tiny`` starts from the recorded ones, so resuming a study in a later sitting
+never redoes its items under the defaults.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ import shutil
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 STAGES = ("collect", "flow", "train", "eval", "page")
@@ -47,6 +52,58 @@ inference (:func:`policy.diffusion.flow_paint.select_keypoints`)."""
 
 class StudyError(ValueError):
     """Study settings or a pipeline state the pipeline refuses."""
+
+
+def _coerce(name: str, current: object, value: object) -> object:
+    """``value`` as the type of the setting ``name`` (whose current value is ``current``)."""
+    tuple_of_pairs = name == "ablations"
+    if tuple_of_pairs:
+        try:
+            return tuple((str(sc), tuple(str(r) for r in rows)) for sc, rows in value)  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            raise StudyError(
+                f"{name} must be a list of [scene, [rows]] pairs, got {value!r}"
+            ) from None
+    if isinstance(current, tuple):
+        if isinstance(value, str):
+            value = [x.strip() for x in value.split(",") if x.strip()]
+        if not isinstance(value, list | tuple):
+            raise StudyError(f"{name} must be a list, got {value!r}")
+        kind = type(current[0]) if current else str
+        try:
+            return tuple(kind(x) for x in value)
+        except (TypeError, ValueError):
+            raise StudyError(f"{name} must be a list of {kind.__name__}, got {value!r}") from None
+    if value is None:
+        return None
+    if isinstance(current, bool) or current is None:
+        return value
+    if isinstance(current, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise StudyError(f"{name} must be an int, got {value!r}")
+        return value
+    if isinstance(current, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise StudyError(f"{name} must be a number, got {value!r}")
+        return float(value)
+    if isinstance(current, str) and not isinstance(value, str):
+        raise StudyError(f"{name} must be a string, got {value!r}")
+    return value
+
+
+def parse_set(items: list[str]) -> dict:
+    """``--set KEY=VALUE`` items as overrides: VALUE is read as JSON where it parses
+    (``6000``, ``null``, ``[0.1, 0.2]``), else as a string (``a,b`` for a list)."""
+    out = {}
+    for it in items:
+        k, sep, v = it.partition("=")
+        if not sep or not k.strip():
+            raise StudyError(f"--set wants KEY=VALUE, got {it!r}")
+        try:
+            out[k.strip()] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k.strip()] = v
+    return out
 
 
 def _digest(obj: object) -> str:
@@ -77,6 +134,8 @@ class StudySettings:
             ``low_frequency`` (F2F-AP with ``low_frequency_replan``).
         low_frequency_replan: action steps between two inferences in that row.
         eval_episodes: evaluation episodes per cell (seeds no training used).
+        sweep_episodes: episodes per cell of the latency sweep, or None for
+            ``eval_episodes`` (the sweep has ``len(sweep_total)`` times the cells).
         eval_seed: seed of evaluation episode 0.
         eval_robot: embodiment, or None for each scene's own robot.
         eval_timeout_s: episode time limit [s], or None for the scene's.
@@ -109,6 +168,7 @@ class StudySettings:
     )
     low_frequency_replan: int = 4
     eval_episodes: int = 50
+    sweep_episodes: int | None = None
     eval_seed: int = 10000
     eval_robot: str | None = None
     eval_timeout_s: float | None = None
@@ -173,8 +233,24 @@ class StudySettings:
                 raise StudyError(f"sweep scene {s!r} unknown; valid: {', '.join(SCENES)}")
         if not self.sweep_total or any(not 0.0 < x <= 5.0 for x in self.sweep_total):
             raise StudyError(f"sweep_total must be latencies in (0, 5] s, got {self.sweep_total}")
-        if self.val_episodes is not None and self.val_episodes < 1:
-            raise StudyError(f"val_episodes must be >= 1 or None, got {self.val_episodes}")
+        for n in ("val_episodes", "sweep_episodes"):
+            v = getattr(self, n)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise StudyError(f"{n} must be an int >= 1 or None, got {v!r}")
+        n_sweep = self.sweep_episodes or 0
+        if self.eval_seed < self.collect_seed + self.collect_episodes and (
+            self.eval_seed + n_sweep > self.collect_seed
+        ):
+            raise StudyError(
+                f"sweep seeds {self.eval_seed}.. overlap the demonstrations' "
+                f"{self.collect_seed}..{self.collect_seed + self.collect_episodes - 1}"
+            )
+
+    def episodes_of(self, group: str) -> int:
+        """Evaluation episodes per cell of an evaluation group (``main``, ``sweep``, ...)."""
+        if group == "sweep" and self.sweep_episodes is not None:
+            return self.sweep_episodes
+        return self.eval_episodes
 
     def ablation_rows(self, scene: str) -> tuple[str, ...]:
         """The ablation rows of ``scene`` (none for most scenes)."""
@@ -182,6 +258,19 @@ class StudySettings:
 
     def to_dict(self) -> dict:
         return json.loads(json.dumps(asdict(self)))
+
+    def with_overrides(self, overrides: dict) -> StudySettings:
+        """These settings with ``overrides`` (a JSON-like mapping of field names to values:
+        lists for the tuple fields) applied; an unknown name or a value of the wrong type is
+        a :class:`StudyError` that names it."""
+        names = {f.name: f for f in fields(self)}
+        unknown = sorted(set(overrides) - set(names))
+        if unknown:
+            raise StudyError(
+                f"unknown study setting(s) {', '.join(unknown)}; valid: {', '.join(names)}"
+            )
+        new = {k: _coerce(k, getattr(self, k), v) for k, v in overrides.items()}
+        return replace(self, **new)
 
 
 TINY = StudySettings(
@@ -610,12 +699,13 @@ class Pipeline:
                 self.manifest.set("eval", name, status="missing", reason=f"no {', '.join(miss)}")
                 continue
             modes, why = self._servable(scene, spec)
+            n_eps = st.episodes_of(group)
             inputs = {
                 "weights": weights,
                 "modes": modes,
                 "sweep": spec["sweep"],
                 "replan": spec["replan"],
-                "episodes": st.eval_episodes,
+                "episodes": n_eps,
                 "seed": st.eval_seed,
                 "robot": st.eval_robot,
                 "timeout_s": st.eval_timeout_s,
@@ -643,7 +733,7 @@ class Pipeline:
                 policy=spec["policy"],
                 latency=st.latency,
                 sweep_total=spec["sweep"],
-                episodes=st.eval_episodes,
+                episodes=n_eps,
                 seed=st.eval_seed,
                 timeout_s=st.eval_timeout_s,
                 replan_steps=spec["replan"],
@@ -653,7 +743,7 @@ class Pipeline:
                 workers=self.workers,
                 ray_address=self.ray_address,
             )
-            n = st.eval_episodes * len(modes) * len(cfg.latencies)
+            n = n_eps * len(modes) * len(cfg.latencies)
             self._say("eval", name, f"{n} episodes, modes {','.join(modes)}")
             self.manifest.set("eval", name, status="running", inputs=dg, unavailable=why)
             t0 = time.perf_counter()
@@ -768,6 +858,26 @@ class Pipeline:
             print(f"== {s} finished in {time.perf_counter() - t0:.1f} s", flush=True)
 
 
+def _base_settings(out: Path, tiny: bool) -> tuple[StudySettings, str]:
+    """The settings a run starts from: the tiny ones with ``--tiny``; else those recorded in
+    ``OUT/study.json`` (a run keeps its settings from one sitting to the next, so a rerun
+    without flags never redoes its work under other settings); else the defaults."""
+    if tiny:
+        return TINY, "tiny settings"
+    rec = Path(out) / "study.json"
+    if rec.exists():
+        try:
+            d = json.loads(rec.read_text())
+        except json.JSONDecodeError as e:
+            raise StudyError(f"{rec} is not valid JSON ({e}): move it away to start anew") from None
+        d.pop("scenes", None)
+        known = {f.name for f in fields(StudySettings)}
+        return StudySettings().with_overrides({k: v for k, v in d.items() if k in known}), (
+            f"settings of {rec}"
+        )
+    return StudySettings(), "full settings"
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     ap = argparse.ArgumentParser(
@@ -781,6 +891,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ray-address", default=None, help="join this Ray cluster")
     ap.add_argument("--nproc", type=int, default=1, help="training processes (torchrun, DDP)")
     ap.add_argument("--page-dir", type=Path, default=Path("docs"), help="results page dir")
+    ap.add_argument(
+        "--settings",
+        type=Path,
+        default=None,
+        help="JSON object of study settings to override (StudySettings' fields)",
+    )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one study setting (repeatable; after --settings), e.g. train_steps=6000",
+    )
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     from legs_f2f.scenes import SCENES
@@ -798,7 +921,19 @@ def main(argv: list[str] | None = None) -> int:
             raise StudyError("need at least one scene and one stage")
         if a.nproc < 1:
             raise StudyError(f"--nproc must be >= 1, got {a.nproc}")
-        settings = TINY if a.tiny else StudySettings()
+        settings, source = _base_settings(a.out, a.tiny)
+        overrides: dict = {}
+        if a.settings is not None:
+            try:
+                overrides.update(json.loads(a.settings.read_text()))
+            except (OSError, json.JSONDecodeError) as e:
+                raise StudyError(f"--settings {a.settings}: {e}") from None
+            if not isinstance(overrides, dict):
+                raise StudyError(f"--settings {a.settings} must hold a JSON object")
+        overrides.update(parse_set(a.set))
+        if overrides:
+            settings = settings.with_overrides(overrides)
+            source += " with " + ", ".join(f"{k}={v!r}" for k, v in overrides.items())
         if a.tiny and a.out.resolve() == Path("docs").resolve():
             raise StudyError("--out must not be docs/")
         pipe = Pipeline(
@@ -814,10 +949,7 @@ def main(argv: list[str] | None = None) -> int:
     except StudyError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(
-        f"study of {', '.join(scenes)} ({'tiny' if a.tiny else 'full'} settings), stages "
-        f"{','.join(stages)} -> {pipe.out}"
-    )
+    print(f"study of {', '.join(scenes)} ({source}), stages {','.join(stages)} -> {pipe.out}")
     rc = 0
     try:
         pipe.run(stages)

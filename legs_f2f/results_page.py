@@ -489,8 +489,13 @@ def render_page(data: dict, run: Path, figures: dict[str, bool]) -> str:
     lines += [
         f"Settings: {st['collect_episodes']} demonstrations per task at {st['collect_size']}², "
         f"Flow2Future {st['flow_steps']} steps, policies {st['train_steps']} steps each; "
-        f"{st['eval_episodes']} evaluation episodes per cell from seed {st['eval_seed']}, "
-        f"latency {st['latency']} s (obs, inference, controller), robot "
+        f"{st['eval_episodes']} evaluation episodes per cell from seed {st['eval_seed']}"
+        + (
+            f" ({st['sweep_episodes']} per cell of the latency sweep), "
+            if st.get("sweep_episodes")
+            else ", "
+        )
+        + f"latency {st['latency']} s (obs, inference, controller), robot "
         f"{robot}.",
         "",
         "## Comparison at the paper's latency",

@@ -122,6 +122,48 @@ def test_wilson_interval_and_settings_checks() -> None:
     assert main(["--scene", "nope", "--out", "/tmp/x"]) == 2
 
 
+def test_settings_overrides_are_checked_and_a_run_keeps_its_settings(
+    tiny_run, tmp_path: Path, capsys
+) -> None:
+    from legs_f2f.reproduce import _base_settings, parse_set
+
+    s = StudySettings().with_overrides(
+        parse_set(["train_steps=6000", "sweep_total=[0.2, 0.4]", "eval_robot=gripper"])
+        | {"ablations": [["moving_banana", ["two_points"]]], "sweep_episodes": 20}
+    )
+    assert (s.train_steps, s.sweep_total, s.eval_robot) == (6000, (0.2, 0.4), "gripper")
+    assert s.ablations == (("moving_banana", ("two_points",)),)
+    assert (s.episodes_of("sweep"), s.episodes_of("main")) == (20, 50)
+    assert StudySettings().episodes_of("sweep") == 50
+    assert parse_set(["modes=sync,f2f"]) == {"modes": "sync,f2f"}
+    assert StudySettings().with_overrides({"modes": "sync,f2f"}).modes == ("sync", "f2f")
+    for bad, msg in (
+        ({"nope": 1}, "unknown study setting.*nope"),
+        ({"train_steps": "many"}, "train_steps must be an int"),
+        ({"sweep_total": ["a"]}, "sweep_total must be a list of float"),
+        ({"sweep_episodes": 0}, "sweep_episodes must be an int >= 1"),
+        ({"collect_seed": 10030, "eval_episodes": 20, "sweep_episodes": 40}, "sweep seeds"),
+        ({"modes": ["warp"]}, "unknown mode"),
+    ):
+        with pytest.raises(StudyError, match=msg):
+            StudySettings().with_overrides(bad)
+    with pytest.raises(StudyError, match="KEY=VALUE"):
+        parse_set(["train_steps"])
+    # a rerun without flags takes the run's recorded settings, not the defaults
+    run, _, _ = tiny_run
+    got, source = _base_settings(run, tiny=False)
+    assert got == TINY and "study.json" in source
+    assert _base_settings(tmp_path / "new", tiny=False)[0] == StudySettings()
+    # bad flags end in one line on stderr, and nothing of the run is touched
+    before = (run / "manifest.json").read_text()
+    assert main(["--scene", SCENE, "--out", str(run), "--set", "nope=1"]) == 2
+    assert main(["--scene", SCENE, "--out", str(run), "--settings", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "unknown study setting(s) nope" in err and "--settings" in err
+    assert (run / "manifest.json").read_text() == before
+    assert json.loads((run / "study.json").read_text())["train_steps"] == TINY.train_steps
+
+
 @pytest.mark.ddp
 def test_torchrun_two_process_training_on_cpu(tiny_run, tmp_path: Path) -> None:
     run, _, _ = tiny_run
