@@ -5,7 +5,9 @@
 
 Runs the closed-loop benchmark (:func:`legs_f2f.wbc_bench.run_bench`) ``--repeats`` times and
 prints, per run and as the median over runs, the tick p50 / p99 and the p50 / p99 of each term the
-controller times (``estimator``, ``state``, ``trajectory``, ``qp``, ``command``) plus
+controller times (``estimator``, ``state``, ``trajectory``, ``qp``, ``command``; ``qp_solve``
+is the part of ``qp`` spent inside the backend's compiled solver, PlaCo's ``solve`` or OSQP's
+``update`` + ``solve``, at the closed loop's changing states) plus
 ``state_copy`` (reading the simulator's state), per QP backend (``both``: PlaCo and OSQP
 alternating, run by run, in the same invocation). Then, at a standing state, each backend's
 solve alone, repeated ``--solve-reps`` times (its warm-cache floor), and for OSQP its parts:
@@ -27,7 +29,7 @@ from legs_f2f.wbc_bench import run_bench
 from wbc.controller import ControllerConfig, WholeBodyController
 from wbc.robots import robot_spec
 
-TERMS = ("estimator", "state", "trajectory", "qp", "command", "state_copy")
+TERMS = ("estimator", "state", "trajectory", "qp", "qp_solve", "command", "state_copy")
 
 
 def _solve_alone(robot: str, reps: int, backend: str) -> dict | None:

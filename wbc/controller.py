@@ -544,6 +544,8 @@ class WholeBodyController:
         cmd = self._make_cmd(q_des, dq_des, kp, kd, tau_ff, block)
         t5 = time.perf_counter()
         tm.update(estimator=t1 - t0, state=t2 - t1, trajectory=t3 - t2, qp=t4 - t3, command=t5 - t4)
+        if self.qp is not None and self.config.mode == "dynamic":
+            tm["qp_solve"] = self.qp.last_solve_s  # inside qp: the compiled solver's share
         return cmd
 
     def _make_cmd(self, q_des, dq_des, kp, kd, tau_ff, block) -> LowCmd:

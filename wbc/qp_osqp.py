@@ -32,6 +32,7 @@ An infeasible or unsolved problem is retried once without the velocity and joint
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import osqp
@@ -368,7 +369,9 @@ class OsqpDynamicsQP(DynamicsQP):
         if relaxed:  # the limits alone are infeasible: PlaCo's retry, at once
             lo[r_box], up[r_box] = -_INF, _INF
         prob = self._prob
-        prob.update(Px=Px, Ax=self._A[self._Ar, self._Ac], q=qv, l=lo, u=up)
+        Ax = self._A[self._Ar, self._Ac]
+        t0 = time.perf_counter()
+        prob.update(Px=Px, Ax=Ax, q=qv, l=lo, u=up)
         res = prob.solve(raise_error=False)
         ok = res.info.status_val in (1, 2)  # solved, solved inaccurate
         if not ok and not relaxed:
@@ -377,6 +380,7 @@ class OsqpDynamicsQP(DynamicsQP):
             res = prob.solve(raise_error=False)
             ok = res.info.status_val in (1, 2)
             relaxed = True
+        self.last_solve_s = time.perf_counter() - t0
         if relaxed:
             self.relaxed += 1
         self.iterations = int(res.info.iter)

@@ -43,6 +43,7 @@ moves the trunk (lean, lower, raise, yaw) while the feet stay put.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -184,6 +185,7 @@ class DynamicsQP:
         self.yield_ticks = 0
         #: the stance's request to yield (wbc.slip yield_excess), set before each solve
         self.stance_excess = 0.0
+        self.last_solve_s = 0.0
         self._build()
         if self.floating:
             # Balance bookkeeping shared by the backends (set each solve by _balance).
@@ -319,6 +321,7 @@ class DynamicsQP:
         """Solve at the model's current state with the weights applied."""
         s = self.solver
         s.extra_force = self.model.damping * self.model.qd
+        t0 = time.perf_counter()
         r = s.solve(False)
         if not r.success:
             # Joint-position and velocity limits are imposed as bounds on the next velocity;
@@ -332,6 +335,8 @@ class DynamicsQP:
                 s.enable_joint_limits(True)
                 s.enable_velocity_limits(True)
             self.relaxed += 1
+        #: time spent inside the backend's compiled solver at the last solve [s]
+        self.last_solve_s = time.perf_counter() - t0
         return QPResult(success=bool(r.success), tau=np.asarray(r.tau)[6:], qdd=np.asarray(r.qdd))
 
     # -- shared stance and balance logic -------------------------------------------------

@@ -115,3 +115,24 @@ def test_backend_is_a_validated_config_field():
     assert ControllerConfig(qp_backend="osqp").qp_backend == "osqp"
     with pytest.raises(ValueError, match="qp_backend"):
         ControllerConfig(qp_backend="cvxpy")
+
+
+def test_each_backend_times_its_compiled_solve_inside_the_qp_term():
+    """``last_solve_s`` (the controller's ``qp_solve`` term) is the backend's compiled call
+    alone: positive, and below the whole solve (balance, values written, result read)."""
+    import time
+
+    spec = robot_spec("go2_saber")
+    model = PlacoModel(spec)
+    rng = np.random.default_rng(5)
+    model.write(*_state(spec, rng, True))
+    for cls in (DynamicsQP, OsqpDynamicsQP):
+        qp = cls(model, QPConfig(), 0.002, model.effort.copy())
+        assert qp.last_solve_s == 0.0
+        qp.set_ee_target(*_ee_target(model, rng))
+        whole = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            assert qp.solve().success
+            whole.append(time.perf_counter() - t0)
+            assert 0.0 < qp.last_solve_s < whole[-1]
