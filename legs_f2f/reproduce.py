@@ -300,29 +300,67 @@ plumbing works, nothing about the method."""
 
 
 class Manifest:
-    """``OUT/manifest.json``: per stage and item, the input digest, the state and the outputs."""
+    """``OUT/manifest.json``: per stage and item, the input digest, the state and the outputs.
+
+    Several invocations may work on one run at once (one training, another evaluating the
+    scenes already trained): :meth:`set` takes a lock on ``manifest.json.lock``, merges its
+    item into the file as it is on disk now, and writes the result atomically, so one
+    invocation never drops another's items.
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self.data: dict = {"stages": {}}
-        if path.exists():
-            self.data = json.loads(path.read_text())
+        self.reload()
+
+    def reload(self) -> None:
+        """Read the file again (items other invocations recorded since)."""
+        if self.path.exists():
+            try:
+                self.data = json.loads(self.path.read_text())
+            except json.JSONDecodeError as e:
+                raise StudyError(
+                    f"{self.path} is not valid JSON ({e}); every item would be redone: "
+                    "restore it or move the run away"
+                ) from None
 
     def item(self, stage: str, name: str) -> dict | None:
         return self.data["stages"].get(stage, {}).get(name)
 
     def is_done(self, stage: str, name: str, digest: str) -> bool:
+        self.reload()
         it = self.item(stage, name)
         return bool(it) and it.get("status") == "done" and it.get("inputs") == digest
 
+    def busy(self, stage: str, name: str) -> int | None:
+        """The pid of another live invocation working on this item now, else None."""
+        self.reload()
+        it = self.item(stage, name) or {}
+        pid = it.get("pid")
+        if it.get("status") != "running" or not isinstance(pid, int) or pid == os.getpid():
+            return None
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return None  # it died: the item is resumed here
+        except PermissionError:
+            pass
+        return pid
+
     def set(self, stage: str, name: str, **rec: object) -> None:
-        self.data["stages"].setdefault(stage, {})[name] = {
-            **rec,
-            "updated": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        }
-        tmp = self.path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(self.data, indent=1, sort_keys=True) + "\n")
-        os.replace(tmp, self.path)
+        import fcntl
+
+        entry = {**rec, "updated": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        with open(self.path.with_suffix(".json.lock"), "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                self.reload()
+                self.data["stages"].setdefault(stage, {})[name] = entry
+                tmp = self.path.with_suffix(f".json.{os.getpid()}.tmp")
+                tmp.write_text(json.dumps(self.data, indent=1, sort_keys=True) + "\n")
+                os.replace(tmp, self.path)
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 @dataclass(kw_only=True)
@@ -432,6 +470,9 @@ class Pipeline:
             if self.manifest.is_done("collect", scene, dg) and self.store(scene).exists():
                 self._say("collect", scene, "done, skipped (same settings)")
                 continue
+            if (pid := self.manifest.busy("collect", scene)) is not None:
+                self._say("collect", scene, f"being worked on by pid {pid}: skipped")
+                continue
             path = self.store(scene)
             resume = overwrite = False
             if path.exists():
@@ -450,7 +491,7 @@ class Pipeline:
                 f"{'resuming' if resume else 'collecting'} {st.collect_episodes} episodes"
                 + (" (settings changed: replacing the store)" if overwrite else ""),
             )
-            self.manifest.set("collect", scene, status="running", inputs=dg)
+            self.manifest.set("collect", scene, status="running", pid=os.getpid(), inputs=dg)
             t0 = time.perf_counter()
             cfg = CollectConfig(
                 scene=scene,
@@ -505,12 +546,15 @@ class Pipeline:
             if self.manifest.is_done("flow", kind, dg) and (out / "model.safetensors").exists():
                 self._say("flow", kind, "done, skipped (same data and settings)")
                 continue
+            if (pid := self.manifest.busy("flow", kind)) is not None:
+                self._say("flow", kind, f"being worked on by pid {pid}: skipped")
+                continue
             prev = self.manifest.item("flow", kind)
             resume = bool(prev) and prev.get("inputs") == dg
             if not resume and out.exists():
                 shutil.rmtree(out)
             self._say("flow", kind, f"{'resuming' if resume else 'training'} {st.flow_steps} steps")
-            self.manifest.set("flow", kind, status="running", inputs=dg)
+            self.manifest.set("flow", kind, status="running", pid=os.getpid(), inputs=dg)
             argv = [x for s, _ in stores for x in ("--data", str(self.store(s)))]
             argv += ["--config", st.flow_config, "--out", str(out), "--steps", str(st.flow_steps)]
             argv += ["--batch-size", str(st.flow_batch_size), "--seed", str(st.train_seed)]
@@ -572,6 +616,9 @@ class Pipeline:
             if self.manifest.is_done("train", name, dg) and (out / "model.safetensors").exists():
                 self._say("train", name, "done, skipped (same data, flow and settings)")
                 continue
+            if (pid := self.manifest.busy("train", name)) is not None:
+                self._say("train", name, f"being worked on by pid {pid}: skipped")
+                continue
             prev = self.manifest.item("train", name)
             resume = bool(prev) and prev.get("inputs") == dg
             if not resume and out.exists():
@@ -601,7 +648,7 @@ class Pipeline:
                 f"{'resuming' if resume else 'training'} {st.train_steps} steps"
                 + (f" on {self.nproc} processes (torchrun)" if self.nproc > 1 else ""),
             )
-            self.manifest.set("train", name, status="running", inputs=dg)
+            self.manifest.set("train", name, status="running", pid=os.getpid(), inputs=dg)
             t0 = time.perf_counter()
             if self._run_train(argv) != 0:
                 self.manifest.set("train", name, status="failed", inputs=dg)
@@ -723,6 +770,9 @@ class Pipeline:
             if self.manifest.is_done("eval", name, dg) and (out / "results.json").exists():
                 self._say("eval", name, "done, skipped (same policies and settings)")
                 continue
+            if (pid := self.manifest.busy("eval", name)) is not None:
+                self._say("eval", name, f"being worked on by pid {pid}: skipped")
+                continue
             prev = self.manifest.item("eval", name)
             if out.exists() and not (prev and prev.get("inputs") == dg):
                 shutil.rmtree(out)  # other policies or settings: the old episodes do not count
@@ -745,7 +795,9 @@ class Pipeline:
             )
             n = n_eps * len(modes) * len(cfg.latencies)
             self._say("eval", name, f"{n} episodes, modes {','.join(modes)}")
-            self.manifest.set("eval", name, status="running", inputs=dg, unavailable=why)
+            self.manifest.set(
+                "eval", name, status="running", pid=os.getpid(), inputs=dg, unavailable=why
+            )
             t0 = time.perf_counter()
             res = run_eval(cfg, out, progress=self.progress)
             for u in json.loads((out / "unavailable.json").read_text()):
@@ -823,6 +875,7 @@ class Pipeline:
         }
 
     def summary(self) -> str:
+        self.manifest.reload()
         lines = [f"study {self.out}:"]
         for stage, names in self.expected().items():
             done = [

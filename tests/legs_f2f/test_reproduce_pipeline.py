@@ -152,7 +152,8 @@ def test_settings_overrides_are_checked_and_a_run_keeps_its_settings(
     # a rerun without flags takes the run's recorded settings, not the defaults
     run, _, _ = tiny_run
     got, source = _base_settings(run, tiny=False)
-    assert got == TINY and "study.json" in source
+    recorded = json.loads((run / "study.json").read_text())
+    assert "study.json" in source and {"scenes": [SCENE], **got.to_dict()} == recorded
     assert _base_settings(tmp_path / "new", tiny=False)[0] == StudySettings()
     # bad flags end in one line on stderr, and nothing of the run is touched
     before = (run / "manifest.json").read_text()
@@ -161,7 +162,7 @@ def test_settings_overrides_are_checked_and_a_run_keeps_its_settings(
     err = capsys.readouterr().err
     assert "unknown study setting(s) nope" in err and "--settings" in err
     assert (run / "manifest.json").read_text() == before
-    assert json.loads((run / "study.json").read_text())["train_steps"] == TINY.train_steps
+    assert json.loads((run / "study.json").read_text()) == recorded
 
 
 @pytest.mark.ddp
@@ -179,3 +180,26 @@ def test_torchrun_two_process_training_on_cpu(tiny_run, tmp_path: Path) -> None:
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["train"]["world_size"] == 2 and cfg["train"]["steps"] == 3
     assert r.stdout.count("wrote ") == 1  # rank 0 alone writes
+
+
+def test_two_invocations_on_one_run_keep_each_others_items(tmp_path: Path) -> None:
+    from legs_f2f.reproduce import Manifest
+
+    path = tmp_path / "manifest.json"
+    a, b = Manifest(path), Manifest(path)
+    a.set("train", "s/umi", status="done", inputs="x")
+    b.set("eval", "s/main", status="done", inputs="y")  # b never read a's item itself
+    on_disk = json.loads(path.read_text())["stages"]
+    assert on_disk["train"]["s/umi"]["status"] == "done" and "s/main" in on_disk["eval"]
+    assert b.is_done("train", "s/umi", "x")  # read again before deciding
+    # an item another live invocation is running is busy; one whose process died is not
+    a.set("train", "s/f2f_ap", status="running", pid=os.getppid(), inputs="z")
+    assert b.busy("train", "s/f2f_ap") == os.getppid()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    a.set("train", "s/f2f_ap", status="running", pid=dead.pid, inputs="z")
+    b.reload()
+    assert b.busy("train", "s/f2f_ap") is None
+    path.write_text("{")
+    with pytest.raises(StudyError, match="not valid JSON"):
+        Manifest(path)
