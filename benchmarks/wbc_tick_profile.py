@@ -14,6 +14,10 @@ solve alone, repeated ``--solve-reps`` times (its warm-cache floor), and for OSQ
 the problem's values written in Python (``fill``, ``cost``), OSQP's ``update`` (the KKT
 refactorisation) and its ``solve`` (ADMM iterations).
 
+Then the first run's controller inputs are replayed by :mod:`wbc.bench` (the tick with nothing
+else on the core between ticks, as in the served process) and the closed-loop / replayed
+ratio is printed.
+
 The machine is shared: compare figures only from the same invocation, and prefer medians.
 """
 
@@ -94,9 +98,20 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _profile(a, backend: str) -> None:
+    import tempfile
+    from pathlib import Path
+
+    from wbc.bench import bench, load_recording
+
     runs = []
+    tmp = Path(tempfile.mkdtemp(prefix="wbc_ticks_"))
     for i in range(a.repeats):
-        res = run_bench(a.robot, ControllerConfig(qp_backend=backend), scale=a.scale)
+        res = run_bench(
+            a.robot,
+            ControllerConfig(qp_backend=backend),
+            scale=a.scale,
+            record=tmp / "ticks.npz" if i == 0 else None,
+        )
         terms = res["details"]["tick_terms_us"]
         row = {"tick": res["tick_us"], **{k: terms[k] for k in TERMS if k in terms}}
         runs.append(row)
@@ -112,6 +127,19 @@ def _profile(a, backend: str) -> None:
             p50 = statistics.median(r[k]["p50"] for r in runs)
             p99 = statistics.median(r[k]["p99"] for r in runs)
             print(f"  {k:12s}             {p50:8.1f} {p99:8.1f}")
+    # The same controller inputs replayed with nothing else on the core (python -m wbc.bench):
+    # the tick as the served process on the robot runs it, without MuJoCo between ticks.
+    rep = bench(load_recording(tmp / "ticks.npz"), ControllerConfig(qp_backend=backend),
+                repeats=a.repeats)  # fmt: skip
+    t = rep["tick_us"]
+    print(
+        f"  replayed (wbc.bench, {rep['ticks']} ticks x {a.repeats}, commands "
+        f"{'identical' if rep['commands_match'] else 'differ'}): tick p50 {t['p50']:.1f} "
+        f"p99 {t['p99']:.1f} us | "
+        + " ".join(f"{k} {v:.1f}" for k, v in rep["terms_p50_us"].items())
+    )
+    med = statistics.median(r["tick"]["p50"] for r in runs)
+    print(f"  closed-loop / replayed tick p50: {med / t['p50']:.2f}")
 
 
 if __name__ == "__main__":

@@ -57,9 +57,11 @@ import json
 import math
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
+from wbc.bench import TickRecorder
 from wbc.controller import ControllerConfig, WholeBodyController
 from wbc.messages import ChunkError, EEChunk
 from wbc.robots import robot_spec
@@ -329,10 +331,14 @@ def run_bench(
     suite: str = "classic",
     hostile_segments: tuple[str, ...] = HOSTILE,
     qp_compare: bool = False,
+    record: Path | str | None = None,
 ) -> dict:
     """Run the suite; returns the JSON-ready result (plus a ``log`` entry: per-tick arrays).
 
     Args:
+        record: write a tick recording of the controller's inputs here
+            (:class:`wbc.bench.TickRecorder`; ``python -m wbc.bench`` replays it without a
+            simulator).
         qp_compare: also solve each tick's QP with the other backend (PlaCo when the
             controller runs OSQP, and the reverse), at the same state, targets and weights,
             and report the torque difference under ``qp_compare`` (slows the ticks: time the
@@ -369,6 +375,7 @@ def run_bench(
         T_world_odom = lambda t: np.eye(4)  # noqa: E731 - odom is the world on a fixed base
         T0 = truth0.T_world_base
     ctrl = WholeBodyController(spec, cfg, T_odom_base0=T0)
+    recorder = TickRecorder(robot, cfg, T0) if record is not None else None
     T_home = inv_T(T_world_odom(0.0)) @ truth0.T_world_tcp
     if floating:
         ref = ReferenceGenerator(T_home, scale=scale, push=push, **gen)
@@ -411,8 +418,11 @@ def run_bench(
     for _ in range(n_ticks):
         t = sim.time
         if t >= next_chunk - 1e-9:
+            chunk = ref.chunk(seq, t)
+            if recorder is not None:
+                recorder.chunk(chunk, t)
             try:
-                ctrl.add_chunk(ref.chunk(seq, t), t)
+                ctrl.add_chunk(chunk, t)
             except ChunkError:  # counted in the stats; the old trajectory goes on
                 pass
             seq += 1
@@ -425,6 +435,8 @@ def run_bench(
         cmd = ctrl.step(ls, poses)
         sim.robot.write(cmd)
         c2 = time.perf_counter()
+        if recorder is not None:
+            recorder.tick(ls, poses, cmd)
         if qp_compare and ctrl.qp is not None and ctrl.last_qp is not None:
             if shadow is None:
                 shadow = _shadow_qp(ctrl)
@@ -479,6 +491,8 @@ def run_bench(
         if fell:
             break
     sim.close()
+    if recorder is not None:
+        recorder.save(record, source=f"legs_f2f.wbc_bench suite={suite} scale={scale} seed={seed}")
     if cur is not None:
         cur["counters_end"] = dict(vars(ctrl.stats))
     out = _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, sim.config)
@@ -674,13 +688,20 @@ def main(argv: list[str] | None = None) -> int:
         help="dynamic mode: run the suite once per QP backend (tick p50 / p99 of each, their "
         "ratio, tracking), then once more solving each tick with both (torque agreement)",
     )
+    p.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        help="write a tick recording of the controller's inputs here (replayed by "
+        "`python -m wbc.bench --recording FILE`, no simulator needed)",
+    )
     a = p.parse_args(argv)
     base = ControllerConfig(mode=a.mode)
     if a.qp_backend is not None:
         base = replace(base, qp_backend=a.qp_backend)
     kw = dict(scale=a.scale, pose_sensor=not a.no_pose_sensor, seed=a.seed, suite=a.suite)
     # The simulator is imported here only (run_bench), never at module import.
-    res = run_bench(a.robot, base, **kw)
+    res = run_bench(a.robot, base, record=a.record, **kw)
     res.pop("log")
     details = res.pop("details")
     if a.qp_compare and a.mode == "dynamic":
