@@ -207,11 +207,14 @@ def load_recording(path: Path | str) -> Recording:
     return Recording(meta=meta, states=states, poses=[tuple(p) for p in poses], chunks=chunks)
 
 
-def replay(rec: Recording, config: ControllerConfig | None = None) -> dict:
+def replay(rec: Recording, config: ControllerConfig | None = None, gc_frozen: bool = True) -> dict:
     """Feed a recording to a fresh controller once; per-tick times and the commands check.
 
     Args:
         config: the controller's settings (None: the recording's mode and backend, defaults).
+        gc_frozen: as ``wbc.serve`` runs (its default): the collector frozen and disabled while
+            ticking, a young-generation collection once a second of robot time between ticks.
+            False: the collector live, running inside ticks as it likes.
 
     Returns:
         ``tick_us`` (per-tick array), ``terms_us`` (name -> array), ``commands_match`` (True /
@@ -234,20 +237,18 @@ def replay(rec: Recording, config: ControllerConfig | None = None) -> dict:
     tick = np.empty(n)
     terms = {k: np.zeros(n) for k in TERMS}
     sha = hashlib.sha256()
-    refused = 0
     perf = time.perf_counter
-    for i, (ls, poses) in enumerate(zip(rec.states, rec.poses, strict=True)):
-        for now, ch in rec.chunks.get(i, ()):
-            try:
-                ctrl.add_chunk(ch, now)
-            except ValueError:  # ChunkError / ChunkDeferred: counted, as in the recorded run
-                refused += 1
-        t0 = perf()
-        cmd = ctrl.step(ls, poses)
-        tick[i] = perf() - t0
-        for k in TERMS:
-            terms[k][i] = ctrl.timing.get(k, 0.0)
-        sha.update(_cmd_bytes(cmd))
+    per_s = max(1, int(round(1.0 / cfg.control_dt)))
+    if gc_frozen:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+    try:
+        _ticks(ctrl, rec, tick, terms, sha, per_s if gc_frozen else 0, perf)
+    finally:
+        if gc_frozen:
+            gc.enable()
+            gc.unfreeze()
     match = None
     if cfg == own and m.get("default_config"):
         match = sha.hexdigest() == m["commands_sha256"]
@@ -255,9 +256,27 @@ def replay(rec: Recording, config: ControllerConfig | None = None) -> dict:
         "tick_us": tick * 1e6,
         "terms_us": {k: v * 1e6 for k, v in terms.items()},
         "commands_match": match,
-        "refused": refused,
+        "refused": ctrl.stats.refused_chunks + ctrl.stats.deferred_chunks,
         "qp_failures": ctrl.stats.qp_failures,
     }
+
+
+def _ticks(ctrl, rec: Recording, tick, terms, sha, collect_every: int, perf) -> None:
+    for i, (ls, poses) in enumerate(zip(rec.states, rec.poses, strict=True)):
+        if collect_every and i % collect_every == collect_every - 1:
+            gc.collect(0)  # wbc.serve's once-a-second young collection, between ticks
+        for now, ch in rec.chunks.get(i, ()):
+            try:
+                ctrl.add_chunk(ch, now)
+            except ValueError:  # ChunkError / ChunkDeferred: counted, as in the recorded run
+                pass
+        t0 = perf()
+        cmd = ctrl.step(ls, poses)
+        tick[i] = perf() - t0
+        tm = ctrl.timing
+        for k in TERMS:
+            terms[k][i] = tm.get(k, 0.0)
+        sha.update(_cmd_bytes(cmd))
 
 
 def _pct(a: np.ndarray, q: float) -> float:
@@ -265,12 +284,12 @@ def _pct(a: np.ndarray, q: float) -> float:
 
 
 def bench(rec: Recording, config: ControllerConfig | None = None, repeats: int = 3,
-          warmup: int = 50) -> dict:  # fmt: skip
+          warmup: int = 50, gc_frozen: bool = True) -> dict:  # fmt: skip
     """``repeats`` replays; the JSON-ready summary (medians over the repeats)."""
     runs = []
     for _ in range(repeats):
         gc.collect()
-        r = replay(rec, config)
+        r = replay(rec, config, gc_frozen=gc_frozen)
         tk = r["tick_us"][warmup:]
         runs.append(
             {
@@ -292,6 +311,7 @@ def bench(rec: Recording, config: ControllerConfig | None = None, repeats: int =
         },
         "terms_p50_us": {k: round(med(r["terms_p50"][k] for r in runs), 1) for k in TERMS},
         "commands_match": runs[0]["commands_match"],
+        "gc": "frozen" if gc_frozen else "live",
     }
 
 
@@ -302,10 +322,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--qp-backend", default=None, choices=("placo", "osqp"))
     p.add_argument("--rate", type=float, default=500.0, help="tick rate for the budget [Hz]")
+    p.add_argument(
+        "--gc",
+        default="frozen",
+        choices=("frozen", "live", "both"),
+        help="the garbage collector as wbc.serve runs it (frozen), live, or both in turn",
+    )
     p.add_argument("--json", type=Path, default=None, help="write the summary here")
     a = p.parse_args(argv)
     if a.repeats < 1:
         p.error(f"--repeats must be >= 1, got {a.repeats}")
+    if not a.rate > 0:
+        p.error(f"--rate must be > 0, got {a.rate}")
     path = a.recording or default_recording(a.robot)
     try:
         rec = load_recording(path)
@@ -317,24 +345,40 @@ def main(argv: list[str] | None = None) -> int:
                 ControllerConfig(mode=rec.meta["mode"], qp_backend=rec.meta["qp_backend"]),
                 qp_backend=a.qp_backend,
             )
-        out = bench(rec, cfg, repeats=a.repeats)
+        modes = {"frozen": (True,), "live": (False,), "both": (True, False)}[a.gc]
+        outs = [bench(rec, cfg, repeats=a.repeats, gc_frozen=g) for g in modes]
     except RecordingError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    out["qp_backend"] = a.qp_backend or rec.meta["qp_backend"]
-    out["budget_us"] = round(1e6 / a.rate, 1)
-    out["recording"] = str(path)
+    for out in outs:
+        out["qp_backend"] = a.qp_backend or rec.meta["qp_backend"]
+        out["budget_us"] = round(1e6 / a.rate, 1)
+        out["recording"] = str(path)
+        out["goal_us"] = GOAL_US
+        out["goal_met"] = {q: out["tick_us"][q] <= g for q, g in GOAL_US.items()}
+        _report(out, a.rate)
+    if a.json:
+        a.json.write_text(json.dumps(outs[0] if len(outs) == 1 else outs, indent=1) + "\n")
+    return 0
+
+
+_MATCH = {
+    True: "identical to the recorded run's (bit for bit)",
+    False: "differ from the recorded run's (another CPU, build or configuration)",
+    None: "not compared (not the recording's configuration)",
+}
+
+
+def _report(out: dict, rate: float) -> None:
     for i, r in enumerate(out["repeats"]):
         print(f"replay {i}: tick p50 {r['tick_p50']:7.1f} p99 {r['tick_p99']:7.1f} us")
     t = out["tick_us"]
     print(
-        f"{a.robot}, {out['qp_backend']}, {out['ticks']} ticks x {a.repeats}: tick p50 "
-        f"{t['p50']:.1f} us, p99 {t['p99']:.1f} us (budget at {a.rate:g} Hz: "
-        f"{out['budget_us']:.0f} us)"
+        f"{out['robot']}, {out['qp_backend']}, gc {out['gc']}, {out['ticks']} ticks x "
+        f"{len(out['repeats'])}: tick p50 {t['p50']:.1f} us, p99 {t['p99']:.1f} us (budget at "
+        f"{rate:g} Hz: {out['budget_us']:.0f} us)"
     )
     print("  terms p50 [us]: " + ", ".join(f"{k} {v:.1f}" for k, v in out["terms_p50_us"].items()))
-    out["goal_us"] = GOAL_US
-    out["goal_met"] = {q: t[q] <= g for q, g in GOAL_US.items()}
     print(
         "  goal on this machine: "
         + ", ".join(
@@ -342,18 +386,7 @@ def main(argv: list[str] | None = None) -> int:
             for q, g in GOAL_US.items()
         )
     )
-    cm = out["commands_match"]
-    print(
-        "  commands: "
-        + {
-            True: "identical to the recorded run's (bit for bit)",
-            False: "differ from the recorded run's (another CPU, build or configuration)",
-            None: "not compared (not the recording's configuration)",
-        }[cm]  # fmt: skip
-    )
-    if a.json:
-        a.json.write_text(json.dumps(out, indent=1) + "\n")
-    return 0
+    print("  commands: " + _MATCH[out["commands_match"]])
 
 
 if __name__ == "__main__":

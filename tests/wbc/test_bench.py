@@ -56,8 +56,12 @@ def test_replay_reproduces_the_recorded_commands_and_a_changed_state_does_not(tm
     rec = load_recording(_record(tmp_path / "ticks.npz"))
     assert rec.robot == "ur5e" and len(rec.states) == 300
     assert sum(map(len, rec.chunks.values())) == 1
-    r = replay(rec)
+    import gc
+
+    r = replay(rec)  # the collector frozen while ticking, as wbc.serve runs, then live again
+    assert gc.isenabled() and gc.get_freeze_count() == 0
     assert r["commands_match"] is True and r["refused"] == 0 and r["qp_failures"] == 0
+    assert replay(rec, gc_frozen=False)["commands_match"] is True
     assert r["tick_us"].shape == (300,) and (r["tick_us"] > 0).all()
     qp = r["terms_us"]["qp"][50:]
     assert (r["terms_us"]["qp_solve"][50:] <= qp).all() and (qp < r["tick_us"][50:]).all()
