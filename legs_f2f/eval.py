@@ -43,6 +43,10 @@ def _h(help_: str, **kw: object) -> dict:
     return {"help": help_, **kw}
 
 
+PLAN_H_MODES = ("vlash", "f2f")
+"""The modes ``plan_h = "trained"`` plans with the checkpoint's H."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class EvalConfig:
     """One evaluation run; every field is a flag of ``python -m legs_f2f.eval``
@@ -112,6 +116,14 @@ class EvalConfig:
         default=1,
         metadata=_h("async modes: least action steps between two inferences (more: lower rate)"),
     )
+    plan_h: str = field(
+        default="latency",
+        metadata=_h(
+            "the H vlash and f2f plan with: the latency's, or for a learned policy the H its "
+            "checkpoint was trained for (a latency sweep of a policy trained at one latency)",
+            choices=("latency", "trained"),
+        ),
+    )
     timeout_s: float | None = field(
         default=None, metadata=_h("episode time limit [s] (default: the scene's)")
     )
@@ -165,6 +177,8 @@ class EvalConfig:
             raise ValueError(
                 f"replan_steps must be an int in [1, chunk_len], got {self.replan_steps!r}"
             )
+        if self.plan_h not in ("latency", "trained"):
+            raise ValueError(f"plan_h must be 'latency' or 'trained', got {self.plan_h!r}")
         if self.timeout_s is not None and not 0.1 <= self.timeout_s <= 600.0:
             raise ValueError(f"timeout_s must be in [0.1, 600] s or None, got {self.timeout_s}")
         if not (isinstance(self.image_size, int) and 16 <= self.image_size <= 1024):
@@ -193,6 +207,7 @@ def _key(rec: dict) -> tuple:
         lat["inference"],
         lat["controller"],
         rec.get("latency_spec", ""),
+        rec.get("plan_h", "latency"),
     )
 
 
@@ -239,6 +254,7 @@ def summarise(records: list[dict]) -> list[dict]:
                 "mode": r0["mode"],
                 "latency_s": r0["latency_s"],
                 "H": r0["H"],
+                **{k: r0[k] for k in ("H_latency", "plan_h") if k in r0},
                 "episodes": len(recs),
                 "success_rate": round(len(ok) / len(recs), 4),
                 "mean_execution_time_s": round(float(np.mean(exe)), 3) if exe else None,
@@ -375,6 +391,11 @@ class EvalWorker:
                 shown = flow_provider(cfg.policy, m, pol, check_horizon=False)
             if shown is not None:
                 provider = self._keeps[(m, li)] = KeepLast(provider, shown)
+            # --plan-h trained: vlash and f2f keep the checkpoint's H (the oracle is defined by
+            # the true o(t+H) of the real delay, so it keeps the latency's and is refused)
+            plan = None
+            if cfg.plan_h == "trained" and m in PLAN_H_MODES:
+                plan = getattr(getattr(pol, "variant", None), "action_offset_steps", None)
             mode = Mode(
                 ModeConfig(
                     name=m,
@@ -382,6 +403,7 @@ class EvalWorker:
                     chunk_len=cfg.chunk_len,
                     aggregation=agg,
                     replan_steps=cfg.replan_steps,
+                    plan_horizon=plan,
                 ),
                 cfg.latencies[li],
                 provider,
@@ -401,6 +423,8 @@ class EvalWorker:
         (the reason) when the policy refuses the cell (e.g. trained for another H)."""
         runner = self._runner(task["scene"], task["mode"], task["latency"])
         rec = _record(self.cfg, task, self._scene.robot, runner.mode.H)
+        if runner.mode.H != runner.mode.H_latency:  # planned with another H than the delay's
+            rec["H_latency"] = runner.mode.H_latency
         video = self._video(task, runner)
         try:
             rec.update(runner.run(task["seed"], on_frame=video).to_dict())
@@ -477,6 +501,8 @@ def _record(cfg: EvalConfig, task: dict, robot: str, H: int | None) -> dict:
     }
     if cfg.replan_steps != 1:
         rec["replan_steps"] = cfg.replan_steps
+    if cfg.plan_h != "latency":
+        rec["plan_h"] = cfg.plan_h
     return rec
 
 

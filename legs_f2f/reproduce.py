@@ -694,6 +694,9 @@ class Pipeline:
                             sweep=st.sweep_total,
                             replan=1,
                             needs=main,
+                            # the bundle is trained for the paper's H: at every other latency
+                            # vlash and f2f still plan with it (what a deployed policy does)
+                            plan_h="trained",
                         ),
                     )
                 )
@@ -760,6 +763,8 @@ class Pipeline:
                 "scene_version": SCENES[scene].version,
                 "render_size": st.render_size,
             }
+            if spec.get("plan_h", "latency") != "latency":
+                inputs["plan_h"] = spec["plan_h"]
             dg = _digest(inputs)
             out = self.eval_dir(scene, group)
             for m, w in why.items():
@@ -787,6 +792,7 @@ class Pipeline:
                 seed=st.eval_seed,
                 timeout_s=st.eval_timeout_s,
                 replan_steps=spec["replan"],
+                plan_h=spec.get("plan_h", "latency"),
                 image_size=st.render_size,
                 out=out,
                 progress=self.progress,

@@ -216,7 +216,8 @@ def _sweep_table(data: dict) -> list[str]:
             for x in totals:
                 r = got.get((m, round(x, 3)))
                 if r is not None:
-                    lines.append(f"| {scene} | {m} | {x:.3f} | {r['H']} | {_cell(r)} | {_exe(r)} |")
+                    h = f"{r['H']} ({r['H_latency']})" if "H_latency" in r else f"{r['H']}"
+                    lines.append(f"| {scene} | {m} | {x:.3f} | {h} | {_cell(r)} | {_exe(r)} |")
                     continue
                 why = refused.get((m, round(x, 3)))
                 if why is None and (m not in st["sweep_modes"] or x not in st["sweep_total"]):
@@ -507,9 +508,13 @@ def render_page(data: dict, run: Path, figures: dict[str, bool]) -> str:
         lines += ["![success per task](figures/success_by_task.png)", ""]
     lines += ["## Latency sweep", ""]
     lines += [
-        "The future-aware variants are trained for one H (4 steps at 10 Hz); at a total "
-        "latency whose H differs, the learned policy refuses the input (listed below) "
-        "instead of predicting from the wrong step.",
+        "The future-aware variants are trained for one H (4 steps at 10 Hz). Across the "
+        "sweep, `vlash` and `f2f` keep planning with it, as a policy deployed at another "
+        "latency would: each chunk is anchored at s(t+4δt) and stamped from there, while it "
+        "takes effect after the true delay (actions stamped in the past are dropped; a gap is "
+        "bridged by the running chunk). H gives the planned H and, in brackets where it "
+        "differs, the latency's; `naive_async` plans with none. A cell the policy refuses is "
+        "listed below.",
         "",
         *_sweep_table(data),
         "",

@@ -63,6 +63,11 @@ class ModeConfig:
         n_obs_steps: frames in the observation window (None: 6 for mf_umi, else 2).
         aggregation: for the naive modes, one of :data:`AGGREGATIONS`; others use ``latest``.
         weight_new: weight of the new action in ``weighted`` aggregation.
+        plan_horizon: the H the mode plans with, whatever the latency is (None: the latency's
+            nominal H). A policy trained for one latency deployed at another: its anchor
+            s(t+H) and its actions' stamps keep the trained H, while the chunk takes effect
+            after the true delay (actions stamped in the past are dropped, a gap is filled by
+            the running chunk).
     """
 
     name: str
@@ -73,6 +78,7 @@ class ModeConfig:
     n_obs_steps: int | None = None
     aggregation: str = "latest"
     weight_new: float = LEROBOT_WEIGHT_NEW
+    plan_horizon: int | None = None
 
     def __post_init__(self) -> None:
         if self.name not in MODES:
@@ -82,6 +88,14 @@ class ModeConfig:
         _pos_int(self.chunk_len, "chunk_len")
         _pos_int(self.n_action_steps, "n_action_steps")
         _pos_int(self.replan_steps, "replan_steps")
+        if self.plan_horizon is not None and (
+            isinstance(self.plan_horizon, bool)
+            or not isinstance(self.plan_horizon, int)
+            or self.plan_horizon < 0
+        ):
+            raise ModeError(
+                f"ModeConfig.plan_horizon must be an int >= 0 or None, got {self.plan_horizon!r}"
+            )
         if self.n_action_steps > self.chunk_len:
             raise ModeError(
                 f"n_action_steps ({self.n_action_steps}) exceeds chunk_len ({self.chunk_len})"
@@ -138,7 +152,10 @@ class Mode:
     ) -> None:
         self.config = config
         self.latency = latency
-        self.H = latency.horizon(config.dt)
+        #: the H of the latency (what a chunk's delay really is, nominally)
+        self.H_latency = latency.horizon(config.dt)
+        #: the H the mode plans with (``plan_horizon``, else the latency's)
+        self.H = self.H_latency if config.plan_horizon is None else config.plan_horizon
         if config.name == "f2f" and provider is None:
             raise ModeError("mode 'f2f' needs a future-observation provider")
         self.provider = provider

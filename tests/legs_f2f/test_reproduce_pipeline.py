@@ -53,17 +53,19 @@ def test_tiny_study_runs_every_stage_and_records_it(tiny_run) -> None:
     assert not man["eval"][f"{SCENE}/main"]["unavailable"]
     main_res = json.loads((run / "eval" / SCENE / "main" / "results.json").read_text())
     assert "oracle" in {r["mode"] for r in main_res}
-    # the sweep's other H is not served, and says why
+    # the future-aware checkpoints are trained for H = 4: at the sweep's other latency
+    # (H = 2) they still plan with 4, and the record says so
     sweep = json.loads((run / "eval" / SCENE / "sweep" / "results.json").read_text())
-    assert sorted((r["mode"], r["H"]) for r in sweep) == [
-        ("f2f", 4),
-        ("naive_async", 2),
-        ("naive_async", 4),
-        ("vlash", 4),
-    ]  # the future-aware checkpoints are trained for H = 4 and refuse H = 2:
-    un = json.loads((run / "eval" / SCENE / "sweep" / "unavailable.json").read_text())
-    assert sorted(u["mode"] for u in un) == ["f2f", "vlash"]
-    assert all("t+4" in u["reason"] and "t+2" in u["reason"] for u in un)
+    assert sorted((r["mode"], r["H"], r.get("H_latency", r["H"])) for r in sweep) == [
+        ("f2f", 4, 2),
+        ("f2f", 4, 4),
+        ("naive_async", 2, 2),
+        ("naive_async", 4, 4),
+        ("vlash", 4, 2),
+        ("vlash", 4, 4),
+    ]
+    assert all(r["plan_h"] == "trained" for r in sweep)
+    assert json.loads((run / "eval" / SCENE / "sweep" / "unavailable.json").read_text()) == []
     assert "eval     3/3 done" in out and "modes unavailable: oracle" not in out
 
 

@@ -92,6 +92,29 @@ def test_what_each_mode_discards(name: str, offset: int, stale: int) -> None:
     assert rep.stale == stale and rep.chunk.t_start >= 1.375
 
 
+def test_a_plan_horizon_keeps_the_trained_h_whatever_the_latency() -> None:
+    """A policy trained for H = 4 deployed at Δ = 0.2 s (H = 2): anchor and stamps keep 4;
+    the chunk takes effect after the true delay, so its first actions are not stale."""
+    lat = PAPER_LATENCY.scaled_to_total(0.2)
+    mode = Mode(ModeConfig(name="vlash", plan_horizon=4), lat)
+    assert (mode.H, mode.H_latency, mode.offset) == (4, 2, 4)
+    buf, q = _window(), _running_queue()
+    inp = mode.build_input(buf.window(1.2, 2), q)
+    assert inp.horizon == 4 and inp.t_anchor == pytest.approx(1.4)
+    ts = mode.stamps(1.0, 16)
+    rep = ActionQueue().insert(ts, np.tile(np.eye(4), (16, 1, 1)), np.zeros(16), now=1.2)
+    assert ts[0] == pytest.approx(1.4) and rep.stale == 0  # a 0.2 s gap: the running chunk
+    # at a longer delay than planned, the actions stamped before it are dropped
+    late = Mode(ModeConfig(name="vlash", plan_horizon=4), PAPER_LATENCY.scaled_to_total(0.7))
+    rep = ActionQueue().insert(late.stamps(1.0, 16), np.tile(np.eye(4), (16, 1, 1)),
+                               np.zeros(16), now=1.7)  # fmt: skip
+    assert late.H_latency == 7 and rep.stale == 3
+    assert Mode(ModeConfig(name="vlash"), lat).H == 2  # default: the latency's H
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ModeError, match="plan_horizon"):
+            ModeConfig(name="vlash", plan_horizon=bad)
+
+
 def test_sync_stamps_from_resume_and_cuts() -> None:
     mode = Mode(ModeConfig(name="sync", n_action_steps=8), PAPER_LATENCY)
     ts = mode.stamps(1.0, 16, t_resume=1.375)
