@@ -520,7 +520,13 @@ class Pipeline:
             self._say("collect", scene, f"done: {summary['episodes']} episodes, data {data[:12]}")
 
     def _stores(self) -> list[tuple[str, str]]:
-        got = [(s, self.data_digest(s)) for s in self.scenes]
+        """(scene, data digest) of every store, in the scene registry's order: Flow2Future
+        trains on all of them, and neither its data order nor its digest depends on the
+        order of ``--scene``."""
+        from legs_f2f.scenes import SCENES
+
+        order = list(SCENES)
+        got = [(s, self.data_digest(s)) for s in sorted(self.scenes, key=order.index)]
         miss = [s for s, d in got if d is None]
         if miss:
             raise StudyError(f"no collected store for {', '.join(miss)}: run the collect stage")

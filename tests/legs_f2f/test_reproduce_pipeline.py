@@ -205,3 +205,23 @@ def test_two_invocations_on_one_run_keep_each_others_items(tmp_path: Path) -> No
     path.write_text("{")
     with pytest.raises(StudyError, match="not valid JSON"):
         Manifest(path)
+
+
+def test_flow_inputs_do_not_depend_on_the_order_of_scene(tmp_path: Path) -> None:
+    from legs_f2f.reproduce import Manifest
+
+    man = Manifest(tmp_path / "manifest.json")
+    for s in ("moving_banana", "carrot_handover"):
+        man.set("collect", s, status="done", inputs="x", data_digest=f"d-{s}")
+    got = [
+        Pipeline(out=tmp_path, scenes=order, settings=TINY, progress=False)._stores()
+        for order in (("moving_banana", "carrot_handover"), ("carrot_handover", "moving_banana"))
+    ]
+    assert (
+        got[0]
+        == got[1]
+        == [
+            ("carrot_handover", "d-carrot_handover"),
+            ("moving_banana", "d-moving_banana"),
+        ]
+    )
