@@ -772,6 +772,9 @@ class Pipeline:
             if spec.get("plan_h", "latency") != "latency":
                 inputs["plan_h"] = spec["plan_h"]
             dg = _digest(inputs)
+            # everything but the episode count: its episodes stay valid when only that changes
+            # (an episode is its cell and seed; a larger count runs the seeds beyond)
+            cell_dg = _digest({k: v for k, v in inputs.items() if k != "episodes"})
             out = self.eval_dir(scene, group)
             for m, w in why.items():
                 self._say("eval", name, f"mode {m} unavailable: {w}")
@@ -784,8 +787,9 @@ class Pipeline:
             if (pid := self.manifest.busy("eval", name)) is not None:
                 self._say("eval", name, f"being worked on by pid {pid}: skipped")
                 continue
-            prev = self.manifest.item("eval", name)
-            if out.exists() and not (prev and prev.get("inputs") == dg):
+            prev = self.manifest.item("eval", name) or {}
+            same_cells = prev.get("inputs") == dg or prev.get("cell_inputs") == cell_dg
+            if out.exists() and not same_cells:
                 shutil.rmtree(out)  # other policies or settings: the old episodes do not count
             cfg = EvalConfig(
                 scenes=(scene,),
@@ -808,7 +812,13 @@ class Pipeline:
             n = n_eps * len(modes) * len(cfg.latencies)
             self._say("eval", name, f"{n} episodes, modes {','.join(modes)}")
             self.manifest.set(
-                "eval", name, status="running", pid=os.getpid(), inputs=dg, unavailable=why
+                "eval",
+                name,
+                status="running",
+                pid=os.getpid(),
+                inputs=dg,
+                cell_inputs=cell_dg,
+                unavailable=why,
             )
             t0 = time.perf_counter()
             res = run_eval(cfg, out, progress=self.progress)
@@ -820,6 +830,7 @@ class Pipeline:
                 name,
                 status="done",
                 inputs=dg,
+                cell_inputs=cell_dg,
                 unavailable=why,
                 outputs=[str(out)],
                 cells=len(res),

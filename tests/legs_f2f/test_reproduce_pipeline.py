@@ -94,6 +94,13 @@ def test_rerun_skips_what_is_done_and_redoes_what_changed(tiny_run, capsys) -> N
     assert [(r["mode"], r["episodes"]) for r in res] == [("naive_async", 2)]
     pipe.run(("eval",))  # and now that is done too
     assert "episodes, modes" not in capsys.readouterr().out
+    # only the episode count grows: the episodes already run are kept, the next seed runs
+    more = replace(pipe.settings, eval_episodes=3)
+    Pipeline(out=run, scenes=(SCENE,), settings=more, progress=False, page_dir=page).run(("eval",))
+    out = capsys.readouterr().out
+    assert f"[eval] {SCENE}/main: 3 episodes" in out and "resuming: 2 episodes" in out
+    res = json.loads((run / "eval" / SCENE / "main" / "results.json").read_text())
+    assert [(r["mode"], r["episodes"]) for r in res] == [("naive_async", 3)]
 
 
 def test_results_page_shows_tables_intervals_and_what_is_missing(tiny_run) -> None:
