@@ -367,6 +367,12 @@ class EvalWorker:
             from legs_f2f.runtime.learned_policy import LearnedPolicyError
 
             self._refusals = (LearnedPolicyError,)
+            import torch
+
+            # One small inference per chunk: more threads only contend, and beside another
+            # job on the same cores (a training, a second worker) spinning OpenMP threads
+            # slowed episodes by an order of magnitude. The Ray workers get OMP_NUM_THREADS=1.
+            torch.set_num_threads(1)
 
     def _runner(self, scene_name: str, m: str, li: int):
         from legs_f2f.episode_video import KeepLast, flow_provider

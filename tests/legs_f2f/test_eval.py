@@ -130,3 +130,27 @@ def test_eval_policy_must_be_expert_or_a_directory(tmp_path: Path, capsys) -> No
     assert _run(tmp_path / "x", "--episodes", "1", "--policy", str(tmp_path / "nope")) == 2
     err = capsys.readouterr().err
     assert "no such directory" in err and "'expert' or a directory" in err
+
+
+def test_a_learned_evaluation_runs_torch_on_one_thread(tmp_path: Path) -> None:
+    """Serial evaluation of a learned bundle keeps torch to one thread, as the Ray workers
+    do: beside a training on the same two cores, spinning OpenMP threads made episodes ~20x
+    slower."""
+    import torch
+
+    from legs_f2f.eval import EvalConfig, EvalWorker, config_dict
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        cfg = EvalConfig(
+            scenes=("carrot_handover",),
+            modes=("f2f",),
+            policy="checkpoints/policy/carrot_handover",
+            episodes=1,
+            out=tmp_path,
+        )
+        EvalWorker(config=config_dict(cfg))
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
