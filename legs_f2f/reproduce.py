@@ -41,6 +41,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 STAGES = ("collect", "flow", "train", "eval", "page")
+EVAL_GROUPS = ("main", "sweep", "ablation")
 MAIN_VARIANTS = ("umi", "mf_umi", "vlash", "f2f_ap")
 LOW_FREQUENCY = "low_frequency"
 """The ablation row that is no checkpoint: F2F-AP run with fewer inferences (``replan``)."""
@@ -374,6 +375,8 @@ class Pipeline:
         workers, ray_address: Ray for collection and evaluation.
         nproc: training processes (``torchrun`` when > 1).
         page_dir: where the results page is written.
+        eval_groups: the evaluation groups this invocation runs, of :data:`EVAL_GROUPS`
+            (``main``, ``sweep``, ``ablation``), e.g. every scene's main table before any sweep.
         progress: progress bars.
     """
 
@@ -385,6 +388,7 @@ class Pipeline:
     nproc: int = 1
     page_dir: Path = Path("docs")
     progress: bool = True
+    eval_groups: tuple[str, ...] = ("main", "sweep", "ablation")
     manifest: Manifest = field(init=False)
 
     def __post_init__(self) -> None:
@@ -743,6 +747,8 @@ class Pipeline:
 
         st = self.settings
         for scene, group, spec in self.eval_items():
+            if group.split("_")[0] not in self.eval_groups:
+                continue
             name = f"{scene}/{group}"
             if spec.get("not_buildable"):
                 self._say("eval", name, f"not built: {spec['not_buildable']}")
@@ -968,6 +974,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nproc", type=int, default=1, help="training processes (torchrun, DDP)")
     ap.add_argument("--page-dir", type=Path, default=Path("docs"), help="results page dir")
     ap.add_argument(
+        "--eval-groups",
+        default=",".join(EVAL_GROUPS),
+        help=f"the eval stage's groups, comma-separated of {EVAL_GROUPS} (e.g. main first)",
+    )
+    ap.add_argument(
         "--settings",
         type=Path,
         default=None,
@@ -997,6 +1008,10 @@ def main(argv: list[str] | None = None) -> int:
             raise StudyError("need at least one scene and one stage")
         if a.nproc < 1:
             raise StudyError(f"--nproc must be >= 1, got {a.nproc}")
+        groups = tuple(x.strip() for x in a.eval_groups.split(",") if x.strip())
+        bad = [g for g in groups if g not in EVAL_GROUPS]
+        if bad or not groups:
+            raise StudyError(f"--eval-groups {a.eval_groups!r}: valid groups are {EVAL_GROUPS}")
         settings, source = _base_settings(a.out, a.tiny)
         overrides: dict = {}
         if a.settings is not None:
@@ -1021,6 +1036,7 @@ def main(argv: list[str] | None = None) -> int:
             nproc=a.nproc,
             page_dir=a.page_dir,
             progress=not a.no_progress,
+            eval_groups=groups,
         )
     except StudyError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -94,6 +94,12 @@ def test_rerun_skips_what_is_done_and_redoes_what_changed(tiny_run, capsys) -> N
     assert [(r["mode"], r["episodes"]) for r in res] == [("naive_async", 2)]
     pipe.run(("eval",))  # and now that is done too
     assert "episodes, modes" not in capsys.readouterr().out
+    only = Pipeline(out=run, scenes=(SCENE,), settings=pipe.settings, progress=False,
+                    page_dir=page, eval_groups=("ablation",))  # fmt: skip
+    only.run(("eval",))  # the ablation rows alone: neither the main table nor the sweep
+    out = capsys.readouterr().out
+    assert f"{SCENE}/ablation_no_future_state: done, skipped" in out
+    assert f"{SCENE}/main:" not in out and f"{SCENE}/sweep:" not in out
     # only the episode count grows: the episodes already run are kept, the next seed runs
     more = replace(pipe.settings, eval_episodes=3)
     Pipeline(out=run, scenes=(SCENE,), settings=more, progress=False, page_dir=page).run(("eval",))
@@ -166,10 +172,12 @@ def test_settings_overrides_are_checked_and_a_run_keeps_its_settings(
     assert _base_settings(tmp_path / "new", tiny=False)[0] == StudySettings()
     # bad flags end in one line on stderr, and nothing of the run is touched
     before = (run / "manifest.json").read_text()
+    assert main(["--scene", SCENE, "--out", str(run), "--eval-groups", "main,nope"]) == 2
     assert main(["--scene", SCENE, "--out", str(run), "--set", "nope=1"]) == 2
     assert main(["--scene", SCENE, "--out", str(run), "--settings", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "unknown study setting(s) nope" in err and "--settings" in err
+    assert "--eval-groups 'main,nope'" in err
     assert (run / "manifest.json").read_text() == before
     assert json.loads((run / "study.json").read_text()) == recorded
 
