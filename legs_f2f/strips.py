@@ -62,6 +62,10 @@ def record_strip(
 
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
+    if cfg.policy != EXPERT:
+        import torch
+
+        torch.set_num_threads(1)  # as legs_f2f.eval runs a learned policy (threads contend)
     policy = resolve_policy(
         cfg.policy, scene=scene_name, mode=mode_name, dt=cfg.dt, chunk_len=cfg.chunk_len
     )
