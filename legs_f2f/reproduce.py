@@ -920,6 +920,8 @@ class Pipeline:
                 if status == "done" and not it.get("unavailable"):
                     continue
                 extra = it.get("reason", "")
+                if status == "running" and self.manifest.busy(stage, n) is None:
+                    status, extra = "stopped", "interrupted: the next run resumes it"
                 if it.get("unavailable"):
                     extra = "modes unavailable: " + ", ".join(it["unavailable"])
                 lines.append(f"    {status:8s} {n}" + (f" ({extra})" if extra else ""))
