@@ -107,6 +107,13 @@ def parse_set(items: list[str]) -> dict:
     return out
 
 
+def strip_scene_of(sweep_scenes: tuple[str, ...] | list[str], scenes: tuple[str, ...] | list[str]
+                   ) -> str:  # fmt: skip
+    """The video-strip scene of a study of ``scenes``: its first sweep scene, else its first
+    scene. Each scene's strips lie in ``OUT/strips/SCENE/``; the page shows this one's."""
+    return next((s for s in sweep_scenes if s in scenes), scenes[0])
+
+
 def _digest(obj: object) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
 
@@ -847,7 +854,7 @@ class Pipeline:
 
     def strip_scene(self) -> str:
         """The scene whose episodes make the video strips (the first sweep scene studied)."""
-        return next((s for s in self.settings.sweep_scenes if s in self.scenes), self.scenes[0])
+        return strip_scene_of(self.settings.sweep_scenes, self.scenes)
 
     def strips(self) -> None:
         """One video strip per mode of the main evaluation of :meth:`strip_scene` (episode
@@ -877,7 +884,7 @@ class Pipeline:
         )
         for m in modes:
             name = f"{scene}/{m}"
-            path = self.out / "strips" / f"{m}.png"
+            path = self.out / "strips" / scene / f"{m}.png"
             if self.manifest.is_done("strips", name, main["inputs"]) and path.exists():
                 self._say("strips", name, "done, skipped (same policies and settings)")
                 continue

@@ -131,6 +131,8 @@ def _why_missing(data: dict, scene: str, group: str, mode: str | None = None) ->
         for k, v in (it.get("unavailable") or {}).items():
             if k == mode or k.startswith(f"{mode} at"):
                 return v
+    if it.get("status") == "running":
+        return "evaluation under way or stopped part-way (the next run of the stage goes on)"
     if it.get("status") != "done":
         return it.get("reason") or f"evaluation {it.get('status')}"
     return "not in the results"
@@ -549,8 +551,12 @@ def _strips_section(data: dict, written: dict[str, str]) -> list[str]:
         "",
     ]
     missing: dict[str, list[str]] = {}
+    from legs_f2f.reproduce import strip_scene_of
+
+    scene = strip_scene_of(data["study"]["sweep_scenes"], data["study"]["scenes"])
     for m in modes:
-        hit = next(((k, v) for k, v in items.items() if k.endswith(f"/{m}")), None)
+        key = f"{scene}/{m}"
+        hit = (key, items[key]) if key in items else None
         if hit is None or m not in written:
             why = "no strip recorded"
             evals = data["manifest"]["stages"].get("eval", {})
@@ -584,8 +590,14 @@ def write_page(run: Path, out: Path) -> list[Path]:
         "tasks": plot_tasks(data, fig_dir / "success_by_task.png"),
         "strips": {},
     }
+    from legs_f2f.reproduce import strip_scene_of
+
+    st = data["study"]
+    strip_scene = strip_scene_of(st["sweep_scenes"], st["scenes"])
     for key, info in data["manifest"]["stages"].get("strips", {}).items():
         src = Path(info.get("path", ""))
+        if key.split("/")[0] != strip_scene:
+            continue  # another scene's strips (the study shows one scene's)
         if info.get("status") == "done" and src.exists():
             m = key.split("/")[-1]
             dst = fig_dir / f"strip_{m}.png"
