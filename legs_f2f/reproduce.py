@@ -1025,11 +1025,12 @@ def main(argv: list[str] | None = None) -> int:
         overrides: dict = {}
         if a.settings is not None:
             try:
-                overrides.update(json.loads(a.settings.read_text()))
+                given = json.loads(a.settings.read_text())
             except (OSError, json.JSONDecodeError) as e:
                 raise StudyError(f"--settings {a.settings}: {e}") from None
-            if not isinstance(overrides, dict):
+            if not isinstance(given, dict):
                 raise StudyError(f"--settings {a.settings} must hold a JSON object")
+            overrides.update(given)
         overrides.update(parse_set(a.set))
         if overrides:
             settings = settings.with_overrides(overrides)

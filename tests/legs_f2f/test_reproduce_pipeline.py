@@ -175,9 +175,13 @@ def test_settings_overrides_are_checked_and_a_run_keeps_its_settings(
     assert main(["--scene", SCENE, "--out", str(run), "--eval-groups", "main,nope"]) == 2
     assert main(["--scene", SCENE, "--out", str(run), "--set", "nope=1"]) == 2
     assert main(["--scene", SCENE, "--out", str(run), "--settings", str(tmp_path / "x")]) == 2
+    (tmp_path / "list.json").write_text("[1]")
+    assert (
+        main(["--scene", SCENE, "--out", str(run), "--settings", str(tmp_path / "list.json")]) == 2
+    )
     err = capsys.readouterr().err
     assert "unknown study setting(s) nope" in err and "--settings" in err
-    assert "--eval-groups 'main,nope'" in err
+    assert "--eval-groups 'main,nope'" in err and "must hold a JSON object" in err
     assert (run / "manifest.json").read_text() == before
     assert json.loads((run / "study.json").read_text()) == recorded
 
