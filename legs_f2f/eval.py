@@ -43,6 +43,8 @@ def _h(help_: str, **kw: object) -> dict:
     return {"help": help_, **kw}
 
 
+PLAN_H = ("latency", "trained")
+"""What ``plan_h`` may be: the H the future-state modes plan with."""
 PLAN_H_MODES = ("vlash", "f2f")
 """The modes ``plan_h = "trained"`` plans with the checkpoint's H."""
 
@@ -121,7 +123,7 @@ class EvalConfig:
         metadata=_h(
             "the H vlash and f2f plan with: the latency's, or for a learned policy the H its "
             "checkpoint was trained for (a latency sweep of a policy trained at one latency)",
-            choices=("latency", "trained"),
+            choices=PLAN_H,
         ),
     )
     timeout_s: float | None = field(
@@ -177,7 +179,7 @@ class EvalConfig:
             raise ValueError(
                 f"replan_steps must be an int in [1, chunk_len], got {self.replan_steps!r}"
             )
-        if self.plan_h not in ("latency", "trained"):
+        if self.plan_h not in PLAN_H:
             raise ValueError(f"plan_h must be 'latency' or 'trained', got {self.plan_h!r}")
         if self.timeout_s is not None and not 0.1 <= self.timeout_s <= 600.0:
             raise ValueError(f"timeout_s must be in [0.1, 600] s or None, got {self.timeout_s}")

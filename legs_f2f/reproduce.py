@@ -107,8 +107,9 @@ def parse_set(items: list[str]) -> dict:
     return out
 
 
-def strip_scene_of(sweep_scenes: tuple[str, ...] | list[str], scenes: tuple[str, ...] | list[str]
-                   ) -> str:  # fmt: skip
+def strip_scene_of(
+    sweep_scenes: tuple[str, ...] | list[str], scenes: tuple[str, ...] | list[str]
+) -> str:
     """The video-strip scene of a study of ``scenes``: its first sweep scene, else its first
     scene. Each scene's strips lie in ``OUT/strips/SCENE/``; the page shows this one's."""
     return next((s for s in sweep_scenes if s in scenes), scenes[0])
@@ -461,6 +462,13 @@ class Pipeline:
     def _say(self, stage: str, name: str, msg: str) -> None:
         print(f"[{stage}] {name}: {msg}", flush=True)
 
+    def _taken(self, stage: str, name: str) -> bool:
+        """Whether another live invocation is working on the item (then said, and skipped)."""
+        pid = self.manifest.busy(stage, name)
+        if pid is not None:
+            self._say(stage, name, f"being worked on by pid {pid}: skipped")
+        return pid is not None
+
     def collect(self) -> None:
         from legs_f2f.collect import CollectConfig, collect
         from legs_f2f.data import ReplayBuffer
@@ -481,8 +489,7 @@ class Pipeline:
             if self.manifest.is_done("collect", scene, dg) and self.store(scene).exists():
                 self._say("collect", scene, "done, skipped (same settings)")
                 continue
-            if (pid := self.manifest.busy("collect", scene)) is not None:
-                self._say("collect", scene, f"being worked on by pid {pid}: skipped")
+            if self._taken("collect", scene):
                 continue
             path = self.store(scene)
             resume = overwrite = False
@@ -563,8 +570,7 @@ class Pipeline:
             if self.manifest.is_done("flow", kind, dg) and (out / "model.safetensors").exists():
                 self._say("flow", kind, "done, skipped (same data and settings)")
                 continue
-            if (pid := self.manifest.busy("flow", kind)) is not None:
-                self._say("flow", kind, f"being worked on by pid {pid}: skipped")
+            if self._taken("flow", kind):
                 continue
             prev = self.manifest.item("flow", kind)
             resume = bool(prev) and prev.get("inputs") == dg
@@ -633,8 +639,7 @@ class Pipeline:
             if self.manifest.is_done("train", name, dg) and (out / "model.safetensors").exists():
                 self._say("train", name, "done, skipped (same data, flow and settings)")
                 continue
-            if (pid := self.manifest.busy("train", name)) is not None:
-                self._say("train", name, f"being worked on by pid {pid}: skipped")
+            if self._taken("train", name):
                 continue
             prev = self.manifest.item("train", name)
             resume = bool(prev) and prev.get("inputs") == dg
@@ -797,8 +802,7 @@ class Pipeline:
             if self.manifest.is_done("eval", name, dg) and (out / "results.json").exists():
                 self._say("eval", name, "done, skipped (same policies and settings)")
                 continue
-            if (pid := self.manifest.busy("eval", name)) is not None:
-                self._say("eval", name, f"being worked on by pid {pid}: skipped")
+            if self._taken("eval", name):
                 continue
             prev = self.manifest.item("eval", name) or {}
             same_cells = prev.get("inputs") == dg or prev.get("cell_inputs") == cell_dg

@@ -101,8 +101,11 @@ def load_run(run: Path) -> dict:
 
     Returns:
         {study, manifest, groups: {(scene, group): {results, unavailable}},
-        throughput: {(scene, group): the eval's throughput.json}}.
+        throughput: {(scene, group): the eval's throughput.json}, strip_scene: the scene
+        whose video strips the page shows}.
     """
+    from legs_f2f.reproduce import strip_scene_of
+
     run = Path(run)
     if not (run / "study.json").exists():
         raise ResultsPageError(f"{run} is no study run (no study.json; see legs_f2f.reproduce)")
@@ -120,7 +123,13 @@ def load_run(run: Path) -> dict:
         }
         if tp.exists():
             throughput[(d.parent.name, d.name)] = json.loads(tp.read_text())
-    return {"study": study, "manifest": manifest, "groups": groups, "throughput": throughput}
+    return {
+        "study": study,
+        "manifest": manifest,
+        "groups": groups,
+        "throughput": throughput,
+        "strip_scene": strip_scene_of(study["sweep_scenes"], study["scenes"]),
+    }
 
 
 def _why_missing(data: dict, scene: str, group: str, mode: str | None = None) -> str:
@@ -551,11 +560,8 @@ def _strips_section(data: dict, written: dict[str, str]) -> list[str]:
         "",
     ]
     missing: dict[str, list[str]] = {}
-    from legs_f2f.reproduce import strip_scene_of
-
-    scene = strip_scene_of(data["study"]["sweep_scenes"], data["study"]["scenes"])
     for m in modes:
-        key = f"{scene}/{m}"
+        key = f"{data['strip_scene']}/{m}"
         hit = (key, items[key]) if key in items else None
         if hit is None or m not in written:
             why = "no strip recorded"
@@ -590,13 +596,9 @@ def write_page(run: Path, out: Path) -> list[Path]:
         "tasks": plot_tasks(data, fig_dir / "success_by_task.png"),
         "strips": {},
     }
-    from legs_f2f.reproduce import strip_scene_of
-
-    st = data["study"]
-    strip_scene = strip_scene_of(st["sweep_scenes"], st["scenes"])
     for key, info in data["manifest"]["stages"].get("strips", {}).items():
         src = Path(info.get("path", ""))
-        if key.split("/")[0] != strip_scene:
+        if key.split("/")[0] != data["strip_scene"]:
             continue  # another scene's strips (the study shows one scene's)
         if info.get("status") == "done" and src.exists():
             m = key.split("/")[-1]

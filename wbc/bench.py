@@ -237,14 +237,13 @@ def replay(rec: Recording, config: ControllerConfig | None = None, gc_frozen: bo
     tick = np.empty(n)
     terms = {k: np.zeros(n) for k in TERMS}
     sha = hashlib.sha256()
-    perf = time.perf_counter
     per_s = max(1, int(round(1.0 / cfg.control_dt)))
+    gc.collect()
     if gc_frozen:
-        gc.collect()
         gc.freeze()
         gc.disable()
     try:
-        _ticks(ctrl, rec, tick, terms, sha, per_s if gc_frozen else 0, perf)
+        _ticks(ctrl, rec, tick, terms, sha, per_s if gc_frozen else 0)
     finally:
         if gc_frozen:
             gc.enable()
@@ -261,7 +260,8 @@ def replay(rec: Recording, config: ControllerConfig | None = None, gc_frozen: bo
     }
 
 
-def _ticks(ctrl, rec: Recording, tick, terms, sha, collect_every: int, perf) -> None:
+def _ticks(ctrl, rec: Recording, tick, terms, sha, collect_every: int) -> None:
+    perf = time.perf_counter
     for i, (ls, poses) in enumerate(zip(rec.states, rec.poses, strict=True)):
         if collect_every and i % collect_every == collect_every - 1:
             gc.collect(0)  # wbc.serve's once-a-second young collection, between ticks
@@ -288,7 +288,6 @@ def bench(rec: Recording, config: ControllerConfig | None = None, repeats: int =
     """``repeats`` replays; the JSON-ready summary (medians over the repeats)."""
     runs = []
     for _ in range(repeats):
-        gc.collect()
         r = replay(rec, config, gc_frozen=gc_frozen)
         tk = r["tick_us"][warmup:]
         runs.append(
