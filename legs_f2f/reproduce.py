@@ -242,6 +242,16 @@ class StudySettings:
                 raise StudyError(f"sweep scene {s!r} unknown; valid: {', '.join(SCENES)}")
         if not self.sweep_total or any(not 0.0 < x <= 5.0 for x in self.sweep_total):
             raise StudyError(f"sweep_total must be latencies in (0, 5] s, got {self.sweep_total}")
+        robots = sorted({r for sc in SCENES.values() for r in sc.robots})
+        if self.eval_robot is not None and self.eval_robot not in robots:
+            raise StudyError(
+                f"eval_robot must be None (each scene's own) or one of {', '.join(robots)}, "
+                f"got {self.eval_robot!r}"
+            )
+        t = self.eval_timeout_s
+        if t is not None and (isinstance(t, bool) or not isinstance(t, int | float)
+                              or not 0.1 <= t <= 600.0):  # fmt: skip
+            raise StudyError(f"eval_timeout_s must be None or in [0.1, 600] s, got {t!r}")
         for n in ("val_episodes", "sweep_episodes"):
             v = getattr(self, n)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):

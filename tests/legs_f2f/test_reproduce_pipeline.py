@@ -159,6 +159,8 @@ def test_settings_overrides_are_checked_and_a_run_keeps_its_settings(
         ({"sweep_episodes": 0}, "sweep_episodes must be an int >= 1"),
         ({"collect_seed": 10030, "eval_episodes": 20, "sweep_episodes": 40}, "sweep seeds"),
         ({"modes": ["warp"]}, "unknown mode"),
+        ({"eval_robot": "nope"}, "eval_robot must be None"),
+        ({"eval_timeout_s": "x"}, "eval_timeout_s must be None or in"),
     ):
         with pytest.raises(StudyError, match=msg):
             StudySettings().with_overrides(bad)
