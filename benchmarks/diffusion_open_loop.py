@@ -21,17 +21,12 @@ import torch
 
 
 def main(argv: list[str] | None = None) -> int:
-    from policy.diffusion import flow_paint
-    from policy.diffusion.checkpoint import load_policy
-    from policy.diffusion.dataset import (
-        DataConfig,
-        SampleSet,
-        load_episodes,
-        paint_frames,
-        stem_features,
+    from policy.diffusion.checkpoint import read_config
+    from policy.diffusion.open_loop import (
+        checkpoint_episodes,
+        checkpoint_open_loop,
+        held_out_arg,
     )
-    from policy.diffusion.open_loop import open_loop_metrics
-    from policy.diffusion.train import labels_flow, predicted_flow
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ckpt", nargs="+")
@@ -48,38 +43,16 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     rows = []
-    cache: dict = {}
+    loaded: dict = {}  # the frames, read once per store list and split
     for d in a.ckpt:
-        model, cfg = load_policy(Path(d))
-        v, arch = model.variant, model.arch
-        stores = a.data or cfg["data"]["stores"]
-        key = tuple(stores)
-        if key not in cache:
-            cache[key] = load_episodes(
-                stores, DataConfig(gripper_key=cfg["data"]["gripper_key"]), masks=True
-            )
-        ep = cache[key]
-        real = stem_features(model.stem, ep.images, arch.image_size)
-        feats = real
-        if v.uses_flow:
-            fl = cfg["flow"]
-            if fl["source"] == "flow2future":
-                kp, f, va, _ = predicted_flow(ep, Path(fl["flow2future"]), a.cache, False)
-            else:
-                kp, f, va = labels_flow(ep, v.num_keypoints)
-            painted = paint_frames(ep, kp, f, va, v.paint_style, flow_paint.paint)
-            feats = stem_features(model.stem, painted, arch.image_size)
-        ss = SampleSet(ep, v, arch, feats, real)
-        pool = ss.val_ids if a.split == "val" else ss.train_ids
-        ids = pool[:: max(1, len(pool) // a.max_samples)]
-        m = open_loop_metrics(model, ss, ids)
-        m.update(
-            variant=v.name,
-            ckpt=str(d),
-            train_time_s=cfg["train"]["train_time_s"],
-            steps=cfg["train"]["steps"],
-            val=cfg["train"]["val"],
+        cfg = read_config(Path(d))
+        key = (tuple(a.data or cfg["data"]["stores"]), held_out_arg(cfg))
+        if key not in loaded:
+            loaded = {key: checkpoint_episodes(cfg, a.data)}
+        m = checkpoint_open_loop(
+            d, episodes=loaded[key], cache=a.cache, max_samples=a.max_samples, split=a.split
         )
+        m["ckpt"] = str(d)
         rows.append(m)
     print(
         "| variant | steps | train [s] | first-action err [cm] | chunk err [cm] | step [cm] "

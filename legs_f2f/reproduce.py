@@ -8,7 +8,9 @@ Each stage calls the project's own commands (as libraries, in this process)::
     collect  legs_f2f.collect            OUT/data/SCENE.zarr (expert demonstrations)
     flow     policy.flow2future.train    OUT/flow2future/full (and no_heatmap, for that row)
     train    policy.diffusion.train      OUT/policy/SCENE/VARIANT (the bundle: umi, mf_umi,
-                                         vlash, f2f_ap) and OUT/ablation/SCENE/VARIANT
+                                         vlash, f2f_ap) and OUT/ablation/SCENE/VARIANT,
+                                         then each one's open-loop check on its held-out
+                                         episodes (policy.diffusion.open_loop)
     eval     legs_f2f.eval               OUT/eval/SCENE/{main,sweep,ablation_ROW}
     page     legs_f2f.results_page       docs/results.md + docs/figures/ (``--page-dir``)
 
@@ -49,6 +51,10 @@ NOT_BUILDABLE: dict[str, str] = {}
 """Ablation rows the current commands cannot build honestly, and why (skipped, listed). None
 now: ``two_points`` paints the first 2 of Flow2Future's 4 keypoints in training and at
 inference (:func:`policy.diffusion.flow_paint.select_keypoints`)."""
+
+
+OPEN_LOOP_SAMPLES = 400
+"""Held-out samples of each checkpoint's open-loop check (evenly spaced over its split)."""
 
 
 class StudyError(ValueError):
@@ -696,6 +702,67 @@ class Pipeline:
                 wall_s=round(time.perf_counter() - t0, 1),
             )
             self._say("train", name, f"done: weights {w[:12]}")
+        self.open_loop()
+
+    def open_loop(self) -> None:
+        """The open-loop check of every trained checkpoint (after the trainings): sampled
+        chunks against the demonstrated ones on the episodes its training held out
+        (:func:`policy.diffusion.open_loop.checkpoint_open_loop`), recorded in the manifest
+        (stage ``open_loop``) and shown on the page beside the closed-loop rates; redone when
+        the weights change."""
+        import torch
+
+        from policy.diffusion.checkpoint import read_config
+        from policy.diffusion.open_loop import checkpoint_episodes, checkpoint_open_loop
+
+        st = self.settings
+        by_scene: dict[str, list[str]] = {}
+        for scene, v in self.train_items():
+            by_scene.setdefault(scene, []).append(v)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(st.threads)
+        try:
+            for scene, variants in by_scene.items():
+                ep = None  # the scene's frames, read once for all its checkpoints
+                for v in variants:
+                    name = f"{scene}/{v}"
+                    w = self.ckpt_digest(scene, v)
+                    if w is None:
+                        self._say("open_loop", name, "not trained yet: no open-loop check")
+                        continue
+                    dg = _digest({"weights": w, "samples": OPEN_LOOP_SAMPLES})
+                    if self.manifest.is_done("open_loop", name, dg):
+                        continue
+                    out = self.ckpt(scene, v)
+                    if ep is None:
+                        ep = checkpoint_episodes(read_config(out), [str(self.store(scene))])
+                    data = self.manifest.item("collect", scene)["data_digest"]
+                    kind = self._flow_for(v)
+                    t0 = time.perf_counter()
+                    m = checkpoint_open_loop(
+                        out,
+                        episodes=ep,
+                        flow2future=self.flow_dir(kind) if kind else None,
+                        cache=self.out / "work" / scene / data[:16] / "cache",
+                        max_samples=OPEN_LOOP_SAMPLES,
+                    )
+                    self.manifest.set(
+                        "open_loop",
+                        name,
+                        status="done",
+                        inputs=dg,
+                        metrics=m,
+                        wall_s=round(time.perf_counter() - t0, 1),
+                    )
+                    self._say(
+                        "open_loop",
+                        name,
+                        f"chunk error {m['chunk_err_cm']:.2f} cm, first action "
+                        f"{m['first_action_err_cm']:.2f} cm, gripper {m['gripper_err_mm']:.1f} mm "
+                        f"({m['samples']} held-out samples)",
+                    )
+        finally:
+            torch.set_num_threads(threads)
 
     def _run_train(self, argv: list[str]) -> int:
         if self.nproc == 1:
@@ -920,6 +987,7 @@ class Pipeline:
             "collect": list(self.scenes),
             "flow": list(self.flow_kinds()),
             "train": [f"{s}/{v}" for s, v in self.train_items()],
+            "open_loop": [f"{s}/{v}" for s, v in self.train_items()],
             "eval": [f"{s}/{g}" for s, g, _ in self.eval_items()],
             "strips": [f"{self.strip_scene()}/{m}" for m in self.settings.modes],
         }

@@ -208,6 +208,31 @@ def _main_table(data: dict) -> list[str]:
     return lines + _missing_list(missing)
 
 
+def _open_loop_table(data: dict) -> list[str]:
+    """Each checkpoint's open-loop check (the manifest's ``open_loop`` items): chunk error,
+    first-action error and gripper error of sampled against demonstrated chunks on the
+    held-out episodes, with the demonstrations' own step for scale."""
+    items = data["manifest"]["stages"].get("open_loop", {})
+    if not items:
+        return ["No open-loop check in this run yet (the train stage makes it)."]
+    lines = [
+        "| task | checkpoint | chunk err [cm] | first action [cm] | step [cm] (demo) | "
+        "jerk [cm] (demo) | gripper [mm] | held-out samples |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, it in items.items():
+        m = it.get("metrics")
+        if it.get("status") != "done" or not m:
+            continue
+        scene, _, v = name.partition("/")
+        lines.append(
+            f"| {scene} | {v} | {m['chunk_err_cm']:.2f} | {m['first_action_err_cm']:.2f} | "
+            f"{m['step_cm']:.2f} ({m['demo_step_cm']:.2f}) | {m['jerk_cm']:.2f} "
+            f"({m['demo_jerk_cm']:.2f}) | {m['gripper_err_mm']:.1f} | {m['samples']} |"
+        )
+    return lines
+
+
 def _sweep_table(data: dict) -> list[str]:
     st, ref = data["study"], _reference()
     lines = ["| task | mode | Δ total [s] | H | success k/n = rate [95 % CI] | exec. time [s] |"]
@@ -517,6 +542,18 @@ def render_page(data: dict, run: Path, figures: dict[str, bool]) -> str:
     ]
     if figures.get("tasks"):
         lines += ["![success per task](figures/success_by_task.png)", ""]
+    lines += [
+        "## Open loop: sampled against demonstrated chunks",
+        "",
+        "Before any closed-loop episode, each checkpoint samples one chunk at evenly spaced "
+        "frames of the episodes its training held out, seeing what it saw in training, and "
+        "the chunk is compared with the demonstration's (mean over the chunk of the position "
+        "error; the first action; the commanded gripper width). Step and jerk of the sampled "
+        "chunks beside the demonstrations' show whether the samples are smooth.",
+        "",
+        *_open_loop_table(data),
+        "",
+    ]
     lines += ["## Latency sweep", ""]
     lines += [
         "The future-aware variants are trained for one H (4 steps at 10 Hz). Across the "

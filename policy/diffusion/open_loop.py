@@ -12,10 +12,13 @@ On held-out samples (the model sees the demonstration's observation, nothing is 
 
 from __future__ import annotations
 
+import shlex
+from pathlib import Path
+
 import numpy as np
 import torch
 
-from policy.diffusion.dataset import SampleSet
+from policy.diffusion.dataset import DataConfig, Episodes, SampleSet
 from policy.diffusion.policy import DiffusionPolicy
 
 
@@ -52,4 +55,120 @@ def open_loop_metrics(
     }
 
 
-__all__ = ["open_loop_metrics"]
+class OpenLoopError(ValueError):
+    """A checkpoint that cannot be checked on the data and flow given."""
+
+
+def held_out_arg(cfg: dict) -> int | None:
+    """The trainer's ``--val-episodes`` of a checkpoint (its ``config.json`` as ``cfg``; None:
+    the default, 10 % of each store)."""
+    argv = shlex.split(cfg.get("command", ""))
+    return int(argv[argv.index("--val-episodes") + 1]) if "--val-episodes" in argv else None
+
+
+def checkpoint_episodes(cfg: dict, stores: list[str] | None = None) -> Episodes:
+    """The frames a checkpoint (its ``config.json`` as ``cfg``) trained on, with its split:
+    ``stores`` (None: the stores it names), holding out what its training held out."""
+    from policy.diffusion.dataset import load_episodes
+
+    data = cfg["data"]
+    n_val = held_out_arg(cfg)
+    return load_episodes(
+        stores or data["stores"],
+        DataConfig(
+            val_episodes=n_val, gripper_key=data.get("gripper_key", DataConfig().gripper_key)
+        ),
+        flow=True,
+    )
+
+
+def checkpoint_open_loop(
+    ckpt: Path | str,
+    *,
+    episodes: Episodes | None = None,
+    stores: list[str] | None = None,
+    flow2future: Path | str | None = None,
+    cache: Path | str,
+    max_samples: int = 400,
+    split: str = "val",
+    seed: int = 0,
+) -> dict:
+    """The open-loop metrics of the checkpoint ``ckpt`` on its held-out episodes.
+
+    The model sees what it saw in training: the frames painted as its training painted them
+    (Flow2Future's predictions from ``cache``, or the store's labels) through its own stem.
+
+    Args:
+        ckpt: the checkpoint directory.
+        episodes: the frames, loaded once for several checkpoints of one store (None: read
+            ``stores``, or the stores the checkpoint names, with its split).
+        stores: the stores to read when ``episodes`` is None.
+        flow2future: the Flow2Future checkpoint a painted variant was trained with (None: the
+            directory its config names); its digest must be the recorded one.
+        cache: Flow2Future's prediction cache (the trainer's ``--cache``).
+        max_samples: at most this many samples, evenly spaced over the split.
+        split: ``val`` (held out) or ``train``.
+        seed: the sampling seed.
+
+    Returns:
+        :func:`open_loop_metrics`' figures, plus ``variant``, ``split``, ``weights`` (the
+        checkpoint's sha256), ``steps`` and ``train_time_s``.
+
+    Raises:
+        OpenLoopError: a bad split, or a Flow2Future checkpoint other than the training's.
+        CheckpointError / DatasetError: an unreadable checkpoint or store.
+    """
+    from policy.diffusion.checkpoint import load_policy
+    from policy.diffusion.dataset import stem_features
+    from policy.diffusion.train import dir_digest, painted_frames
+
+    if split not in ("val", "train"):
+        raise OpenLoopError(f"split must be 'val' or 'train', got {split!r}")
+    if max_samples < 1:
+        raise OpenLoopError(f"max_samples must be >= 1, got {max_samples}")
+    model, cfg = load_policy(Path(ckpt))
+    v, arch = model.variant, model.arch
+    data = cfg["data"]
+    ep = episodes if episodes is not None else checkpoint_episodes(cfg, stores)
+    n_held = len(np.unique(ep.episode[ep.split]))
+    if "val_episodes" in data and n_held != data["val_episodes"]:
+        raise OpenLoopError(
+            f"these episodes hold out {n_held}, the training of {ckpt} held out "
+            f"{data['val_episodes']}: the split is not the training's"
+        )
+    with torch.no_grad():
+        real = stem_features(model.stem, ep.images, arch.image_size)
+        feats = real
+        if v.uses_flow:
+            fl = cfg["flow"]
+            f2f = None
+            if fl.get("source") == "flow2future":
+                f2f = Path(flow2future or fl["flow2future"])
+                if dir_digest(f2f) != fl["flow2future_sha256"]:
+                    raise OpenLoopError(
+                        f"{ckpt} was trained on the flow of Flow2Future "
+                        f"{fl['flow2future_sha256'][:12]}; {f2f} is another checkpoint"
+                    )
+            painted, _ = painted_frames(ep, v, f2f, Path(cache), fl["painter"])
+            feats = stem_features(model.stem, painted, arch.image_size)
+    ss = SampleSet(ep, v, arch, feats, real)
+    pool = ss.val_ids if split == "val" else ss.train_ids
+    ids = pool[:: max(1, len(pool) // max_samples)][:max_samples]
+    m = open_loop_metrics(model, ss, ids, seed=seed)
+    m.update(
+        variant=v.name,
+        split=split,
+        weights=cfg["sha256"],
+        steps=cfg["train"]["steps"],
+        train_time_s=cfg["train"]["train_time_s"],
+    )
+    return m
+
+
+__all__ = [
+    "OpenLoopError",
+    "checkpoint_episodes",
+    "checkpoint_open_loop",
+    "held_out_arg",
+    "open_loop_metrics",
+]

@@ -160,6 +160,43 @@ def _load_state(out: Path, model, ema, opt, gen: torch.Generator, rng) -> int:
 # --- the loop ----------------------------------------------------------------------------------
 
 
+def painted_frames(
+    ep: Episodes,
+    v: VariantConfig,
+    flow2future: Path | None,
+    cache: Path,
+    painter: str,
+    progress: bool = False,
+) -> tuple[np.ndarray, dict]:
+    """The frames of ``ep`` with ``v``'s flow painted on, and the flow record of a checkpoint.
+
+    The flow is Flow2Future's predictions (``flow2future``, cached in ``cache``) or, with
+    ``flow2future`` None, the store's ground-truth labels; ``v`` paints the first
+    ``v.num_keypoints`` of them (:func:`policy.diffusion.flow_paint.select_keypoints`) in its
+    style, with ``painter``.
+    """
+    if flow2future is not None:
+        kp, fl, va, dg = predicted_flow(ep, flow2future, cache, progress)
+        flow_rec = {
+            "source": "flow2future",
+            "flow2future": str(flow2future),
+            "flow2future_sha256": dg,
+        }
+    else:
+        kp, fl, va = labels_flow(ep, ep.flow_keypoints.shape[1])  # the store's labels
+        flow_rec = {"source": FLOW_LABELS}
+    # the variant's K: the first K of the source's keypoints (flow_paint.select_keypoints)
+    k_paint = v.num_keypoints if v.uses_flow else None
+    painted = paint_frames(ep, kp, fl, va, v.paint_style, flow_paint.painter(painter), k_paint)
+    flow_rec.update(
+        painter=painter,
+        style=v.paint_style,
+        num_keypoints=k_paint or int(kp.shape[1]),
+        keypoint_selection=flow_paint.KEYPOINT_SELECTION,
+    )
+    return painted, flow_rec
+
+
 def build_samples(
     paths: list[str],
     v: VariantConfig,
@@ -187,24 +224,8 @@ def build_samples(
     flow_rec: dict = {"source": None}
     painted = None
     if v.uses_flow or need_bb:
-        if v.uses_flow and flow2future is not None:
-            kp, fl, va, dg = predicted_flow(ep, flow2future, cache, progress)
-            flow_rec = {
-                "source": "flow2future",
-                "flow2future": str(flow2future),
-                "flow2future_sha256": dg,
-            }
-        else:
-            kp, fl, va = labels_flow(ep, ep.flow_keypoints.shape[1])  # the store's labels
-            flow_rec = {"source": FLOW_LABELS}
-        # the variant's K: the first K of the source's keypoints (flow_paint.select_keypoints)
-        k_paint = v.num_keypoints if v.uses_flow else None
-        painted = paint_frames(ep, kp, fl, va, v.paint_style, paint_fn, k_paint)
-        flow_rec.update(
-            painter=painter,
-            style=v.paint_style,
-            num_keypoints=k_paint or int(kp.shape[1]),
-            keypoint_selection=flow_paint.KEYPOINT_SELECTION,
+        painted, flow_rec = painted_frames(
+            ep, v, flow2future if v.uses_flow else None, cache, painter, progress
         )
     if need_bb:
         if a.name != "cpu":

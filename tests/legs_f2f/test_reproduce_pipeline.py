@@ -67,6 +67,41 @@ def test_tiny_study_runs_every_stage_and_records_it(tiny_run) -> None:
     assert all(r["plan_h"] == "trained" for r in sweep)
     assert json.loads((run / "eval" / SCENE / "sweep" / "unavailable.json").read_text()) == []
     assert "eval     3/3 done" in out and "modes unavailable: oracle" not in out
+    # every checkpoint checked open loop on its held-out episode, against its own weights
+    ol = man["open_loop"]
+    assert set(ol) == want and "open_loop 5/5 done" in out
+    for name, it in ol.items():
+        m = it["metrics"]
+        assert it["status"] == "done" and m["weights"] == man["train"][name]["weights"]
+        assert m["samples"] >= 1 and m["split"] == "val"
+        assert 0.0 <= m["chunk_err_cm"] < 1e3 and 0.0 <= m["gripper_err_mm"] < 1e4
+    assert f"[open_loop] {SCENE}/f2f_ap: chunk error" in out
+
+
+def test_open_loop_check_refuses_another_flow_or_split(tiny_run, tmp_path: Path) -> None:
+    from policy.diffusion.checkpoint import read_config
+    from policy.diffusion.dataset import DataConfig, load_episodes
+    from policy.diffusion.open_loop import OpenLoopError, checkpoint_open_loop
+
+    run, _, _ = tiny_run
+    ckpt = run / "policy" / SCENE / "f2f_ap"
+    cache = next((run / "work" / SCENE).iterdir()) / "cache"
+    m = checkpoint_open_loop(ckpt, cache=cache, max_samples=3)
+    assert m["samples"] <= 3 and m["variant"] == "f2f_ap"
+    # the same figures when the frames are read once by the caller (the pipeline's path)
+    ep = load_episodes(read_config(ckpt)["data"]["stores"], DataConfig(), flow=True)
+    assert checkpoint_open_loop(ckpt, episodes=ep, cache=cache, max_samples=3) == m
+    other = tmp_path / "f2f"
+    shutil.copytree(run / "flow2future" / "full", other)
+    w = other / "model.safetensors"
+    w.write_bytes(w.read_bytes()[:-1] + bytes([w.read_bytes()[-1] ^ 1]))
+    with pytest.raises(OpenLoopError, match="another checkpoint"):
+        checkpoint_open_loop(ckpt, flow2future=other, cache=cache)
+    two = load_episodes(read_config(ckpt)["data"]["stores"], DataConfig(val_episodes=2), flow=True)
+    with pytest.raises(OpenLoopError, match="not the training's"):
+        checkpoint_open_loop(ckpt, episodes=two, cache=cache)
+    with pytest.raises(OpenLoopError, match="split"):
+        checkpoint_open_loop(ckpt, cache=cache, split="test")
 
 
 def test_rerun_skips_what_is_done_and_redoes_what_changed(tiny_run, capsys) -> None:
@@ -120,6 +155,7 @@ def test_results_page_shows_tables_intervals_and_what_is_missing(tiny_run) -> No
     assert "carrot_handover: not in this run's scenes" in text
     assert "| no future state |" in text and "5/20 = 0.25" in text  # the paper beside ours
     assert "Video strips" in text and "![f2f](figures/strip_f2f.png)" in text
+    assert "## Open loop" in text and f"| {SCENE} | f2f_ap | " in text
     assert "wrist view ô(t+H)" in text and "![oracle](figures/strip_oracle.png)" in text
     assert (page / "figures" / "strip_f2f.png").stat().st_size > 5000
     for f in ("success_vs_latency.png", "success_by_task.png"):
