@@ -50,7 +50,12 @@ def main(argv: list[str] | None = None) -> int:
         if key not in loaded:
             loaded = {key: checkpoint_episodes(cfg, a.data)}
         m = checkpoint_open_loop(
-            d, episodes=loaded[key], cache=a.cache, max_samples=a.max_samples, split=a.split
+            d,
+            episodes=loaded[key],
+            cache=a.cache,
+            max_samples=a.max_samples,
+            split=a.split,
+            own_data=a.data is None,
         )
         m["ckpt"] = str(d)
         rows.append(m)

@@ -92,6 +92,7 @@ def checkpoint_open_loop(
     max_samples: int = 400,
     split: str = "val",
     seed: int = 0,
+    own_data: bool = True,
 ) -> dict:
     """The open-loop metrics of the checkpoint ``ckpt`` on its held-out episodes.
 
@@ -109,6 +110,9 @@ def checkpoint_open_loop(
         max_samples: at most this many samples, evenly spaced over the split.
         split: ``val`` (held out) or ``train``.
         seed: the sampling seed.
+        own_data: the frames are the training's stores, so their held-out episodes must be
+            as many as the training held out (False: other stores, e.g. a store the
+            checkpoint never saw, held out as the trainer would).
 
     Returns:
         :func:`open_loop_metrics`' figures, plus ``variant``, ``split``, ``weights`` (the
@@ -131,7 +135,7 @@ def checkpoint_open_loop(
     data = cfg["data"]
     ep = episodes if episodes is not None else checkpoint_episodes(cfg, stores)
     n_held = len(np.unique(ep.episode[ep.split]))
-    if "val_episodes" in data and n_held != data["val_episodes"]:
+    if own_data and "val_episodes" in data and n_held != data["val_episodes"]:
         raise OpenLoopError(
             f"these episodes hold out {n_held}, the training of {ckpt} held out "
             f"{data['val_episodes']}: the split is not the training's"

@@ -100,6 +100,8 @@ def test_open_loop_check_refuses_another_flow_or_split(tiny_run, tmp_path: Path)
     two = load_episodes(read_config(ckpt)["data"]["stores"], DataConfig(val_episodes=2), flow=True)
     with pytest.raises(OpenLoopError, match="not the training's"):
         checkpoint_open_loop(ckpt, episodes=two, cache=cache)
+    # frames said to be other than the training's are held out as given
+    assert checkpoint_open_loop(ckpt, episodes=two, cache=cache, own_data=False)["samples"] > 0
     with pytest.raises(OpenLoopError, match="split"):
         checkpoint_open_loop(ckpt, cache=cache, split="test")
 
