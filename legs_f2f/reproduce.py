@@ -11,6 +11,11 @@ Each stage calls the project's own commands (as libraries, in this process)::
                                          vlash, f2f_ap) and OUT/ablation/SCENE/VARIANT,
                                          then each one's open-loop check on its held-out
                                          episodes (policy.diffusion.open_loop)
+             legs_f2f.collect --learner  with ``dagger_rounds`` N > 0, round r = 1..N:
+                                         OUT/dagger/rR/data/ (the round r - 1 checkpoints
+                                         drive, the expert labels), then every checkpoint
+                                         again in OUT/dagger/rR/{policy,ablation}/ on all
+                                         the data so far; round N's are evaluated
     eval     legs_f2f.eval               OUT/eval/SCENE/{main,sweep,ablation_ROW}
     page     legs_f2f.results_page       docs/results.md + docs/figures/ (``--page-dir``)
 
@@ -53,6 +58,8 @@ now: ``two_points`` paints the first 2 of Flow2Future's 4 keypoints in training 
 inference (:func:`policy.diffusion.flow_paint.select_keypoints`)."""
 
 
+DAGGER_VARIANT = {"sync": "umi", "vlash": "vlash", "f2f": "f2f_ap"}
+"""The bundle checkpoint each DAgger learner mode rolls out."""
 OPEN_LOOP_SAMPLES = 400
 """Held-out samples of each checkpoint's open-loop check (evenly spaced over its split)."""
 
@@ -161,6 +168,20 @@ class StudySettings:
         sweep_modes: modes of the sweep.
         render_size: wrist frame side rendered for the learned policy [px] (= collect_size).
         threads: torch threads of the trainings.
+        dagger_rounds: DAgger rounds after the first training (0: demonstrations alone).
+            Round r rolls out the checkpoints of round r - 1 as learners
+            (``legs_f2f.collect --learner``), the expert labelling every step, and trains
+            every checkpoint of the scene again on the demonstrations and every round's
+            relabelled episodes; the last round's checkpoints are the ones evaluated.
+        dagger_episodes: relabelled episodes per learner and round.
+        dagger_learners: how the learners drive (:data:`legs_f2f.data.dagger.LEARNER_MODES`:
+            ``sync`` runs ``umi``, ``vlash`` / ``f2f`` run that mode's checkpoint at its H).
+        dagger_beta: probability that the expert drives a segment of a relabelled episode.
+        dagger_seed: seed of the first relabelled episode (learner l of round r starts at
+            ``dagger_seed + ((r - 1) len(dagger_learners) + l) dagger_episodes``).
+        dagger_label_tolerance, dagger_planned_close, dagger_adopt_grasp: the labeller's
+            settings (``legs_f2f.collect --label-tolerance / --label-planned-close /
+            --label-adopt-grasp``; the defaults are the shipped carrot bundle's last rounds').
     """
 
     collect_episodes: int = 200
@@ -194,6 +215,14 @@ class StudySettings:
     sweep_modes: tuple[str, ...] = ("naive_async", "vlash", "f2f")
     render_size: int = 96
     threads: int = 1
+    dagger_rounds: int = 0
+    dagger_episodes: int = 100
+    dagger_learners: tuple[str, ...] = ("sync", "vlash", "f2f")
+    dagger_beta: float = 0.1
+    dagger_seed: int = 20000
+    dagger_label_tolerance: float = 2.0
+    dagger_planned_close: bool = True
+    dagger_adopt_grasp: bool = True
 
     def __post_init__(self) -> None:
         from legs_f2f.runtime.modes import MODES
@@ -270,6 +299,60 @@ class StudySettings:
                 f"sweep seeds {self.eval_seed}.. overlap the demonstrations' "
                 f"{self.collect_seed}..{self.collect_seed + self.collect_episodes - 1}"
             )
+
+        self._check_dagger()
+
+    def _check_dagger(self) -> None:
+        from legs_f2f.data.dagger import LEARNER_MODES
+
+        r = self.dagger_rounds
+        if isinstance(r, bool) or not isinstance(r, int) or r < 0:
+            raise StudyError(f"dagger_rounds must be an int >= 0, got {r!r}")
+        # a store holds out its last episodes: a relabelled one needs 2 at least
+        for n, least in (("dagger_episodes", 2), ("dagger_seed", 0)):
+            v = getattr(self, n)
+            if isinstance(v, bool) or not isinstance(v, int) or v < least:
+                raise StudyError(f"{n} must be an int >= {least}, got {v!r}")
+        if not self.dagger_learners or len(set(self.dagger_learners)) != len(self.dagger_learners):
+            raise StudyError(f"dagger_learners must be distinct modes, got {self.dagger_learners}")
+        for m in self.dagger_learners:
+            if m not in LEARNER_MODES:
+                raise StudyError(f"dagger learner {m!r} unknown; valid: {', '.join(LEARNER_MODES)}")
+            if DAGGER_VARIANT[m] not in self.variants:
+                raise StudyError(
+                    f"dagger learner {m!r} drives the bundle's {DAGGER_VARIANT[m]!r}, "
+                    "which the variants leave out"
+                )
+        for n in ("dagger_planned_close", "dagger_adopt_grasp"):
+            if not isinstance(getattr(self, n), bool):
+                raise StudyError(f"{n} must be true or false, got {getattr(self, n)!r}")
+        if not 0.0 <= self.dagger_beta <= 1.0:
+            raise StudyError(f"dagger_beta must be in [0, 1], got {self.dagger_beta!r}")
+        if not 1.0 <= self.dagger_label_tolerance <= 5.0:
+            raise StudyError(
+                f"dagger_label_tolerance must be in [1, 5], got {self.dagger_label_tolerance!r}"
+            )
+        if r:
+            lo = self.dagger_seed
+            hi = lo + r * len(self.dagger_learners) * self.dagger_episodes
+            n_eval = max(self.eval_episodes, self.sweep_episodes or 0)
+            for what, a, b in (
+                (
+                    "the demonstrations'",
+                    self.collect_seed,
+                    self.collect_seed + self.collect_episodes,
+                ),
+                ("the evaluation's", self.eval_seed, self.eval_seed + n_eval),
+            ):
+                if lo < b and a < hi:
+                    raise StudyError(
+                        f"DAgger seeds {lo}..{hi - 1} overlap {what} {a}..{b - 1}: move dagger_seed"
+                    )
+
+    def dagger_seed_of(self, round_: int, learner: str) -> int:
+        """The seed of the first relabelled episode of ``learner`` in round ``round_`` (>= 1)."""
+        k = (round_ - 1) * len(self.dagger_learners) + self.dagger_learners.index(learner)
+        return self.dagger_seed + k * self.dagger_episodes
 
     def episodes_of(self, group: str) -> int:
         """Evaluation episodes per cell of an evaluation group (``main``, ``sweep``, ...)."""
@@ -431,13 +514,42 @@ class Pipeline:
     def flow_dir(self, kind: str) -> Path:
         return self.out / "flow2future" / kind
 
-    def bundle(self, scene: str) -> Path:
-        return self.out / "policy" / scene
+    def _round(self, round_: int | None) -> int:
+        return self.settings.dagger_rounds if round_ is None else round_
 
-    def ckpt(self, scene: str, variant: str) -> Path:
+    def _round_root(self, round_: int | None) -> Path:
+        r = self._round(round_)
+        return self.out if r == 0 else self.out / "dagger" / f"r{r}"
+
+    def bundle(self, scene: str, round_: int | None = None) -> Path:
+        """The bundle of ``scene`` trained in DAgger round ``round_`` (None: the last, the one
+        evaluated; round 0 trains on the demonstrations alone)."""
+        return self._round_root(round_) / "policy" / scene
+
+    def ckpt(self, scene: str, variant: str, round_: int | None = None) -> Path:
         if variant in MAIN_VARIANTS:
-            return self.bundle(scene) / variant
-        return self.out / "ablation" / scene / variant
+            return self.bundle(scene, round_) / variant
+        return self._round_root(round_) / "ablation" / scene / variant
+
+    def train_name(self, scene: str, variant: str, round_: int | None = None) -> str:
+        """The manifest name of a checkpoint (``SCENE/VARIANT``, ``@rN`` after DAgger round N)."""
+        r = self._round(round_)
+        return f"{scene}/{variant}" + (f"@r{r}" if r else "")
+
+    def dagger_store(self, scene: str, round_: int, learner: str) -> Path:
+        return self.out / "dagger" / f"r{round_}" / "data" / f"{scene}_{learner}.zarr"
+
+    def dagger_digests(self, scene: str, round_: int) -> list[str] | None:
+        """The data digests of the relabelled stores of rounds 1 .. ``round_`` (None: one is
+        not recorded yet)."""
+        out = []
+        for r in range(1, round_ + 1):
+            for m in self.settings.dagger_learners:
+                it = self.manifest.item("dagger", f"{scene}/r{r}/{m}")
+                if not it or it.get("status") != "done":
+                    return None
+                out.append(it["data_digest"])
+        return out
 
     def eval_dir(self, scene: str, group: str) -> Path:
         return self.out / "eval" / scene / group
@@ -469,8 +581,8 @@ class Pipeline:
             items += [(s, v) for v in vs]
         return items
 
-    def ckpt_digest(self, scene: str, variant: str) -> str | None:
-        it = self.manifest.item("train", f"{scene}/{variant}")
+    def ckpt_digest(self, scene: str, variant: str, round_: int | None = None) -> str | None:
+        it = self.manifest.item("train", self.train_name(scene, variant, round_))
         return it.get("weights") if it and it.get("status") == "done" else None
 
     # --- stages -------------------------------------------------------------------------------
@@ -627,9 +739,107 @@ class Pipeline:
         return "no_heatmap" if variant == "no_heatmap" else "full"
 
     def train(self) -> None:
+        """Round 0 on the demonstrations, then each DAgger round: its relabelled episodes
+        (:meth:`dagger`) and every checkpoint trained again on all the data so far; then the
+        open-loop check of the last round's checkpoints."""
+        for r in range(self.settings.dagger_rounds + 1):
+            if r:
+                self.dagger(r)
+            self._train_round(r)
+        self.open_loop()
+
+    def dagger(self, round_: int) -> None:
+        """DAgger round ``round_``'s relabelled episodes: per scene and learner mode, the
+        checkpoint of round ``round_ - 1`` drives the floating gripper and the expert labels
+        every step (``legs_f2f.collect --learner``), into ``OUT/dagger/rN/data/``."""
+        from legs_f2f.collect import CollectConfig, collect
+        from legs_f2f.data import ReplayBuffer
+        from legs_f2f.scenes import SCENES
+        from policy.flow2future.dataset import store_digest
+
+        st = self.settings
+        for scene in self.scenes:
+            for m in st.dagger_learners:
+                name = f"{scene}/r{round_}/{m}"
+                v = DAGGER_VARIANT[m]
+                w = self.ckpt_digest(scene, v, round_ - 1)
+                if w is None:
+                    raise StudyError(
+                        f"DAgger {name} rolls out {self.train_name(scene, v, round_ - 1)}, "
+                        "which is not trained"
+                    )
+                seed = st.dagger_seed_of(round_, m)
+                want = {
+                    "scene": scene,
+                    "scene_version": SCENES[scene].version,
+                    "learner": w,
+                    "mode": m,
+                    "episodes": st.dagger_episodes,
+                    "seed": seed,
+                    "beta": st.dagger_beta,
+                    "label_tolerance": st.dagger_label_tolerance,
+                    "planned_close": st.dagger_planned_close,
+                    "adopt_grasp": st.dagger_adopt_grasp,
+                    "size": st.collect_size,
+                }
+                dg = _digest(want)
+                path = self.dagger_store(scene, round_, m)
+                if self.manifest.is_done("dagger", name, dg) and path.exists():
+                    self._say("dagger", name, "done, skipped (same learner and settings)")
+                    continue
+                if self._taken("dagger", name):
+                    continue
+                prev = self.manifest.item("dagger", name) or {}
+                resume = prev.get("inputs") == dg and path.exists()
+                self._say(
+                    "dagger",
+                    name,
+                    f"{'resuming' if resume else 'recording'} {st.dagger_episodes} episodes, "
+                    f"{self.train_name(scene, v, round_ - 1)} driving ({m})",
+                )
+                self.manifest.set("dagger", name, status="running", pid=os.getpid(), inputs=dg)
+                t0 = time.perf_counter()
+                cfg = CollectConfig(
+                    scene=scene,
+                    episodes=st.dagger_episodes,
+                    out=path,
+                    size=st.collect_size,
+                    seed=seed,
+                    resume=resume,
+                    overwrite=not resume and path.exists(),
+                    learner=self.bundle(scene, round_ - 1),
+                    beta=st.dagger_beta,
+                    learner_mode=m,
+                    label_tolerance=st.dagger_label_tolerance,
+                    label_planned_close=st.dagger_planned_close,
+                    label_adopt_grasp=st.dagger_adopt_grasp,
+                    workers=self.workers,
+                    ray_address=self.ray_address,
+                )
+                summary = collect(cfg, progress=self.progress)
+                data = store_digest(ReplayBuffer.open(path))
+                self.manifest.set(
+                    "dagger",
+                    name,
+                    status="done",
+                    inputs=dg,
+                    data_digest=data,
+                    outputs=[str(path)],
+                    episodes=summary["episodes"],
+                    learner_success=summary["success_rate"],
+                    wall_s=round(time.perf_counter() - t0, 1),
+                )
+                self._say(
+                    "dagger",
+                    name,
+                    f"done: {summary['episodes']} episodes, success with the expert's help "
+                    f"{summary['success_rate']:.0%}, data {data[:12]}",
+                )
+
+    def _train_round(self, round_: int) -> None:
         st = self.settings
         for scene, v in self.train_items():
-            name = f"{scene}/{v}"
+            name = self.train_name(scene, v, round_)
             data = self.data_digest(scene)
             if data is None:
                 raise StudyError(f"no collected store for {scene}: run the collect stage")
@@ -650,8 +860,19 @@ class Pipeline:
                 "val_episodes": st.val_episodes,
                 "nproc": self.nproc,
             }
+            stores = [str(self.store(scene))]
+            if round_:
+                relabelled = self.dagger_digests(scene, round_)
+                if relabelled is None:
+                    raise StudyError(f"{name} trains on DAgger round {round_}: not recorded yet")
+                inputs["dagger"] = relabelled
+                stores += [
+                    str(self.dagger_store(scene, r, m))
+                    for r in range(1, round_ + 1)
+                    for m in st.dagger_learners
+                ]
             dg = _digest(inputs)
-            out = self.ckpt(scene, v)
+            out = self.ckpt(scene, v, round_)
             if self.manifest.is_done("train", name, dg) and (out / "model.safetensors").exists():
                 self._say("train", name, "done, skipped (same data, flow and settings)")
                 continue
@@ -662,7 +883,8 @@ class Pipeline:
             if not resume and out.exists():
                 shutil.rmtree(out)
             work = self.out / "work" / scene / data[:16]  # the stem and cache of this data
-            argv = ["--data", str(self.store(scene)), "--variant", v, "--config", st.policy_config]
+            argv = [a for p in stores for a in ("--data", p)]
+            argv += ["--variant", v, "--config", st.policy_config]
             argv += [
                 "--out",
                 str(out),
@@ -702,12 +924,12 @@ class Pipeline:
                 wall_s=round(time.perf_counter() - t0, 1),
             )
             self._say("train", name, f"done: weights {w[:12]}")
-        self.open_loop()
 
     def open_loop(self) -> None:
         """The open-loop check of every trained checkpoint (after the trainings): sampled
         chunks against the demonstrated ones on the episodes its training held out
-        (:func:`policy.diffusion.open_loop.checkpoint_open_loop`), recorded in the manifest
+        (:func:`policy.diffusion.open_loop.checkpoint_open_loop`; after DAgger rounds, the
+        demonstrations' held-out episodes), recorded in the manifest
         (stage ``open_loop``) and shown on the page beside the closed-loop rates; redone when
         the weights change."""
         import torch
@@ -725,7 +947,7 @@ class Pipeline:
             for scene, variants in by_scene.items():
                 ep = None  # the scene's frames, read once for all its checkpoints
                 for v in variants:
-                    name = f"{scene}/{v}"
+                    name = self.train_name(scene, v)
                     w = self.ckpt_digest(scene, v)
                     if w is None:
                         self._say("open_loop", name, "not trained yet: no open-loop check")
@@ -734,7 +956,7 @@ class Pipeline:
                     if self.manifest.is_done("open_loop", name, dg):
                         continue
                     out = self.ckpt(scene, v)
-                    if ep is None:
+                    if ep is None:  # the demonstrations, held out as the training held out
                         ep = checkpoint_episodes(read_config(out), [str(self.store(scene))])
                     data = self.manifest.item("collect", scene)["data_digest"]
                     kind = self._flow_for(v)
@@ -745,6 +967,9 @@ class Pipeline:
                         flow2future=self.flow_dir(kind) if kind else None,
                         cache=self.out / "work" / scene / data[:16] / "cache",
                         max_samples=OPEN_LOOP_SAMPLES,
+                        # after DAgger the training read more stores: its held-out episodes
+                        # of the demonstrations are these, the others are not checked
+                        own_data=st.dagger_rounds == 0,
                     )
                     self.manifest.set(
                         "open_loop",
@@ -986,8 +1211,18 @@ class Pipeline:
         return {
             "collect": list(self.scenes),
             "flow": list(self.flow_kinds()),
-            "train": [f"{s}/{v}" for s, v in self.train_items()],
-            "open_loop": [f"{s}/{v}" for s, v in self.train_items()],
+            "dagger": [
+                f"{s}/r{r}/{m}"
+                for r in range(1, self.settings.dagger_rounds + 1)
+                for s in self.scenes
+                for m in self.settings.dagger_learners
+            ],
+            "train": [
+                self.train_name(s, v, r)
+                for r in range(self.settings.dagger_rounds + 1)
+                for s, v in self.train_items()
+            ],
+            "open_loop": [self.train_name(s, v) for s, v in self.train_items()],
             "eval": [f"{s}/{g}" for s, g, _ in self.eval_items()],
             "strips": [f"{self.strip_scene()}/{m}" for m in self.settings.modes],
         }
@@ -996,6 +1231,8 @@ class Pipeline:
         self.manifest.reload()
         lines = [f"study {self.out}:"]
         for stage, names in self.expected().items():
+            if not names:  # e.g. no DAgger rounds
+                continue
             done = [
                 n for n in names if (self.manifest.item(stage, n) or {}).get("status") == "done"
             ]

@@ -525,8 +525,14 @@ def render_page(data: dict, run: Path, figures: dict[str, bool]) -> str:
         ]
     lines += [
         f"Settings: {st['collect_episodes']} demonstrations per task at {st['collect_size']}², "
-        f"Flow2Future {st['flow_steps']} steps, policies {st['train_steps']} steps each; "
-        f"{st['eval_episodes']} evaluation episodes per cell from seed {st['eval_seed']}"
+        f"Flow2Future {st['flow_steps']} steps, policies {st['train_steps']} steps each"
+        + (
+            f" after {st['dagger_rounds']} DAgger round(s) of {st['dagger_episodes']} relabelled "
+            f"episodes per learner ({', '.join(st['dagger_learners'])}); "
+            if st.get("dagger_rounds")
+            else "; "
+        )
+        + f"{st['eval_episodes']} evaluation episodes per cell from seed {st['eval_seed']}"
         + (
             f" ({st['sweep_episodes']} per cell of the latency sweep), "
             if st.get("sweep_episodes")

@@ -284,3 +284,66 @@ def test_flow_inputs_do_not_depend_on_the_order_of_scene(tmp_path: Path) -> None
             ("moving_banana", "d-moving_banana"),
         ]
     )
+
+
+def test_dagger_round_trains_again_on_relabelled_episodes(tiny_run, tmp_path: Path, capsys) -> None:
+    """One DAgger round at tiny settings: the round-0 checkpoints drive, the expert labels,
+    every checkpoint trains again on all the data, and the round-1 bundle is the one
+    evaluated; a rerun skips all of it; round 0 stays as it was."""
+    src, _, _ = tiny_run
+    run = tmp_path / "run"
+    shutil.copytree(src, run)
+    before = json.loads((run / "manifest.json").read_text())["stages"]
+    st = replace(
+        TINY,
+        dagger_rounds=1,
+        dagger_episodes=2,
+        dagger_learners=("sync", "f2f"),
+        sweep_scenes=(),
+        modes=("sync",),
+        ablations=(),
+    )
+    pipe = Pipeline(out=run, scenes=(SCENE,), settings=st, progress=False, page_dir=tmp_path)
+    pipe.run(("train", "eval"))
+    out = capsys.readouterr().out
+    man = json.loads((run / "manifest.json").read_text())["stages"]
+    for m in ("sync", "f2f"):
+        it = man["dagger"][f"{SCENE}/r1/{m}"]
+        assert it["status"] == "done" and it["episodes"] == 2
+        assert (run / "dagger" / "r1" / "data" / f"{SCENE}_{m}.zarr").is_dir()
+    # the learner of each store is the round-0 checkpoint of its mode
+    assert f"{SCENE}/f2f_ap driving (f2f)" in out and f"{SCENE}/umi driving (sync)" in out
+    for v in ("umi", "mf_umi", "vlash", "f2f_ap"):
+        r0, r1 = man["train"][f"{SCENE}/{v}"], man["train"][f"{SCENE}/{v}@r1"]
+        assert r0 == before["train"][f"{SCENE}/{v}"]  # round 0 untouched
+        assert r1["status"] == "done" and r1["weights"] != r0["weights"]
+        cfg = json.loads((run / "dagger" / "r1" / "policy" / SCENE / v / "config.json").read_text())
+        assert len(cfg["data"]["stores"]) == 3  # the demonstrations and both relabelled stores
+        assert man["open_loop"][f"{SCENE}/{v}@r1"]["metrics"]["weights"] == r1["weights"]
+    # the evaluation runs the round-1 bundle
+    assert man["eval"][f"{SCENE}/main"]["inputs"] != before["eval"][f"{SCENE}/main"]["inputs"]
+    Pipeline(out=run, scenes=(SCENE,), settings=st, progress=False, page_dir=tmp_path).run(
+        ("train", "eval")
+    )
+    out = capsys.readouterr().out
+    assert "recording" not in out and "training" not in out and "episodes, modes" not in out
+    assert out.count("[dagger]") == 2 and "done, skipped (same learner and settings)" in out
+
+
+def test_dagger_settings_are_checked() -> None:
+    with pytest.raises(StudyError, match="dagger_rounds"):
+        StudySettings(dagger_rounds=-1)
+    with pytest.raises(StudyError, match="dagger_episodes must be an int >= 2"):
+        StudySettings(dagger_episodes=1)
+    with pytest.raises(StudyError, match="dagger learner 'umi' unknown"):
+        StudySettings(dagger_rounds=1, dagger_learners=("umi",))
+    with pytest.raises(StudyError, match="overlap the evaluation's"):
+        StudySettings(dagger_rounds=1, dagger_seed=9990)
+    with pytest.raises(StudyError, match="leave out"):
+        StudySettings(dagger_learners=("vlash",), variants=("umi",))
+    with pytest.raises(StudyError, match="true or false"):
+        StudySettings().with_overrides({"dagger_planned_close": "yes"})
+    st = StudySettings(dagger_rounds=2, dagger_episodes=10)
+    assert [st.dagger_seed_of(r, m) for r in (1, 2) for m in st.dagger_learners] == [
+        20000, 20010, 20020, 20030, 20040, 20050
+    ]  # fmt: skip
