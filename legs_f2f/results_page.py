@@ -23,6 +23,7 @@ import json
 import math
 import re
 import shutil
+import statistics
 import sys
 from pathlib import Path
 
@@ -217,10 +218,20 @@ def _open_loop_table(data: dict) -> list[str]:
         return ["No open-loop check in this run yet (the train stage makes it)."]
     lines = [
         "| task | checkpoint | chunk err [cm] | first action [cm] | step [cm] (demo) | "
-        "jerk [cm] (demo) | gripper [mm] | held-out samples |",
-        "|---|---|---|---|---|---|---|---|",
+        "jerk [cm] (demo) | gripper [mm] | held-out samples | closed loop (mode) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, it in items.items():
+    scenes = list(data["study"]["scenes"])
+    bundle = ("umi", "mf_umi", "vlash", "f2f_ap")
+
+    def order(name: str) -> tuple:
+        scene, _, v = name.partition("/")
+        v = v.split("@")[0]
+        return (scenes.index(scene) if scene in scenes else len(scenes), v not in bundle,
+                bundle.index(v) if v in bundle else 0, v)  # fmt: skip
+
+    for name in sorted(items, key=order):
+        it = items[name]
         m = it.get("metrics")
         if it.get("status") != "done" or not m:
             continue
@@ -228,9 +239,25 @@ def _open_loop_table(data: dict) -> list[str]:
         lines.append(
             f"| {scene} | {v} | {m['chunk_err_cm']:.2f} | {m['first_action_err_cm']:.2f} | "
             f"{m['step_cm']:.2f} ({m['demo_step_cm']:.2f}) | {m['jerk_cm']:.2f} "
-            f"({m['demo_jerk_cm']:.2f}) | {m['gripper_err_mm']:.1f} | {m['samples']} |"
+            f"({m['demo_jerk_cm']:.2f}) | {m['gripper_err_mm']:.1f} | {m['samples']} | "
+            f"{_closed_loop_of(data, scene, v.split('@')[0])} |"
         )
     return lines
+
+
+_MODE_OF = {"umi": "sync", "mf_umi": "mf_umi", "vlash": "vlash", "f2f_ap": "f2f"}
+"""The main table's mode that runs each bundle checkpoint (``umi`` also runs
+``naive_async`` and ``rtc``)."""
+
+
+def _closed_loop_of(data: dict, scene: str, variant: str) -> str:
+    """The closed-loop success of a checkpoint at the paper's latency: its main-table mode, or
+    its ablation row (``–`` where not evaluated yet)."""
+    mode = _MODE_OF.get(variant, "f2f")
+    group = "main" if variant in _MODE_OF else f"ablation_{variant}"
+    g = data["groups"].get((scene, group))
+    r = next((r for r in (g["results"] if g else []) if r["mode"] == mode), None)
+    return "–" if r is None else f"{_cell(r)} ({mode})"
 
 
 def _sweep_table(data: dict) -> list[str]:
@@ -319,6 +346,13 @@ def _rate(r: dict) -> str:
     return f"{k / n:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
+def _sep(a: dict, b: dict) -> str:
+    """Whether the 95 % intervals of two rows overlap."""
+    la, ha = wilson(_successes(a), a["episodes"])
+    lb, hb = wilson(_successes(b), b["episodes"])
+    return "intervals separate" if ha < lb or hb < la else "intervals overlap"
+
+
 def _goals(data: dict) -> list[str]:
     """The issue's goals, each checked on this run's numbers (or missing, with why)."""
     st = data["study"]
@@ -342,10 +376,16 @@ def _goals(data: dict) -> list[str]:
             out.append(f"- {scene}: F2F-AP best learned mode: missing (no f2f or no baseline)")
             continue
         best = max(others, key=lambda r: r["success_rate"])
-        ok = f["success_rate"] >= best["success_rate"]
+        fr, br = f["success_rate"], best["success_rate"]
+        if fr == 0.0 and br == 0.0:
+            verdict = "does not hold: no learned mode succeeds"
+        elif fr >= br:
+            verdict = "holds" + (f" (tied with {best['mode']})" if fr == br else "")
+        else:
+            verdict = "does not hold"
         out.append(
-            f"- {scene}: F2F-AP best learned mode: {'holds' if ok else 'does not hold'} "
-            f"(f2f {_rate(f)}; best baseline {best['mode']} {_rate(best)})"
+            f"- {scene}: F2F-AP best learned mode: {verdict} "
+            f"(f2f {_rate(f)}; best baseline {best['mode']} {_rate(best)}; {_sep(f, best)})"
         )
     # 2. ≥ 20 points above vlash and naive_async
     for scene in ("moving_banana", "pullback_car"):
@@ -368,9 +408,11 @@ def _goals(data: dict) -> list[str]:
             out.append(f"- {scene}: f2f within 0.10 of the oracle: missing ({why})")
             continue
         d = o["success_rate"] - f["success_rate"]
+        verdict = "holds" if d <= 0.1 else "does not hold"
+        if o["success_rate"] == 0.0 and f["success_rate"] == 0.0:
+            verdict = "holds only vacuously (neither succeeds)"
         out.append(
-            f"- {scene}: f2f within 0.10 of the oracle: {'holds' if d <= 0.1 else 'does not hold'}"
-            f" ({_rate(f)} vs {_rate(o)})"
+            f"- {scene}: f2f within 0.10 of the oracle: {verdict} ({_rate(f)} vs {_rate(o)})"
         )
     # 4. carrot handover ≥ 0.90, execution time ≤ 0.8 × naive async's
     f, b = get("carrot_handover", "f2f"), get("carrot_handover", "naive_async")
@@ -406,12 +448,10 @@ def _goals(data: dict) -> list[str]:
                 out.append(f"- {scene}: {name} below the full model: missing ({absent(scene)})")
                 continue
             below = r["success_rate"] < full["success_rate"]
-            lo_f = wilson(_successes(full), full["episodes"])[0]
-            hi_r = wilson(_successes(r), r["episodes"])[1]
-            sep = "intervals separate" if hi_r < lo_f else "intervals overlap"
             out.append(
                 f"- {scene}: {name} below the full model: "
-                f"{'holds' if below else 'does not hold'} ({_rate(r)} vs {_rate(full)}; {sep})"
+                f"{'holds' if below else 'does not hold'} ({_rate(r)} vs {_rate(full)}; "
+                f"{_sep(r, full)})"
             )
     # 6. throughput
     tps = []
@@ -421,11 +461,14 @@ def _goals(data: dict) -> list[str]:
             tps.append((tp["episodes_per_min_per_worker"], f"{scene}/{g}", tp))
     if tps:
         lo = min(tps)
+        med = statistics.median(t[0] for t in tps)
         out.append(
             f"- learned evaluation ≥ 5 episodes/min per worker: "
             f"{'holds' if lo[0] >= 5 else 'does not hold'} (slowest {lo[1]}: {lo[0]:.1f} per "
-            f"worker over {lo[2]['episodes']} episodes, {lo[2]['workers']} worker(s); "
-            f"fastest {max(tps)[0]:.1f}; episode length and machine load set it)"
+            f"worker over {lo[2]['episodes']} episodes, {lo[2]['workers']} worker(s); median "
+            f"{med:.1f} and fastest {max(tps)[0]:.1f} over {len(tps)} evaluations, each "
+            "measured over the episodes its last run added, on a machine shared with the "
+            "study's other work; episode length and machine load set it)"
         )
     else:
         out.append("- learned evaluation ≥ 5 episodes/min per worker: missing (no throughput)")
@@ -581,8 +624,11 @@ def render_page(data: dict, run: Path, figures: dict[str, bool]) -> str:
         "## The issue's goals on these numbers",
         "",
         "Each goal checked mechanically on the tables above (rates with their 95 % "
-        "intervals); with one episode per cell an interval spans most of [0, 1], so a "
-        "verdict is only as strong as its interval.",
+        f"intervals); at {st['eval_episodes']} episodes per cell a rate of 0.5 has the "
+        f"interval [{wilson(st['eval_episodes'] // 2, st['eval_episodes'])[0]:.2f}, "
+        f"{wilson(st['eval_episodes'] // 2, st['eval_episodes'])[1]:.2f}], so a verdict is "
+        "only as strong as its interval: two rates whose intervals overlap are not told apart "
+        "by this run.",
         "",
         *_goals(data),
         "",
