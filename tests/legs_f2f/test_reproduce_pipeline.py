@@ -347,3 +347,29 @@ def test_dagger_settings_are_checked() -> None:
     assert [st.dagger_seed_of(r, m) for r in (1, 2) for m in st.dagger_learners] == [
         20000, 20010, 20020, 20030, 20040, 20050
     ]  # fmt: skip
+
+
+def test_goal_verdicts_do_not_call_a_tie_at_zero_a_win() -> None:
+    from legs_f2f.results_page import _goals
+
+    def row(mode: str, k: int, n: int = 20) -> dict:
+        return {"mode": mode, "success_rate": k / n, "episodes": n, "failures": {},
+                "mean_execution_time_s": None}  # fmt: skip
+
+    def goals(rates: dict[str, int]) -> list[str]:
+        study = {"scenes": ["hammer_handover"], "ablations": [], "eval_episodes": 20}
+        res = [row(m, k) for m, k in rates.items()]
+        data = {"study": study, "groups": {("hammer_handover", "main"): {"results": res}},
+                "manifest": {"stages": {}}}  # fmt: skip
+        return _goals(data)
+
+    zero = goals({"f2f": 0, "sync": 0, "vlash": 0, "oracle": 0})
+    assert "F2F-AP best learned mode: does not hold: no learned mode succeeds" in zero[0]
+    assert any("oracle: holds only vacuously (neither succeeds)" in g for g in zero)
+    tie = goals({"f2f": 5, "sync": 5, "oracle": 6})
+    assert "best learned mode: holds (tied with sync)" in tie[0] and "intervals overlap" in tie[0]
+    win = goals({"f2f": 18, "sync": 2, "oracle": 18})
+    assert "best learned mode: holds (f2f" in win[0] and "intervals separate" in win[0]
+    lose = goals({"f2f": 2, "sync": 5, "oracle": 9})
+    assert "best learned mode: does not hold (f2f" in lose[0]
+    assert any("oracle: does not hold" in g for g in lose)
