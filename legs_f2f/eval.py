@@ -198,12 +198,19 @@ class EvalConfig:
             object.__setattr__(self, "video", Path(self.video))
 
 
+def _policy_id(spec: str) -> str:
+    """A policy spec as an episode key holds it: a path that exists by its real path, so the
+    episodes of a run stay its own when the run is reached through another path (moved, or
+    behind a symlink); anything else (a name, ``""``) as it is."""
+    return os.path.realpath(spec) if spec and os.path.exists(spec) else spec
+
+
 def _key(rec: dict) -> tuple:
     lat = rec["latency_s"]
     return (
         rec["scene"],
         rec["robot"],
-        rec["policy"],
+        _policy_id(rec["policy"]),
         rec["mode"],
         lat["obs"],
         lat["inference"],

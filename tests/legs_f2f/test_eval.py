@@ -154,3 +154,23 @@ def test_a_learned_evaluation_runs_torch_on_one_thread(tmp_path: Path) -> None:
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+def test_episodes_of_a_run_reached_through_another_path_are_its_own(tmp_path: Path) -> None:
+    """An episode's key holds the policy by its real path: a run moved behind a symlink
+    resumes its episodes instead of running them again."""
+    from legs_f2f.eval import _key
+
+    real = tmp_path / "runs" / "study" / "policy" / "moving_banana"
+    real.mkdir(parents=True)
+    (tmp_path / "old").symlink_to(tmp_path / "runs" / "study")
+    lat = {"obs": 0.125, "inference": 0.2, "controller": 0.05}
+    rec = {"scene": "moving_banana", "robot": "ur5e", "mode": "f2f", "latency_s": lat}
+    old = {**rec, "policy": str(tmp_path / "old" / "policy" / "moving_banana")}
+    assert _key(old) == _key({**rec, "policy": str(real)})
+    other = tmp_path / "runs" / "other"
+    other.mkdir()
+    assert _key({**rec, "policy": str(other)}) != _key(old)
+    # a name (or a path that does not exist) is kept as it is
+    assert _key({**rec, "policy": "expert"})[2] == "expert"
+    assert _key({**rec, "policy": "gone/bundle"})[2] == "gone/bundle"
