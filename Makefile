@@ -21,6 +21,8 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --force-reinstall --no-deps \
 		"opencv-python-headless==$$($(BIN)/python -c "import importlib.metadata as m; print(m.version('opencv-python-headless'))")"
 	$(BIN)/python -c "import cv2, unitree_sdk2py"
+	# The controller's compiled QP core (wbc/core/wbc_core.cpp, about two minutes).
+	$(BIN)/python -m wbc.core
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -319,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robot", default="go2_saber", choices=("go2_saber", "ur5e"))
     p.add_argument("--recording", type=Path, default=None, help="default: robots/ROBOT/ticks.npz")
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--qp-backend", default=None, choices=("placo", "osqp"))
+    p.add_argument("--qp-backend", default=None, choices=("placo", "osqp", "core"))
     p.add_argument("--rate", type=float, default=500.0, help="tick rate for the budget [Hz]")
     p.add_argument(
         "--gc",

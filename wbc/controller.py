@@ -58,9 +58,10 @@ class ControllerConfig:
 
     Attributes:
         mode: ``"dynamic"`` (torque QP) or ``"kinematic"`` (IK + joint PD).
-        qp_backend: the dynamic mode's QP solver: ``"osqp"`` (the same QP as one persistent
-            OSQP problem, :mod:`wbc.qp_osqp`) or ``"placo"`` (PlaCo's DynamicsSolver, which
-            rebuilds it each tick).
+        qp_backend: the dynamic mode's QP solver: ``"core"`` (the same QP compiled, dynamics,
+            assembly and a dense active-set solve in one library, :mod:`wbc.qp_core`),
+            ``"osqp"`` (the same QP as one persistent OSQP problem, :mod:`wbc.qp_osqp`) or
+            ``"placo"`` (PlaCo's DynamicsSolver, which rebuilds it each tick).
         control_dt: tick period [s].
         damping_kd: low-gain joint damping in dynamic mode, per N·m of effort limit
             [N·m·s/rad per N·m].
@@ -87,7 +88,7 @@ class ControllerConfig:
     """
 
     mode: Literal["dynamic", "kinematic"] = "dynamic"
-    qp_backend: Literal["osqp", "placo"] = "placo"
+    qp_backend: Literal["core", "osqp", "placo"] = "placo"
     control_dt: float = 0.002
     damping_kd: float = 0.01
     kin_kp: float = 8.0
@@ -114,9 +115,10 @@ class ControllerConfig:
             raise ValueError(
                 f"ControllerConfig.mode must be 'dynamic' or 'kinematic', got {self.mode!r}"
             )
-        if self.qp_backend not in ("osqp", "placo"):
+        if self.qp_backend not in ("core", "osqp", "placo"):
             raise ValueError(
-                f"ControllerConfig.qp_backend must be 'osqp' or 'placo', got {self.qp_backend!r}"
+                "ControllerConfig.qp_backend must be 'core', 'osqp' or 'placo', got "
+                f"{self.qp_backend!r}"
             )
         for name in ("control_dt", "watchdog_s"):
             v = getattr(self, name)
@@ -332,6 +334,8 @@ class WholeBodyController:
             if self.qp is None:
                 if self.config.qp_backend == "osqp":
                     from wbc.qp_osqp import OsqpDynamicsQP as qp_class
+                elif self.config.qp_backend == "core":
+                    from wbc.qp_core import CoreDynamicsQP as qp_class
                 else:
                     qp_class = DynamicsQP
                 self.qp = qp_class(self.model, self.config.qp, self.config.control_dt, self._lim_m)

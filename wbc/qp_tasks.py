@@ -391,17 +391,26 @@ class DynamicsQP:
         self.trunk_ref = self.trunk_ref + np.array([*(shift / len(self.feet)), 0.0])
         self._apply_stance()
 
+    def _com_state(self) -> tuple[float, float, float, float, float]:
+        """The CoM (x, y, z) in odom and its horizontal velocity (0 unless ``com_dcm``) at the
+        model's current state (a backend with its own dynamics overrides this)."""
+        robot = self.model.robot
+        cx, cy, cz = robot.com_world().tolist()
+        vx = vy = 0.0
+        if self.config.com_dcm:
+            vx, vy = (robot.com_jacobian()[:2] @ self.model.qd).tolist()
+        return cx, cy, cz, vx, vy
+
     def _balance(self) -> None:
         """This solve's balance weights (floating base): the CoM task, the trunk bounds and the
         EE yield, from the model's current state; written through :meth:`_apply_weights`."""
-        cfg, robot = self.config, self.model.robot
-        cx, cy, cz = robot.com_world().tolist()
+        cfg = self.config
+        cx, cy, cz, vx, vy = self._com_state()
         # Balance is judged on the divergent component of motion (capture point)
         # xi = c + dc/omega, omega = sqrt(g / h): a CoM still inside the polygon but moving
         # out fast (an arm flung by a jumping target drags the trunk) is already lost.
         xi_x, xi_y = cx, cy
         if cfg.com_dcm:
-            vx, vy = (robot.com_jacobian()[:2] @ self.model.qd).tolist()
             om = math.sqrt(9.81 / max(cz - self.ground_z, 0.1))
             xi_x, xi_y = cx + vx / om, cy + vy / om
         px, py, out = project_into_polygon(xi_x, xi_y, self.support)

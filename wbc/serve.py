@@ -87,8 +87,10 @@ class ServeConfig:
     gc_freeze: bool = True
 
     def __post_init__(self) -> None:
-        if self.qp_backend not in (None, "osqp", "placo"):
-            raise ValueError(f"qp_backend must be 'osqp' or 'placo', got {self.qp_backend!r}")
+        if self.qp_backend not in (None, "core", "osqp", "placo"):
+            raise ValueError(
+                f"qp_backend must be 'core', 'osqp' or 'placo', got {self.qp_backend!r}"
+            )
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 5000.0):
             raise ValueError(f"rate_hz must be in [1, 5000], got {self.rate_hz!r}")
         for name in ("robot_timeout_s", "status_period_s", "damping_kd"):
@@ -374,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ee-kp", type=float, default=None, help="[1/s²] EE position gain")
     ap.add_argument("--ee-rot-kp", type=float, default=None, help="[1/s²] EE orientation gain")
     ap.add_argument(
-        "--qp-backend", default=None, choices=("osqp", "placo"), help="the controller's QP"
+        "--qp-backend", default=None, choices=("core", "osqp", "placo"), help="the controller's QP"
     )
     ap.add_argument(
         "--gc-live",
