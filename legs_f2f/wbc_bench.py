@@ -2,13 +2,14 @@
 
     python -m legs_f2f.wbc_bench --robot go2_saber --json out.json            # classic + hostile
     python -m legs_f2f.wbc_bench --robot ur5e --json out.json --suite classic
-    python -m legs_f2f.wbc_bench --robot go2_saber --qp-compare --json out.json  # PlaCo vs OSQP
+    python -m legs_f2f.wbc_bench --robot go2_saber --qp-compare --json out.json  # the backends
 
-``--qp-compare`` adds ``qp_backends`` to the JSON: the suite once per QP backend (tick p50 / p99,
-the qp term, tracking, failures), the tick ratio PlaCo / OSQP from the same invocation, and a
-third run in which every tick's QP is solved by both backends at the same state, targets and
-weights (``torque_agreement``: |tau_osqp - tau_placo| p50 / p99 / max [N·m] and as a fraction of
-the joint's effort limit).
+``--qp-compare`` adds ``qp_backends`` to the JSON: the suite once per QP backend (PlaCo, OSQP and
+the compiled core where it is built: tick p50 / p99, the qp term, tracking, failures), each
+one's tick ratio over PlaCo's from the same invocation, and for each of OSQP and the core a run
+in which every tick's QP is also solved by PlaCo at the same state, targets and weights
+(``torque_agreement[backend]``: |tau_backend - tau_placo| p50 / p99 / max [N·m] and as a
+fraction of the joint's effort limit).
 
 Importing this module pulls neither mujoco nor legs_f2f: the simulator is imported inside
 :func:`run_bench` (the documented exception to the one-way import rule), so the reference
@@ -62,7 +63,7 @@ from pathlib import Path
 import numpy as np
 
 from wbc.bench import TickRecorder
-from wbc.controller import ControllerConfig, WholeBodyController
+from wbc.controller import ControllerConfig, WholeBodyController, resolve_qp_backend
 from wbc.messages import ChunkError, EEChunk
 from wbc.robots import robot_spec
 from wbc.se3 import inv_T, mat_to_quat_batch, rotation_angle
@@ -339,10 +340,10 @@ def run_bench(
         record: write a tick recording of the controller's inputs here
             (:class:`wbc.bench.TickRecorder`; ``python -m wbc.bench`` replays it without a
             simulator).
-        qp_compare: also solve each tick's QP with the other backend (PlaCo when the
-            controller runs OSQP, and the reverse), at the same state, targets and weights,
-            and report the torque difference under ``qp_compare`` (slows the ticks: time the
-            backends in runs without it).
+        qp_compare: also solve each tick's QP with PlaCo's backend (OSQP's when the controller
+            runs PlaCo), at the same state, targets and weights, and report the torque
+            difference under ``qp_compare`` (slows the ticks: time the backends in runs
+            without it).
         suite: ``"classic"`` (hold, step, figure8, approach, push), ``"hostile"`` (the hostile
             segments alone), or ``"all"`` (both, the hostile ones after the push).
         hostile_segments: which hostile segments, in this order.
@@ -511,12 +512,17 @@ def run_bench(
     return out
 
 
+def _against(backend: str) -> str:
+    """The backend a run of ``backend`` is compared with: PlaCo's (OSQP for PlaCo itself)."""
+    return "osqp" if backend == "placo" else "placo"
+
+
 def _shadow_qp(ctrl: WholeBodyController):
-    """The other backend's QP on the controller's model (its stance copied each tick)."""
+    """The compared backend's QP on the controller's model (its stance copied each tick)."""
     from wbc.qp_osqp import OsqpDynamicsQP
     from wbc.qp_tasks import DynamicsQP
 
-    cls = DynamicsQP if isinstance(ctrl.qp, OsqpDynamicsQP) else OsqpDynamicsQP
+    cls = OsqpDynamicsQP if _against(ctrl.qp_backend) == "osqp" else DynamicsQP
     return cls(ctrl.model, ctrl.config.qp, ctrl.config.control_dt, ctrl._lim_m)
 
 
@@ -552,11 +558,11 @@ def _compare_qp(ctrl: WholeBodyController, shadow) -> tuple[float, float, bool]:
 def _compare_summary(ctrl: WholeBodyController, log: list) -> dict:
     d = np.array([r[0] for r in log if r[2]])
     f = np.array([r[1] for r in log if r[2]])
-    other = "placo" if ctrl.config.qp_backend == "osqp" else "osqp"
+    other = _against(ctrl.qp_backend)
     if not d.size:
-        return {"backend": ctrl.config.qp_backend, "against": other, "ticks": 0}
+        return {"backend": ctrl.qp_backend, "against": other, "ticks": 0}
     return {
-        "backend": ctrl.config.qp_backend,
+        "backend": ctrl.qp_backend,
         "against": other,
         "ticks": int(d.size),
         "both_failed_or_one_failed": int(sum(1 for r in log if not r[2])),
@@ -633,14 +639,27 @@ def _summarize(robot, ctrl, ref, log, fell, push, t_push, impulse_Ns, simcfg) ->
 
 
 def compare_backends(robot: str, base: ControllerConfig, res: dict, details: dict, **kw) -> dict:
-    """Both QP backends side by side: ``res`` is ``base``'s run; the other backend runs the
-    same suite (same seed) for its tick time and tracking, and a third run of ``base``'s
-    backend solves every tick with both, at the same state and targets, for the torque
-    difference. Returns the JSON entry ``qp_backends``."""
-    other = "placo" if base.qp_backend == "osqp" else "osqp"
-    res_o = run_bench(robot, replace(base, qp_backend=other), **kw)
-    res_o.pop("log")
-    runs = {base.qp_backend: (res, details), other: (res_o, res_o["details"])}
+    """The QP backends side by side: ``res`` is ``base``'s run; every other backend (the
+    compiled core where it is built) runs the same suite (same seed) for its tick time and
+    tracking, and a run of each non-PlaCo backend solves every tick with PlaCo too, at the
+    same state and targets, for the torque difference. Returns the JSON entry
+    ``qp_backends``."""
+    backends = ["placo", "osqp"]
+    try:
+        from wbc.qp_core import core_library
+
+        core_library()
+        backends.append("core")
+    except ImportError as e:  # CoreUnavailable: said in the JSON, the others compared
+        core_missing = str(e)
+    else:
+        core_missing = None
+    runs = {base.qp_backend: (res, details)}
+    for b in backends:
+        if b not in runs:
+            r = run_bench(robot, replace(base, qp_backend=b), **kw)
+            r.pop("log")
+            runs[b] = (r, r["details"])
     out = {
         k: {
             "tick_us": r["tick_us"],
@@ -651,13 +670,24 @@ def compare_backends(robot: str, base: ControllerConfig, res: dict, details: dic
         }
         for k, (r, d) in runs.items()
     }
-    t_o, t_p = out["osqp"]["tick_us"], out["placo"]["tick_us"]
-    out["tick_ratio_placo_over_osqp"] = {
-        q: round(t_p[q] / t_o[q], 3) if t_o[q] > 0 else None for q in ("p50", "p99")
+    t_p = out["placo"]["tick_us"]
+    out["tick_ratio_over_placo"] = {
+        b: {
+            q: round(out[b]["tick_us"][q] / t_p[q], 3) if t_p[q] > 0 else None
+            for q in ("p50", "p99")
+        }
+        for b in runs
+        if b != "placo"
     }
-    cmp = run_bench(robot, replace(base, qp_backend="osqp"), qp_compare=True, **kw)
-    out["torque_agreement"] = cmp["qp_compare"]
-    out["torque_agreement"]["tracking_osqp_with_shadow"] = cmp["tracking"]
+    out["torque_agreement"] = {}
+    for b in runs:
+        if b == "placo":
+            continue
+        cmp = run_bench(robot, replace(base, qp_backend=b), qp_compare=True, **kw)
+        out["torque_agreement"][b] = cmp["qp_compare"]
+        out["torque_agreement"][b]["tracking_with_shadow"] = cmp["tracking"]
+    if core_missing:
+        out["core"] = {"unavailable": core_missing}
     return out
 
 
@@ -679,7 +709,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--qp-backend",
         default=None,
-        choices=("osqp", "placo"),
+        choices=("core", "osqp", "placo"),
         help="the dynamic mode's QP backend (default: the controller's)",
     )
     p.add_argument(
@@ -697,8 +727,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     a = p.parse_args(argv)
     base = ControllerConfig(mode=a.mode)
-    if a.qp_backend is not None:
-        base = replace(base, qp_backend=a.qp_backend)
+    # "auto" (the default) resolved here: the JSON names the backend that ran.
+    base = replace(base, qp_backend=resolve_qp_backend(a.qp_backend or base.qp_backend))
     kw = dict(scale=a.scale, pose_sensor=not a.no_pose_sensor, seed=a.seed, suite=a.suite)
     # The simulator is imported here only (run_bench), never at module import.
     res = run_bench(a.robot, base, record=a.record, **kw)

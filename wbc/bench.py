@@ -31,12 +31,12 @@ import json
 import statistics
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from wbc.controller import ControllerConfig, WholeBodyController
+from wbc.controller import ControllerConfig, WholeBodyController, resolve_qp_backend
 from wbc.estimator import PoseMeasurement
 from wbc.messages import EEChunk, MessageError, decode, encode
 from wbc.protocol import LowCmd, LowState
@@ -114,7 +114,7 @@ class TickRecorder:
             "robot": self.robot,
             "joint_names": list(self.joint_names),
             "mode": cfg.mode,
-            "qp_backend": cfg.qp_backend,
+            "qp_backend": resolve_qp_backend(cfg.qp_backend),
             "control_dt": cfg.control_dt,
             # Bit-exact replay needs the very configuration; only the defaults of a mode and
             # backend are rebuilt by the replay, so a recording says whether it used them.
@@ -338,19 +338,19 @@ def main(argv: list[str] | None = None) -> int:
         rec = load_recording(path)
         if rec.robot != a.robot:
             raise RecordingError(f"{path} is a recording of {rec.robot}, not {a.robot}")
+        # The controller's default backend unless one is named; the recording's own
+        # configuration (commands compared bit for bit) when that is the recording's.
+        backend = resolve_qp_backend(a.qp_backend or "auto")
         cfg = None
-        if a.qp_backend is not None:
-            cfg = replace(
-                ControllerConfig(mode=rec.meta["mode"], qp_backend=rec.meta["qp_backend"]),
-                qp_backend=a.qp_backend,
-            )
+        if backend != rec.meta["qp_backend"]:
+            cfg = ControllerConfig(mode=rec.meta["mode"], qp_backend=backend)
         modes = {"frozen": (True,), "live": (False,), "both": (True, False)}[a.gc]
         outs = [bench(rec, cfg, repeats=a.repeats, gc_frozen=g) for g in modes]
     except RecordingError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     for out in outs:
-        out["qp_backend"] = a.qp_backend or rec.meta["qp_backend"]
+        out["qp_backend"] = backend
         out["budget_us"] = round(1e6 / a.rate, 1)
         out["recording"] = str(path)
         out["goal_us"] = GOAL_US

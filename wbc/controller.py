@@ -52,6 +52,24 @@ class ChunkDeferred(ChunkError):
     sender may go on sending: chunks are taken again once ``slip.react_hold_s`` has passed."""
 
 
+#: the values of :attr:`ControllerConfig.qp_backend`
+QP_BACKENDS = ("auto", "core", "osqp", "placo")
+
+
+def resolve_qp_backend(name: str) -> str:
+    """The backend ``name`` stands for: ``"auto"`` is ``"core"`` where the compiled core loads
+    (:func:`wbc.qp_core.core_library`), else ``"placo"``; the others are themselves."""
+    if name != "auto":
+        return name
+    try:
+        from wbc.qp_core import core_library
+
+        core_library()
+    except ImportError:  # CoreUnavailable: not built here
+        return "placo"
+    return "core"
+
+
 @dataclass(frozen=True, kw_only=True)
 class ControllerConfig:
     """Settings of :class:`WholeBodyController` (gains in SI units, weights dimensionless).
@@ -60,8 +78,10 @@ class ControllerConfig:
         mode: ``"dynamic"`` (torque QP) or ``"kinematic"`` (IK + joint PD).
         qp_backend: the dynamic mode's QP solver: ``"core"`` (the same QP compiled, dynamics,
             assembly and a dense active-set solve in one library, :mod:`wbc.qp_core`),
-            ``"osqp"`` (the same QP as one persistent OSQP problem, :mod:`wbc.qp_osqp`) or
-            ``"placo"`` (PlaCo's DynamicsSolver, which rebuilds it each tick).
+            ``"osqp"`` (the same QP as one persistent OSQP problem, :mod:`wbc.qp_osqp`),
+            ``"placo"`` (PlaCo's DynamicsSolver, which rebuilds it each tick), or ``"auto"``
+            (the default): the core where it is built (``python -m wbc.core``; the fastest),
+            else PlaCo; :attr:`WholeBodyController.qp_backend` says which.
         control_dt: tick period [s].
         damping_kd: low-gain joint damping in dynamic mode, per N·m of effort limit
             [N·m·s/rad per N·m].
@@ -88,7 +108,7 @@ class ControllerConfig:
     """
 
     mode: Literal["dynamic", "kinematic"] = "dynamic"
-    qp_backend: Literal["core", "osqp", "placo"] = "placo"
+    qp_backend: Literal["auto", "core", "osqp", "placo"] = "auto"
     control_dt: float = 0.002
     damping_kd: float = 0.01
     kin_kp: float = 8.0
@@ -115,9 +135,9 @@ class ControllerConfig:
             raise ValueError(
                 f"ControllerConfig.mode must be 'dynamic' or 'kinematic', got {self.mode!r}"
             )
-        if self.qp_backend not in ("core", "osqp", "placo"):
+        if self.qp_backend not in QP_BACKENDS:
             raise ValueError(
-                "ControllerConfig.qp_backend must be 'core', 'osqp' or 'placo', got "
+                "ControllerConfig.qp_backend must be 'auto', 'core', 'osqp' or 'placo', got "
                 f"{self.qp_backend!r}"
             )
         for name in ("control_dt", "watchdog_s"):
@@ -204,6 +224,8 @@ class WholeBodyController:
         self._T0 = np.eye(4) if T_odom_base0 is None else np.array(T_odom_base0, dtype=float)
         self.model = PlacoModel(sp, motor_dynamics=cfg.motor_dynamics)
         self.qp: DynamicsQP | None = None
+        #: the dynamic mode's QP backend in use (``config.qp_backend`` with "auto" resolved)
+        self.qp_backend = resolve_qp_backend(cfg.qp_backend)
         self.ik: KinematicIK | None = None
         if cfg.mode == "kinematic":
             self.ik = KinematicIK(
@@ -332,9 +354,9 @@ class WholeBodyController:
         self.model.write(est.T_odom_base, est.v_base, est.w_base, q, dq)
         if self.config.mode == "dynamic":
             if self.qp is None:
-                if self.config.qp_backend == "osqp":
+                if self.qp_backend == "osqp":
                     from wbc.qp_osqp import OsqpDynamicsQP as qp_class
-                elif self.config.qp_backend == "core":
+                elif self.qp_backend == "core":
                     from wbc.qp_core import CoreDynamicsQP as qp_class
                 else:
                     qp_class = DynamicsQP

@@ -87,9 +87,9 @@ class ServeConfig:
     gc_freeze: bool = True
 
     def __post_init__(self) -> None:
-        if self.qp_backend not in (None, "core", "osqp", "placo"):
+        if self.qp_backend not in (None, "auto", "core", "osqp", "placo"):
             raise ValueError(
-                f"qp_backend must be 'core', 'osqp' or 'placo', got {self.qp_backend!r}"
+                f"qp_backend must be 'auto', 'core', 'osqp' or 'placo', got {self.qp_backend!r}"
             )
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 5000.0):
             raise ValueError(f"rate_hz must be in [1, 5000], got {self.rate_hz!r}")
@@ -376,7 +376,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ee-kp", type=float, default=None, help="[1/s²] EE position gain")
     ap.add_argument("--ee-rot-kp", type=float, default=None, help="[1/s²] EE orientation gain")
     ap.add_argument(
-        "--qp-backend", default=None, choices=("core", "osqp", "placo"), help="the controller's QP"
+        "--qp-backend",
+        default=None,
+        choices=("auto", "core", "osqp", "placo"),
+        help="the controller's QP",
     )
     ap.add_argument(
         "--gc-live",
@@ -418,8 +421,8 @@ def main(argv: list[str] | None = None) -> int:
     _realtime(args.cpu, args.fifo)
     msg = (
         f"wbc.serve: {cfg.robot} at <= {cfg.rate_hz:g} Hz, robot link {args.robot_link}, "
-        f"chunk link {chunks.endpoint}{' (CurveZMQ)' if args.keys else ' (loopback, plain)'}; "
-        f"log {args.log}"
+        f"chunk link {chunks.endpoint}{' (CurveZMQ)' if args.keys else ' (loopback, plain)'}, "
+        f"QP {server.controller.qp_backend}; log {args.log}"
     )
     print(msg, flush=True)
     log.info(msg)

@@ -45,8 +45,12 @@ def test_bench_go2_push_smoke():
 
 
 def test_bench_compares_the_qp_backends(tmp_path):
-    """``--qp-compare``: both backends' tick and tracking from the same invocation, and every
-    tick solved by both: the torques agree within 2 % of each joint's effort limit."""
+    """``--qp-compare``: the three backends' tick and tracking from the same invocation, and
+    every tick solved by PlaCo too: OSQP's torques within 2 % of each joint's effort limit,
+    the compiled core's to 1e-6 (both solve the same QP, the core exactly)."""
+    import wbc.core
+
+    wbc.core.ensure()
     out = tmp_path / "out.json"
     from legs_f2f.wbc_bench import main
 
@@ -54,12 +58,17 @@ def test_bench_compares_the_qp_backends(tmp_path):
     assert main([*args, "--json", str(out)]) == 0
     res = json.loads(out.read_text())
     cmp = res["qp_backends"]
-    assert set(cmp) == {"placo", "osqp", "tick_ratio_placo_over_osqp", "torque_agreement"}
-    for be in ("placo", "osqp"):
+    assert set(cmp) == {"placo", "osqp", "core", "tick_ratio_over_placo", "torque_agreement"}
+    assert set(cmp["tick_ratio_over_placo"]) == {"osqp", "core"}
+    for be in ("placo", "osqp", "core"):
         assert cmp[be]["qp_failures"] == 0 and set(cmp[be]["tick_us"]) == {"p50", "p99"}
         assert cmp[be]["tracking"].keys() == res["tracking"].keys()
-    for seg, v in cmp["osqp"]["tracking"].items():  # tracking unchanged (same QP)
-        assert abs(v["pos_err_mm_mean"] - cmp["placo"]["tracking"][seg]["pos_err_mm_mean"]) < 0.1
-    ta = cmp["torque_agreement"]
-    assert ta["ticks"] > 100 and ta["both_failed_or_one_failed"] == 0
-    assert ta["tau_diff_frac_max"] <= 0.02
+    for be in ("osqp", "core"):  # tracking unchanged (same QP)
+        for seg, v in cmp[be]["tracking"].items():
+            ref = cmp["placo"]["tracking"][seg]["pos_err_mm_mean"]
+            assert abs(v["pos_err_mm_mean"] - ref) < 0.1
+    for be, tol in (("osqp", 0.02), ("core", 1e-6)):
+        ta = cmp["torque_agreement"][be]
+        assert ta["against"] == "placo"
+        assert ta["ticks"] > 100 and ta["both_failed_or_one_failed"] == 0
+        assert ta["tau_diff_frac_max"] <= tol

@@ -60,7 +60,11 @@ def test_the_qp_plans_below_the_floor_friction_and_within_the_controller_torque_
     torque bounds are the controller's (effort limits less torque_margin)."""
     spec = robot_spec("go2_saber")
     robot = MockRobot(spec.joint_names, spec.effort_limits, q0=spec.nominal_q)
-    cfg = ControllerConfig(torque_margin=0.2, qp=QPConfig(mu=0.9, friction_margin=0.25))
+    # PlaCo's backend (its contacts and model limits are inspected; the compiled core's
+    # friction and torque bounds are checked in test_qp_core)
+    cfg = ControllerConfig(
+        torque_margin=0.2, qp=QPConfig(mu=0.9, friction_margin=0.25), qp_backend="placo"
+    )
     ctrl = WholeBodyController(spec, cfg)
     ctrl.step(robot.read())
     assert [c.mu for c in ctrl.qp.contacts] == pytest.approx([0.675] * 4)

@@ -194,7 +194,8 @@ def test_serve_config_selects_the_qp_backend() -> None:
     from wbc.serve import ServeConfig
 
     assert ServeConfig(qp_backend="osqp").controller_config().qp_backend == "osqp"
-    assert ServeConfig().controller_config().qp_backend == "placo"
+    assert ServeConfig().controller_config().qp_backend == "auto"  # the core where built
+    assert ServeConfig(qp_backend="core").controller_config().qp_backend == "core"
     with pytest.raises(ValueError, match="qp_backend"):
         ServeConfig(qp_backend="qpoases")
     assert ServeConfig().gc_freeze and not ServeConfig(gc_freeze=False).gc_freeze
