@@ -1,7 +1,7 @@
 """Per-term breakdown of the whole-body controller's tick (Go2 + Saber by default).
 
     python benchmarks/wbc_tick_profile.py [--robot go2_saber] [--scale 1.0] [--repeats 3]
-        [--qp-backend placo|osqp|both]
+        [--qp-backend placo|osqp|core|both|all]
 
 Runs the closed-loop benchmark (:func:`legs_f2f.wbc_bench.run_bench`) ``--repeats`` times and
 prints, per run and as the median over runs, the tick p50 / p99 and the p50 / p99 of each term the
@@ -9,10 +9,11 @@ controller times (``estimator``, ``state``, ``trajectory``, ``qp``, ``command``;
 is the part of ``qp`` spent inside the backend's compiled solver, PlaCo's ``solve`` or OSQP's
 ``update`` + ``solve``, at the closed loop's changing states) plus
 ``state_copy`` (reading the simulator's state), per QP backend (``both``: PlaCo and OSQP
-alternating, run by run, in the same invocation). Then, at a standing state, each backend's
-solve alone, repeated ``--solve-reps`` times (its warm-cache floor), and for OSQP its parts:
-the problem's values written in Python (``fill``, ``cost``), OSQP's ``update`` (the KKT
-refactorisation) and its ``solve`` (ADMM iterations).
+alternating, run by run, in the same invocation; ``all``: the compiled core too). Then, at a
+standing state, each backend's solve alone, repeated ``--solve-reps`` times (its warm-cache
+floor), and for OSQP its parts: the problem's values written in Python (``fill``, ``cost``),
+OSQP's ``update`` (the KKT refactorisation) and its ``solve`` (ADMM iterations); for the core,
+its dynamics (``compute``), and the library's own clock of its assembly and its solve.
 
 Then the first run's controller inputs are replayed by :mod:`wbc.bench` (the tick with nothing
 else on the core between ticks, as in the served process) and the closed-loop / replayed
@@ -66,6 +67,15 @@ def _solve_alone(robot: str, reps: int, backend: str) -> dict | None:
     out = {"solve (balance + backend)": med(qp.solve)}
     if backend == "placo":
         out["PlaCo DynamicsSolver.solve"] = med(lambda: qp.solver.solve(False))
+    elif backend == "core":
+        out["core compute (Pinocchio dynamics)"] = med(lambda: qp._compute(qp._h))
+        asm, sol = [], []
+        for _ in range(reps):
+            qp._solve(qp._h)
+            asm.append(qp._o_info[4])
+            sol.append(qp._o_info[5])
+        out["core assembly (library clock)"] = round(float(np.median(asm) * 1e6), 1)
+        out["core QP solve (library clock)"] = round(float(np.median(sol) * 1e6), 1)
     else:
         Px, q = qp._cost()
         Ax = qp._A[qp._Ar, qp._Ac]
@@ -84,9 +94,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scale", type=float, default=1.0, help="segment duration scale")
     p.add_argument("--repeats", type=int, default=3, help="closed-loop runs")
     p.add_argument("--solve-reps", type=int, default=2000, help="repeats of the solve alone")
-    p.add_argument("--qp-backend", default="placo", choices=("placo", "osqp", "both"))
+    p.add_argument(
+        "--qp-backend", default="placo", choices=("placo", "osqp", "core", "both", "all")
+    )
     a = p.parse_args(argv)
-    backends = ("placo", "osqp") if a.qp_backend == "both" else (a.qp_backend,)
+    backends = {"both": ("placo", "osqp"), "all": ("placo", "osqp", "core")}.get(
+        a.qp_backend, (a.qp_backend,)
+    )
     for be in backends:
         print(f"-- QP backend {be}")
         _profile(a, be)
