@@ -2,12 +2,14 @@
 
 Writes ``robots/go2_saber/go2_saber.{urdf,xml}`` (+ the Go2 meshes) and
 ``robots/ur5e/ur5e.{urdf,xml}`` from the descriptions in this package. ``--check`` writes
-nothing and exits 1 if a committed file differs from what the descriptions give.
+nothing and exits 1 if a committed file differs from what the descriptions give (numbers
+compared to 1e-12 relative: their last digits may differ from machine to machine).
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
@@ -31,6 +33,25 @@ def generated() -> dict[Path, str]:
     }
 
 
+_NUMBER = re.compile(r"-?\d+\.\d*(?:e[-+]?\d+)?|-?\d+e[-+]?\d+")
+
+
+def same_model_text(a: str, b: str, rel: float = 1e-12) -> bool:
+    """Whether two generated files say the same thing: identical text apart from numbers that
+    differ in their last digits (a vendor number or a float product rounded otherwise on
+    another CPU or numpy build), relative ``rel``."""
+    if a == b:
+        return True
+    na, nb = _NUMBER.findall(a), _NUMBER.findall(b)
+    if len(na) != len(nb) or _NUMBER.sub("#", a) != _NUMBER.sub("#", b):
+        return False
+    for x, y in zip(na, nb, strict=True):
+        fx, fy = float(x), float(y)
+        if abs(fx - fy) > rel * max(abs(fx), abs(fy)):
+            return False
+    return True
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="only compare with the committed files")
@@ -41,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         stale = [
             p
             for p, text in files.items()
-            if not (args.out / p).is_file() or (args.out / p).read_text() != text
+            if not (args.out / p).is_file() or not same_model_text((args.out / p).read_text(), text)
         ]
         for p in stale:
             print(f"out of date: {args.out / p}")

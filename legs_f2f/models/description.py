@@ -96,16 +96,30 @@ def merge_inertials(parts: list[tuple[Inertial, np.ndarray]]) -> Inertial:
     Returns:
         The combined inertial in the body frame (parallel-axis theorem).
     """
+    # Python floats, not numpy's matmul: BLAS picks its kernels (FMA or not) by CPU, so the
+    # last bit of a product, and then the committed model files, would depend on the machine.
     m = sum(p.mass for p, _ in parts)
-    coms = [t[:3, :3] @ np.array(p.com) + t[:3, 3] for p, t in parts]
-    c = sum(p.mass * ci for (p, _), ci in zip(parts, coms, strict=True)) / m
-    inertia = np.zeros((3, 3))
+    coms = []
+    for p, t in parts:
+        R = t[:3, :3].tolist()
+        coms.append(
+            [R[i][0] * p.com[0] + R[i][1] * p.com[1] + R[i][2] * p.com[2] + float(t[i, 3])
+             for i in range(3)]
+        )  # fmt: skip
+    c = [sum(p.mass * ci[k] for (p, _), ci in zip(parts, coms, strict=True)) / m for k in range(3)]
+    inertia = [[0.0] * 3 for _ in range(3)]
     for (p, t), ci in zip(parts, coms, strict=True):
-        r = t[:3, :3]
-        d = ci - c
-        inertia += r @ p.I @ r.T + p.mass * (d @ d * np.eye(3) - np.outer(d, d))
-    inertia = 0.5 * (inertia + inertia.T)
-    return Inertial(mass=m, com=tuple(c), inertia=tuple(map(tuple, inertia)))
+        R = t[:3, :3].tolist()
+        Ip = [list(row) for row in p.inertia]
+        RI = [[sum(R[i][k] * Ip[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+        d = [ci[k] - c[k] for k in range(3)]
+        dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+        for i in range(3):
+            for j in range(3):
+                rot = sum(RI[i][k] * R[j][k] for k in range(3))
+                inertia[i][j] += rot + p.mass * ((dd if i == j else 0.0) - d[i] * d[j])
+    sym = tuple(tuple(0.5 * (inertia[i][j] + inertia[j][i]) for j in range(3)) for i in range(3))
+    return Inertial(mass=m, com=tuple(c), inertia=sym)
 
 
 @dataclass(frozen=True, kw_only=True)

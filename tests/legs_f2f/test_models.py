@@ -40,7 +40,17 @@ def test_committed_models_are_generated():
     except model_build.go2_saber.DescriptionError as e:  # example-robot-data missing
         pytest.skip(str(e))
     for rel, text in files.items():
-        assert (model_build.ROBOTS_DIR / rel).read_text() == text, f"{rel} is out of date"
+        committed = (model_build.ROBOTS_DIR / rel).read_text()
+        assert model_build.same_model_text(committed, text), f"{rel} is out of date"
+
+
+def test_model_text_comparison_tolerates_last_digits_only():
+    same = model_build.same_model_text
+    a = '<inertia ixx="0.0006512797619047619" ixy="0" mass="0.7" />'
+    assert same(a, a.replace("0.0006512797619047619", "0.000651279761904762"))
+    assert not same(a, a.replace("0.0006512797619047619", "0.0006512797"))  # a real change
+    assert not same(a, a.replace('mass="0.7"', 'mass="0.8"'))
+    assert not same(a, a.replace("ixy", "ixz"))
 
 
 @pytest.mark.parametrize("name", sorted(ROBOTS))
