@@ -2,12 +2,13 @@
 
 :mod:`wbc.qp_osqp` poses PlaCo's QP once and writes its values each tick, but the writing is
 Python: some forty numpy calls and PlaCo getters, ~100 us a tick on the Go2 before OSQP
-starts. This backend moves the whole term into one compiled library, ``wbc/_wbc_core``
-(``wbc/core/wbc_core.cpp``, built by ``pip install``): Pinocchio's kinematics and dynamics at
-the controller's state, the same QP as :class:`~wbc.qp_osqp.OsqpDynamicsQP` (variables
-``[qdd, f]``, the same cost rows and weights, the same hard rows), and a dense dual active-set
-solve (Goldfarb and Idnani's method, the family of PlaCo's own solver) instead of OSQP's
-ADMM, so the minimiser is PlaCo's to solver precision rather than to OSQP's tolerances.
+starts. This backend moves the whole term into one compiled library (``wbc/core/wbc_core.cpp``,
+built by ``python -m wbc.core`` into ``wbc/core/libwbc_core.<machine>.so``): Pinocchio's
+kinematics and dynamics at the controller's state, the same QP as
+:class:`~wbc.qp_osqp.OsqpDynamicsQP` (variables ``[qdd, f]``, the same cost rows and weights,
+the same hard rows), and a dense dual active-set solve (Goldfarb and Idnani's method, the
+family of PlaCo's own solver) instead of OSQP's ADMM, so the minimiser is PlaCo's to solver
+precision rather than to OSQP's tolerances.
 
 Python keeps the decisions (stance, balance, yield: :class:`~wbc.qp_tasks.DynamicsQP`'s
 logic, shared by all backends); each tick it writes the state and targets into one float64
@@ -55,7 +56,7 @@ _STATUS = {
 
 
 class CoreUnavailable(ImportError):
-    """The compiled core (``wbc/_wbc_core``) is not built or does not load."""
+    """The compiled core (``wbc/core/libwbc_core.<machine>.so``) is not built or does not load."""
 
 
 _LIB: ctypes.CDLL | None = None

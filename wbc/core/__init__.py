@@ -1,4 +1,4 @@
-"""Builds the compiled QP core (``wbc_core.cpp`` -> ``wbc/_wbc_core<EXT>``).
+"""Builds the compiled QP core (``wbc_core.cpp`` -> ``wbc/core/libwbc_core.<machine>.so``).
 
 ``python -m wbc.core`` compiles it where it is installed (the onboard computer builds its own
 with its own compiler and CPU); ``make venv`` and the tests' fixture call :func:`ensure`. The
@@ -10,8 +10,8 @@ the source's digest beside the library; :func:`ensure` rebuilds when the source 
 from __future__ import annotations
 
 import hashlib
-import importlib.machinery
 import os
+import platform
 import shlex
 import shutil
 import subprocess
@@ -31,8 +31,9 @@ class BuildError(RuntimeError):
 
 
 def library_path() -> Path:
-    """Where the library goes: ``wbc/_wbc_core`` with this interpreter's extension suffix."""
-    return SOURCE.parent.parent / f"_wbc_core{importlib.machinery.EXTENSION_SUFFIXES[0]}"
+    """Where the library goes: beside its source, named for this machine's architecture (a
+    plain C library loaded by ctypes, not a Python extension module: no Python ABI in it)."""
+    return SOURCE.parent / f"libwbc_core.{platform.machine() or 'unknown'}.so"
 
 
 def _digest() -> str:
