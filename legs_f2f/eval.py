@@ -217,6 +217,9 @@ def _key(rec: dict) -> tuple:
         lat["controller"],
         rec.get("latency_spec", ""),
         rec.get("plan_h", "latency"),
+        # the controller's QP backend: a run resumed where another one serves "auto" runs its
+        # episodes again instead of mixing them (records from before it was kept: PlaCo's)
+        rec.get("qp_backend", "placo"),
     )
 
 
@@ -503,6 +506,8 @@ def _robot(cfg: EvalConfig, scene_name: str) -> str:
 
 
 def _record(cfg: EvalConfig, task: dict, robot: str, H: int | None) -> dict:
+    from wbc.controller import resolve_qp_backend
+
     lat = cfg.latencies[task["latency"]]
     rec = {
         "scene": task["scene"],
@@ -513,6 +518,7 @@ def _record(cfg: EvalConfig, task: dict, robot: str, H: int | None) -> dict:
         "latency_spec": str(lat),
         "H": H,
         "seed": task["seed"],
+        "qp_backend": None if robot == "gripper" else resolve_qp_backend("auto"),
     }
     if cfg.replan_steps != 1:
         rec["replan_steps"] = cfg.replan_steps
@@ -627,7 +633,7 @@ def _unavailable(refused: dict[tuple, str]) -> list[dict]:
     """The cells a policy refused, as results.json-like entries with the reason."""
     out = []
     for k, why in refused.items():
-        scene, robot, policy, mode, lo, li, lc, spec = k
+        scene, robot, policy, mode, lo, li, lc, spec, plan_h, _backend = k
         out.append(
             {
                 "scene": scene,
@@ -636,6 +642,7 @@ def _unavailable(refused: dict[tuple, str]) -> list[dict]:
                 "mode": mode,
                 "latency_s": {"obs": lo, "inference": li, "controller": lc},
                 "latency_spec": spec,
+                "plan_h": plan_h,
                 "reason": why,
             }
         )

@@ -174,3 +174,22 @@ def test_episodes_of_a_run_reached_through_another_path_are_its_own(tmp_path: Pa
     # a name (or a path that does not exist) is kept as it is
     assert _key({**rec, "policy": "expert"})[2] == "expert"
     assert _key({**rec, "policy": "gone/bundle"})[2] == "gone/bundle"
+
+
+def test_episodes_are_kept_per_qp_backend_and_refused_cells_are_listed() -> None:
+    """A record names the controller's QP backend ("auto" resolved), and a cell run with
+    another one is another cell (a resumed run never mixes backends; records from before the
+    field are PlaCo's). A refused cell's key lists as unavailable, with its plan_h."""
+    from legs_f2f.eval import EvalConfig, _key, _record, _unavailable
+    from wbc.controller import resolve_qp_backend
+
+    cfg = EvalConfig(scenes=("moving_banana",), modes=("vlash",), episodes=1)
+    task = {"scene": "moving_banana", "latency": 0, "mode": "vlash", "seed": 0}
+    rec = _record(cfg, task, "ur5e", None)
+    assert rec["qp_backend"] == resolve_qp_backend("auto") in ("core", "placo")
+    assert _record(cfg, task, "gripper", None)["qp_backend"] is None
+    old = {k: v for k, v in rec.items() if k != "qp_backend"}
+    assert _key(old) == _key({**rec, "qp_backend": "placo"})
+    assert _key({**rec, "qp_backend": "core"}) != _key({**rec, "qp_backend": "placo"})
+    (u,) = _unavailable({_key(rec): "trained for H = 4"})
+    assert u["mode"] == "vlash" and u["plan_h"] == "latency" and u["reason"] == "trained for H = 4"
