@@ -267,6 +267,7 @@ def summarise(records: list[dict]) -> list[dict]:
                 "latency_s": r0["latency_s"],
                 "H": r0["H"],
                 **{k: r0[k] for k in ("H_latency", "plan_h") if k in r0},
+                "qp_backend": r0.get("qp_backend", "placo"),
                 "episodes": len(recs),
                 "success_rate": round(len(ok) / len(recs), 4),
                 "mean_execution_time_s": round(float(np.mean(exe)), 3) if exe else None,

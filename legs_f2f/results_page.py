@@ -542,6 +542,24 @@ def plot_tasks(data: dict, path: Path) -> bool:
     return True
 
 
+def _backends_said(data: dict) -> str:
+    """The controller QP backends the run's cells were evaluated with, as the settings line
+    says them ("" when no cell ran a robot's controller)."""
+    used = sorted(
+        {
+            r.get("qp_backend", "placo")
+            for g in data["groups"].values()
+            for r in g["results"]
+            if r.get("robot") != "gripper"
+        }
+    )
+    if not used:
+        return ""
+    if len(used) == 1:
+        return f", controller QP backend `{used[0]}`"
+    return ", controller QP backends " + ", ".join(f"`{b}`" for b in used) + " (cells differ)"
+
+
 def render_page(data: dict, run: Path, figures: dict[str, bool]) -> str:
     """The markdown of the page (figures: which PNGs were written)."""
     st = data["study"]
@@ -582,7 +600,7 @@ def render_page(data: dict, run: Path, figures: dict[str, bool]) -> str:
             else ", "
         )
         + f"latency {st['latency']} s (obs, inference, controller), robot "
-        f"{robot}.",
+        f"{robot}{_backends_said(data)}.",
         "",
         "## Comparison at the paper's latency",
         "",

@@ -373,3 +373,17 @@ def test_goal_verdicts_do_not_call_a_tie_at_zero_a_win() -> None:
     lose = goals({"f2f": 2, "sync": 5, "oracle": 9})
     assert "best learned mode: does not hold (f2f" in lose[0]
     assert any("oracle: does not hold" in g for g in lose)
+
+
+def test_the_page_says_which_controller_qp_backend_the_cells_ran() -> None:
+    from legs_f2f.results_page import _backends_said
+
+    def data(*cells):
+        return {"groups": {("s", "main"): {"results": list(cells), "unavailable": []}}}
+
+    assert _backends_said(data({"robot": "gripper", "qp_backend": None})) == ""
+    assert _backends_said(data({"robot": "ur5e", "qp_backend": "core"})) == (
+        ", controller QP backend `core`"
+    )
+    mixed = _backends_said(data({"robot": "ur5e", "qp_backend": "core"}, {"robot": "go2_saber"}))
+    assert "`core`, `placo`" in mixed and "differ" in mixed  # a record without it: PlaCo's
