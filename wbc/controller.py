@@ -81,7 +81,9 @@ class ControllerConfig:
             ``"osqp"`` (the same QP as one persistent OSQP problem, :mod:`wbc.qp_osqp`),
             ``"placo"`` (PlaCo's DynamicsSolver, which rebuilds it each tick), or ``"auto"``
             (the default): the core where it is built (``python -m wbc.core``; the fastest),
-            else PlaCo; :attr:`WholeBodyController.qp_backend` says which.
+            else PlaCo; :attr:`WholeBodyController.qp_backend` says which. Where the core
+            runs, the floating base's state estimator runs compiled too
+            (:class:`wbc.estimator_core.CompiledStateEstimator`, the same estimates).
         control_dt: tick period [s].
         damping_kd: low-gain joint damping in dynamic mode, per N·m of effort limit
             [N·m·s/rad per N·m].
@@ -220,12 +222,20 @@ class WholeBodyController:
         self.spec = robot_spec(spec) if isinstance(spec, str) else spec
         self.config = config or ControllerConfig()
         cfg, sp = self.config, self.spec
-        self.estimator = estimator or StateEstimator(sp, cfg.estimator)
+        #: the dynamic mode's QP backend in use (``config.qp_backend`` with "auto" resolved)
+        self.qp_backend = resolve_qp_backend(cfg.qp_backend)
+        if estimator is None:
+            if self.qp_backend == "core" and sp.floating:
+                # the compiled core runs the estimator's tick too (the same estimates)
+                from wbc.estimator_core import CompiledStateEstimator
+
+                estimator = CompiledStateEstimator(sp, cfg.estimator)
+            else:
+                estimator = StateEstimator(sp, cfg.estimator)
+        self.estimator = estimator
         self._T0 = np.eye(4) if T_odom_base0 is None else np.array(T_odom_base0, dtype=float)
         self.model = PlacoModel(sp, motor_dynamics=cfg.motor_dynamics)
         self.qp: DynamicsQP | None = None
-        #: the dynamic mode's QP backend in use (``config.qp_backend`` with "auto" resolved)
-        self.qp_backend = resolve_qp_backend(cfg.qp_backend)
         self.ik: KinematicIK | None = None
         if cfg.mode == "kinematic":
             self.ik = KinematicIK(

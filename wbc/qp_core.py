@@ -33,7 +33,7 @@ import numpy as np
 from wbc.placo_model import PlacoModel
 from wbc.qp_tasks import DynamicsQP, QPConfig, QPResult
 
-__all__ = ["CoreDynamicsQP", "CoreUnavailable", "core_library", "MAX_ITER"]
+__all__ = ["CoreDynamicsQP", "CoreUnavailable", "core_library", "export_model", "MAX_ITER"]
 
 #: the active-set iterations allowed a solve (a Go2 tick takes 10-30)
 MAX_ITER = 400
@@ -45,7 +45,12 @@ _JOINT_TYPES = {
     "JointModelRY": 2,
     "JointModelRZ": 3,
     "JointModelRevoluteUnaligned": 4,
+    "JointModelPX": 5,
+    "JointModelPY": 6,
+    "JointModelPZ": 7,
+    "JointModelPrismaticUnaligned": 8,
 }
+_UNALIGNED = ("JointModelRevoluteUnaligned", "JointModelPrismaticUnaligned")
 _STATUS = {
     1: "infeasible",
     2: "cost not positive definite",
@@ -108,6 +113,19 @@ def core_library() -> ctypes.CDLL:
     lib.wbc_core_solve.restype = ctypes.c_int
     lib.wbc_core_dynamics.argtypes = [vp, dp, dp, dp]
     lib.wbc_core_dynamics.restype = None
+    lib.wbc_est_new.restype = vp
+    lib.wbc_est_new.argtypes = [
+        ctypes.c_int, ip, ip, dp, dp, dp, ctypes.c_int, ip, dp, ctypes.c_int, ip, ip, dp, dp, dp,
+        ctypes.c_int,
+    ]  # fmt: skip
+    lib.wbc_est_free.argtypes = [vp]
+    lib.wbc_est_free.restype = None
+    lib.wbc_est_bind.argtypes = [vp, dp, dp, dp, dp, dp, dp]
+    lib.wbc_est_bind.restype = None
+    lib.wbc_est_clear.argtypes = [vp]
+    lib.wbc_est_clear.restype = None
+    lib.wbc_est_tick.argtypes = [vp]
+    lib.wbc_est_tick.restype = ctypes.c_int
     _LIB = lib
     return lib
 
@@ -123,6 +141,44 @@ def _ip(a: np.ndarray):
 def _se3_12(M) -> list[float]:
     """A Pinocchio SE3 as R row-major (9) then p (3)."""
     return [*np.asarray(M.rotation, dtype=float).ravel(), *np.asarray(M.translation, dtype=float)]
+
+
+def export_model(pm, frames: list[str]) -> tuple[np.ndarray, ...]:
+    """A Pinocchio model as the library's model description: joints 1.. (type, parent,
+    placement R|p, axis, inertia m|c|I), then the named frames (parent joint, placement).
+
+    Raises:
+        ValueError: a joint type the library does not know.
+    """
+    types, parents, place, axes, inert = [], [], [], [], []
+    for i in range(1, pm.njoints):
+        jm = pm.joints[i]
+        name = jm.shortname()
+        if name not in _JOINT_TYPES:
+            raise ValueError(f"the compiled core has no joint type {name} ({pm.names[i]})")
+        types.append(_JOINT_TYPES[name])
+        parents.append(int(pm.parents[i]))
+        place += _se3_12(pm.jointPlacements[i])
+        axes += list(jm.extract().axis) if name in _UNALIGNED else [0.0] * 3
+        Y = pm.inertias[i]
+        Ic = np.asarray(Y.inertia, dtype=float)
+        inert += [float(Y.mass), *np.asarray(Y.lever, dtype=float)]
+        inert += [Ic[0, 0], Ic[0, 1], Ic[1, 1], Ic[0, 2], Ic[1, 2], Ic[2, 2]]
+    fpar, fplace = [], []
+    for f in frames:
+        fr = pm.frames[pm.getFrameId(f)]
+        fpar.append(int(fr.parentJoint))
+        fplace += _se3_12(fr.placement)
+    i32 = np.int32
+    return (
+        np.array(types, dtype=i32),
+        np.array(parents, dtype=i32),
+        np.array(place, dtype=float),
+        np.array(axes, dtype=float),
+        np.array(inert, dtype=float),
+        np.array(fpar, dtype=i32),
+        np.array(fplace, dtype=float),
+    )
 
 
 class CoreDynamicsQP(DynamicsQP):
@@ -166,39 +222,21 @@ class CoreDynamicsQP(DynamicsQP):
     def _build(self) -> None:
         cfg, m = self.config, self.model
         pm = m.robot.model
-        types, parents, place, axes, inert = [], [], [], [], []
-        for i in range(1, pm.njoints):
-            jm = pm.joints[i]
-            name = jm.shortname()
-            if name not in _JOINT_TYPES:
-                raise ValueError(f"the compiled QP core has no joint type {name} ({pm.names[i]})")
-            types.append(_JOINT_TYPES[name])
-            parents.append(int(pm.parents[i]))
-            place += _se3_12(pm.jointPlacements[i])
-            axes += list(jm.extract().axis) if name == "JointModelRevoluteUnaligned" else [0.0] * 3
-            Y = pm.inertias[i]
-            Ic = np.asarray(Y.inertia, dtype=float)
-            inert += [float(Y.mass), *np.asarray(Y.lever, dtype=float)]
-            inert += [Ic[0, 0], Ic[0, 1], Ic[1, 1], Ic[0, 2], Ic[1, 2], Ic[2, 2]]
         # feet, tcp, base (a fixed base has no 'base' frame and no trunk task: tcp again)
         frames = [m.contact_frames[f] for f in self.feet] + ["tcp"]
         frames.append("base" if self.floating else "tcp")
-        fpar, fplace = [], []
-        for f in frames:
-            fr = pm.frames[pm.getFrameId(f)]
-            fpar.append(int(fr.parentJoint))
-            fplace += _se3_12(fr.placement)
+        types, parents, place, axes, inert, fpar, fplace = export_model(pm, frames)
         nv = pm.nv
         rotor = np.asarray(pm.rotorInertia, dtype=float) * np.asarray(pm.rotorGearRatio) ** 2
         rotor[:6] = 0.0
         self._keep = [
-            np.array(types, dtype=np.int32),
-            np.array(parents, dtype=np.int32),
-            np.array(place, dtype=float),
-            np.array(axes, dtype=float),
-            np.array(inert, dtype=float),
-            np.array(fpar, dtype=np.int32),
-            np.array(fplace, dtype=float),
+            types,
+            parents,
+            place,
+            axes,
+            inert,
+            fpar,
+            fplace,
             np.ascontiguousarray(rotor),
             np.ascontiguousarray(m.damping, dtype=float),
         ]

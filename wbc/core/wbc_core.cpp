@@ -278,7 +278,10 @@ class DualQP {
 // ---------------------------------------------------------------------------------------
 // The core: model, state, QP.
 // ---------------------------------------------------------------------------------------
-enum JointType { kFreeFlyer = 0, kRX = 1, kRY = 2, kRZ = 3, kRevoluteUnaligned = 4 };
+enum JointType {
+  kFreeFlyer = 0, kRX = 1, kRY = 2, kRZ = 3, kRevoluteUnaligned = 4, kPX = 5, kPY = 6, kPZ = 7,
+  kPrismaticUnaligned = 8
+};
 
 // Settings (doubles, in this order; wbc/qp_core.py writes them):
 enum Param {
@@ -330,6 +333,76 @@ Eigen::Matrix3d mat3(const double* p, int stride = 4) {
   return R;
 }
 
+// Joints 1..njoints-1 of a Pinocchio model from their description (wbc_core_new's layout).
+bool build_joints(pin::Model& m, int njoints, const int* types, const int* parents,
+                  const double* placements, const double* axes, const double* inertias) {
+  for (int i = 1; i < njoints; ++i) {
+    const double* P = placements + 12 * (i - 1);
+    pin::SE3 T(mat3(P, 3), Eigen::Vector3d(P[9], P[10], P[11]));
+    const double* a = axes + 3 * (i - 1);
+    const Eigen::Vector3d ax(a[0], a[1], a[2]);
+    const int par = parents[i - 1];
+    const std::string name = "j" + std::to_string(i);
+    pin::JointIndex jid;
+    switch (types[i - 1]) {
+      case kFreeFlyer: jid = m.addJoint(par, pin::JointModelFreeFlyer(), T, name); break;
+      case kRX: jid = m.addJoint(par, pin::JointModelRX(), T, name); break;
+      case kRY: jid = m.addJoint(par, pin::JointModelRY(), T, name); break;
+      case kRZ: jid = m.addJoint(par, pin::JointModelRZ(), T, name); break;
+      case kRevoluteUnaligned:
+        jid = m.addJoint(par, pin::JointModelRevoluteUnaligned(ax), T, name);
+        break;
+      case kPX: jid = m.addJoint(par, pin::JointModelPX(), T, name); break;
+      case kPY: jid = m.addJoint(par, pin::JointModelPY(), T, name); break;
+      case kPZ: jid = m.addJoint(par, pin::JointModelPZ(), T, name); break;
+      case kPrismaticUnaligned:
+        jid = m.addJoint(par, pin::JointModelPrismaticUnaligned(ax), T, name);
+        break;
+      default: return false;
+    }
+    const double* I = inertias + 10 * (i - 1);
+    Eigen::Matrix3d Ic;
+    Ic << I[4], I[5], I[7], I[5], I[6], I[8], I[7], I[8], I[9];
+    m.appendBodyToJoint(jid, pin::Inertia(I[0], Eigen::Vector3d(I[1], I[2], I[3]), Ic),
+                        pin::SE3::Identity());
+  }
+  return true;
+}
+
+bool add_frames(pin::Model& m, int nframes, const int* frame_parents,
+                const double* frame_placements, std::vector<pin::FrameIndex>& out) {
+  for (int k = 0; k < nframes; ++k) {
+    const double* P = frame_placements + 12 * k;
+    pin::SE3 T(mat3(P, 3), Eigen::Vector3d(P[9], P[10], P[11]));
+    out.push_back(m.addFrame(
+        pin::Frame("f" + std::to_string(k), frame_parents[k], T, pin::OP_FRAME)));
+  }
+  return true;
+}
+
+// ---------------------------------------------------------------------------------------
+// The state estimator's tick (wbc.estimator.StateEstimator.update, the common path): IMU
+// orientation, leg kinematics, the complementary filter, the position integration and the
+// history push. Python keeps the checks, the clock, the pose corrections and the rare paths;
+// the state lives in float64 arrays both sides write (bound once).
+// ---------------------------------------------------------------------------------------
+struct Est {
+  pin::Model model;
+  pin::Data data;
+  std::vector<pin::FrameIndex> feet;
+  std::vector<int> idx_q, idx_v;
+  Eigen::VectorXd q, v;
+  bool floating = true, imu_is_base = true;
+  int nj = 0, nh = 0, head = 0;
+  double R_bi[9] = {}, r_imu[3] = {}, contact_h = 0.0, tau = 0.0, g_z = 0.0, spread_s = 0.0;
+  double* in = nullptr;   // [t, dt, first, q (nj), dq (nj), quat wxyz (4), gyro (3), accel (3)]
+  double* st = nullptr;   // [p 3, pending 3, v_imu 3, cy, sy, yaw, spreading, R0 (9)]
+  double* out = nullptr;  // [ob rows 9, b 3, w_b 3, rows_wb 9, spare 3, contacts (nfeet)]
+  double* h_t = nullptr;  // the history's arrays (n), (n, 3), (n, 3, 3)
+  double* h_p = nullptr;
+  double* h_R = nullptr;
+};
+
 }  // namespace
 
 #define WBC_API __attribute__((visibility("default")))
@@ -348,40 +421,16 @@ WBC_API void* wbc_core_new(int njoints, const int* types, const int* parents, co
   if (!c) return nullptr;
   try {
     pin::Model& m = c->model;
-    for (int i = 1; i < njoints; ++i) {
-      const double* P = placements + 12 * (i - 1);
-      pin::SE3 T(mat3(P, 3), Eigen::Vector3d(P[9], P[10], P[11]));
-      const double* a = axes + 3 * (i - 1);
-      pin::JointIndex jid;
-      std::string name = "j" + std::to_string(i);
-      switch (types[i - 1]) {
-        case kFreeFlyer: jid = m.addJoint(parents[i - 1], pin::JointModelFreeFlyer(), T, name); break;
-        case kRX: jid = m.addJoint(parents[i - 1], pin::JointModelRX(), T, name); break;
-        case kRY: jid = m.addJoint(parents[i - 1], pin::JointModelRY(), T, name); break;
-        case kRZ: jid = m.addJoint(parents[i - 1], pin::JointModelRZ(), T, name); break;
-        case kRevoluteUnaligned:
-          jid = m.addJoint(parents[i - 1],
-                           pin::JointModelRevoluteUnaligned(Eigen::Vector3d(a[0], a[1], a[2])), T,
-                           name);
-          break;
-        default: delete c; return nullptr;
-      }
-      const double* I = inertias + 10 * (i - 1);
-      Eigen::Matrix3d Ic;
-      Ic << I[4], I[5], I[7], I[5], I[6], I[8], I[7], I[8], I[9];
-      m.appendBodyToJoint(jid, pin::Inertia(I[0], Eigen::Vector3d(I[1], I[2], I[3]), Ic),
-                          pin::SE3::Identity());
+    if (nframes != n_feet + 2 ||
+        !build_joints(m, njoints, types, parents, placements, axes, inertias)) {
+      delete c;
+      return nullptr;
     }
-    for (int k = 0; k < nframes; ++k) {
-      const double* P = frame_placements + 12 * k;
-      pin::SE3 T(mat3(P, 3), Eigen::Vector3d(P[9], P[10], P[11]));
-      pin::FrameIndex fid = m.addFrame(pin::Frame("f" + std::to_string(k),
-                                                  frame_parents[k], T, pin::OP_FRAME));
-      if (k < n_feet) c->feet.push_back(fid);
-      else if (k == n_feet) c->tcp = fid;
-      else c->base = fid;
-    }
-    if (nframes != n_feet + 2) { delete c; return nullptr; }
+    std::vector<pin::FrameIndex> fids;
+    add_frames(m, nframes, frame_parents, frame_placements, fids);
+    for (int k = 0; k < n_feet; ++k) c->feet.push_back(fids[k]);
+    c->tcp = fids[n_feet];
+    c->base = fids[n_feet + 1];
     c->data = pin::Data(m);
     c->floating = floating != 0;
     c->nf = c->floating ? n_feet : 0;
@@ -736,6 +785,253 @@ WBC_API void wbc_core_dynamics(void* h, double* M, double* hh, double* Jf) {
     }
     Eigen::Map<RowMat>(Jf, 3 * c->nf, c->nv) = c->Jf;
   }
+}
+
+}  // extern "C"
+
+// ---------------------------------------------------------------------------------------
+// The estimator's tick (see struct Est).
+// ---------------------------------------------------------------------------------------
+extern "C" {
+
+// A model of the robot's frames (RobotFrames': fingers included) and its feet; idx_q / idx_v:
+// (nj,) the spec joints' q and v indices; params: [contact_height, tau, gravity, spread_s,
+// imu_is_base, floating]; R_bi (9, row-major), r_imu (3); nh: the history's length.
+WBC_API void* wbc_est_new(int njoints, const int* types, const int* parents,
+                          const double* placements, const double* axes, const double* inertias,
+                          int n_feet, const int* frame_parents, const double* frame_placements,
+                          int nj, const int* idx_q, const int* idx_v, const double* params,
+                          const double* R_bi, const double* r_imu, int nh) {
+  Est* e = new (std::nothrow) Est();
+  if (!e) return nullptr;
+  try {
+    if (!build_joints(e->model, njoints, types, parents, placements, axes, inertias)) {
+      delete e;
+      return nullptr;
+    }
+    add_frames(e->model, n_feet, frame_parents, frame_placements, e->feet);
+    e->data = pin::Data(e->model);
+    e->nj = nj;
+    e->idx_q.assign(idx_q, idx_q + nj);
+    e->idx_v.assign(idx_v, idx_v + nj);
+    e->q = pin::neutral(e->model);
+    e->v.setZero(e->model.nv);
+    e->contact_h = params[0];
+    e->tau = params[1];
+    e->g_z = -params[2];
+    e->spread_s = params[3];
+    e->imu_is_base = params[4] != 0.0;
+    e->floating = params[5] != 0.0;
+    for (int i = 0; i < 9; ++i) e->R_bi[i] = R_bi[i];
+    for (int i = 0; i < 3; ++i) e->r_imu[i] = r_imu[i];
+    e->nh = nh;
+  } catch (...) {
+    delete e;
+    return nullptr;
+  }
+  return e;
+}
+
+WBC_API void wbc_est_free(void* h) { delete static_cast<Est*>(h); }
+
+WBC_API void wbc_est_bind(void* h, double* in, double* st, double* out, double* h_t, double* h_p,
+                          double* h_R) {
+  Est* e = static_cast<Est*>(h);
+  e->in = in;
+  e->st = st;
+  e->out = out;
+  e->h_t = h_t;
+  e->h_p = h_p;
+  e->h_R = h_R;
+}
+
+WBC_API void wbc_est_clear(void* h) { static_cast<Est*>(h)->head = 0; }
+
+// One tick: returns 0; 2: the IMU quaternion is zero or not finite; 3: q, dq, gyro or accel
+// is not finite (nothing changed on an error).
+WBC_API int wbc_est_tick(void* h) {
+  Est* e = static_cast<Est*>(h);
+  const double* in = e->in;
+  double* st = e->st;
+  double* out = e->out;
+  const int nj = e->nj, nf = static_cast<int>(e->feet.size());
+  const double t = in[0], dt_in = in[1];
+  const bool first = in[2] != 0.0;
+  const double* qj = in + 3;
+  const double* dqj = qj + nj;
+  const double* quat = dqj + nj;
+  const double* gyro = quat + 4;
+  const double* accel = gyro + 3;
+  // a dot product is NaN / inf as soon as one entry is (the Python estimator's check)
+  double dots, gg = 0.0, aa = 0.0, qq = 0.0, vv = 0.0;
+  for (int i = 0; i < 3; ++i) {
+    gg += gyro[i] * gyro[i];
+    aa += accel[i] * accel[i];
+  }
+  for (int i = 0; i < nj; ++i) {
+    qq += qj[i] * qj[i];
+    vv += dqj[i] * dqj[i];
+  }
+  dots = gg + aa + qq + vv;
+  if (!std::isfinite(dots)) return 3;
+  // wbc.se3.quat_to_rows
+  double w = quat[0], x = quat[1], y = quat[2], z = quat[3];
+  const double nq = std::sqrt(w * w + x * x + y * y + z * z);
+  if (!(nq > 0.0 && std::isfinite(nq))) return 2;
+  w /= nq; x /= nq; y /= nq; z /= nq;
+  const double wi[9] = {1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)};
+  double wb[9];  // R_world_base = R_wi (R_ib = R_bi')
+  if (e->imu_is_base) {
+    for (int i = 0; i < 9; ++i) wb[i] = wi[i];
+  } else {
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j)
+        wb[3 * i + j] = wi[3 * i] * e->R_bi[3 * j] + wi[3 * i + 1] * e->R_bi[3 * j + 1] +
+                        wi[3 * i + 2] * e->R_bi[3 * j + 2];
+  }
+  double& cy = st[9];
+  double& sy = st[10];
+  if (first) {  // yaw offset from the reset pose: m = R0 R_wb'
+    const double* R0 = st + 13;
+    double m[9];
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j)
+        m[3 * i + j] = R0[3 * i] * wb[3 * j] + R0[3 * i + 1] * wb[3 * j + 1] +
+                       R0[3 * i + 2] * wb[3 * j + 2];
+    double yaw = std::atan2(m[3] - m[1], m[0] + m[4]);
+    // Python's (a + pi) % (2 pi) - pi
+    const double two_pi = 2.0 * M_PI;
+    double r = std::fmod(yaw + M_PI, two_pi);
+    if (r != 0.0 && r < 0.0) r += two_pi;
+    yaw = r - M_PI;
+    st[11] = yaw;
+    cy = std::cos(yaw);
+    sy = std::sin(yaw);
+  }
+  auto yawed = [&](const double* r, double* o) {
+    for (int j = 0; j < 3; ++j) {
+      o[j] = cy * r[j] - sy * r[3 + j];
+      o[3 + j] = sy * r[j] + cy * r[3 + j];
+      o[6 + j] = r[6 + j];
+    }
+  };
+  double ob[9];
+  yawed(wb, ob);
+  double wx, wy, wz;
+  if (e->imu_is_base) {
+    wx = gyro[0]; wy = gyro[1]; wz = gyro[2];
+  } else {
+    const double* R = e->R_bi;
+    wx = R[0] * gyro[0] + R[1] * gyro[1] + R[2] * gyro[2];
+    wy = R[3] * gyro[0] + R[4] * gyro[1] + R[5] * gyro[2];
+    wz = R[6] * gyro[0] + R[7] * gyro[1] + R[8] * gyro[2];
+  }
+  // legs: feet relative to the base origin, base frame (RobotFrames.feet_kinematics_base)
+  for (int k = 0; k < nj; ++k) {
+    e->q[e->idx_q[k]] = qj[k];
+    e->v[e->idx_v[k]] = dqj[k];
+  }
+  if (e->floating) {
+    e->v[3] = wx; e->v[4] = wy; e->v[5] = wz;
+  }
+  pin::forwardKinematics(e->model, e->data, e->q, e->v);
+  const double gx = ob[6], gy = ob[7], gz = ob[8];
+  double hmin = std::numeric_limits<double>::infinity();
+  double hs[16], pv[16][3];
+  for (int i = 0; i < nf; ++i) {
+    const pin::SE3& M = pin::updateFramePlacement(e->model, e->data, e->feet[i]);
+    const Eigen::Vector3d lin =
+        pin::getFrameVelocity(e->model, e->data, e->feet[i], pin::LOCAL_WORLD_ALIGNED).linear();
+    const Eigen::Vector3d& p = M.translation();
+    hs[i] = p[0] * gx + p[1] * gy + p[2] * gz;
+    hmin = std::min(hmin, hs[i]);
+    pv[i][0] = lin[0]; pv[i][1] = lin[1]; pv[i][2] = lin[2];
+  }
+  const double thr = hmin + e->contact_h;
+  double sx = 0.0, sy_ = 0.0, sz = 0.0;
+  int n_c = 0;
+  for (int i = 0; i < nf; ++i) {
+    const bool c = hs[i] < thr;
+    out[27 + i] = c ? 1.0 : 0.0;
+    if (c) {
+      sx = sx + pv[i][0]; sy_ = sy_ + pv[i][1]; sz = sz + pv[i][2];
+      ++n_c;
+    }
+  }
+  const double k = -1.0 / n_c;
+  const double rx = e->r_imu[0], ry = e->r_imu[1], rz = e->r_imu[2];
+  const double lx = wy * rz - wz * ry, ly = wz * rx - wx * rz, lz = wx * ry - wy * rx;
+  auto mv = [](const double* r, double a, double b, double c, double* o) {
+    o[0] = r[0] * a + r[1] * b + r[2] * c;
+    o[1] = r[3] * a + r[4] * b + r[5] * c;
+    o[2] = r[6] * a + r[7] * b + r[8] * c;
+  };
+  double u[3];
+  mv(ob, sx * k + lx, sy_ * k + ly, sz * k + lz, u);
+  double* vimu = st + 6;
+  double vx, vy, vz, dt;
+  if (first) {
+    dt = 0.0;
+    vx = u[0]; vy = u[1]; vz = u[2];
+  } else {
+    dt = dt_in;
+    double a[3];
+    if (e->imu_is_base) {
+      mv(ob, accel[0], accel[1], accel[2], a);
+    } else {
+      double owi[9];
+      yawed(wi, owi);
+      mv(owi, accel[0], accel[1], accel[2], a);
+    }
+    const double qx = vimu[0] + a[0] * dt, qy = vimu[1] + a[1] * dt,
+                 qz = vimu[2] + (a[2] + e->g_z) * dt;
+    const double alpha = dt / (e->tau + dt);
+    vx = qx + alpha * (u[0] - qx);
+    vy = qy + alpha * (u[1] - qy);
+    vz = qz + alpha * (u[2] - qz);
+  }
+  vimu[0] = vx; vimu[1] = vy; vimu[2] = vz;
+  double m3[3];
+  mv(ob, lx, ly, lz, m3);
+  const double bx = vx - m3[0], by = vy - m3[1], bz = vz - m3[2];
+  double* p = st;
+  double p0x = p[0], p0y = p[1], p0z = p[2];
+  double* pending = st + 3;
+  if (st[12] != 0.0) {  // spreading: a share of the pending correction glides in
+    const double f = dt > 0.0 ? std::min(1.0, dt / e->spread_s) : 0.0;
+    const double cx = pending[0] * f, cyy = pending[1] * f, cz = pending[2] * f;
+    pending[0] -= cx; pending[1] -= cyy; pending[2] -= cz;
+    for (int i = 0; i < e->nh; ++i) {
+      e->h_p[3 * i] += cx; e->h_p[3 * i + 1] += cyy; e->h_p[3 * i + 2] += cz;
+    }
+    p0x = p0x + cx; p0y = p0y + cyy; p0z = p0z + cz;
+    const double mx = std::max(std::abs(pending[0]), std::max(std::abs(pending[1]), std::abs(pending[2])));
+    st[12] = mx > 1e-9 ? 1.0 : 0.0;
+  }
+  p[0] = p0x + bx * dt; p[1] = p0y + by * dt; p[2] = p0z + bz * dt;
+  // history push (t, p, R_wb)
+  const int i = e->head;
+  e->h_t[i] = t;
+  for (int j = 0; j < 3; ++j) e->h_p[3 * i + j] = p[j];
+  for (int j = 0; j < 9; ++j) e->h_R[9 * i + j] = wb[j];
+  e->head = (i + 1) % e->nh;
+  for (int j = 0; j < 9; ++j) out[j] = ob[j];
+  out[9] = bx; out[10] = by; out[11] = bz;
+  out[12] = wx; out[13] = wy; out[14] = wz;
+  for (int j = 0; j < 9; ++j) out[15 + j] = wb[j];
+  // out[24..26] spare; then the contacts; then T_odom_base (16) and v_base = R' b (3)
+  double* T = out + 27 + nf;
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < 3; ++c) T[4 * r + c] = ob[3 * r + c];
+    T[4 * r + 3] = p[r];
+  }
+  T[12] = T[13] = T[14] = 0.0;
+  T[15] = 1.0;
+  double* vb = T + 16;
+  for (int c = 0; c < 3; ++c) vb[c] = ob[c] * bx + ob[3 + c] * by + ob[6 + c] * bz;
+  return 0;
 }
 
 }  // extern "C"
