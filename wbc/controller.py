@@ -42,7 +42,7 @@ from wbc.protocol import LowCmd, LowState
 from wbc.qp_tasks import DynamicsQP, QPConfig, QPResult
 from wbc.robots import RobotSpec, robot_spec
 from wbc.slip import SlipConfig, SlipMonitor
-from wbc.trajectory import TrajectoryBuffer, TrajectoryConfig
+from wbc.trajectory import TrajectoryBuffer, TrajectoryConfig, TrajectoryTimeError
 
 __all__ = ["ChunkDeferred", "ControllerConfig", "ControllerStats", "WholeBodyController"]
 
@@ -272,9 +272,27 @@ class WholeBodyController:
         self.last_target: np.ndarray | None = None
         self.last_estimate = None
         self.last_qp: QPResult | None = None  # the last QP solve (dynamic mode)
-        self.slip = SlipMonitor(cfg.slip, sp.feet) if sp.floating else None
-        self.last_slip = None  # the last SlipReport (quadruped)
+        # Where the compiled core runs the QP, the library runs the trajectory sample, the
+        # reach clamp and the slip monitor too (wbc.tick_core: the same results), and PlaCo's
+        # model is updated only when something reads it.
+        self._compiled = cfg.mode == "dynamic" and self.qp_backend == "core"
+        if self._compiled:
+            from wbc.tick_core import CompiledSampler, CompiledSlipMonitor
+
+            self.trajectory.attach_sampler(CompiledSampler(self.trajectory.config))
+            self.slip = CompiledSlipMonitor(cfg.slip, sp.feet) if sp.floating else None
+            self.model.deferred = True
+        else:
+            self.slip = SlipMonitor(cfg.slip, sp.feet) if sp.floating else None
+        self._last_slip = None
         self._react_until = -math.inf
+
+    @property
+    def last_slip(self):
+        """The last tick's :class:`wbc.slip.SlipReport` (quadruped), or None."""
+        if self._compiled and self.slip is not None:
+            return self.slip.report() if self._started else None
+        return self._last_slip
 
     # -- public API ----------------------------------------------------------------------
 
@@ -391,6 +409,8 @@ class WholeBodyController:
         else:
             self._reach = (T_s[:3, 3].copy(), self._reach_radius)
             self._floor_z = -math.inf
+        if self._compiled:
+            self.trajectory.sampler.set_reach(self._reach[0], self._reach[1], self._floor_z)
         self._width = self._measured_width(q)
         self._started = True
 
@@ -419,6 +439,12 @@ class WholeBodyController:
             T[:3, 3] = p
         return T
 
+    def _tcp(self) -> np.ndarray:
+        """(4, 4) the tcp in odom at this tick's state (a fresh array)."""
+        if self._compiled and self.qp is not None:
+            return self.qp.T_tcp_out.copy()
+        return self.model.frame("tcp")
+
     def _feet_odom(self) -> np.ndarray:
         """(n_feet, 3) the feet's contact points in odom at the measured state [m] (the
         controller's model: leg kinematics on the base estimate, in either mode)."""
@@ -434,7 +460,7 @@ class WholeBodyController:
         rep = self.slip.update(
             t, feet, low_state.foot_force, getattr(self.estimator, "contacts", None)
         )
-        self.last_slip = rep
+        self._last_slip = rep
         if not rep.contact.all():
             st.contact_loss_ticks += 1
         st.max_slip_mm = max(st.max_slip_mm, 1e3 * float(rep.slip.max()))
@@ -452,6 +478,29 @@ class WholeBodyController:
             st.slip_reactions += 1
             self._react_until = t + self.config.slip.react_hold_s
             self._begin_hold(self.model.frame("tcp"), "stance lost: holding the current pose")
+
+    def _slip_tick_compiled(self, t: float, low_state: LowState) -> None:
+        """:meth:`_slip_tick` with the compiled monitor on the compiled core's feet."""
+        st = self.stats
+        slip = self.slip
+        slip.feet_in[...] = self.qp.feet_out
+        slip.tick(t, low_state.foot_force, getattr(self.estimator, "contacts", None))
+        if slip.any_lost:
+            st.contact_loss_ticks += 1
+        st.max_slip_mm = max(st.max_slip_mm, 1e3 * slip.slip_now)
+        if slip.warn:
+            st.slip_warnings += 1
+        if slip.relatch_any:
+            mask = slip.report().relatch
+            feet = self.qp.feet_out.copy()
+            self.qp.relatch_feet(mask)
+            slip.latch(feet, mask)
+            st.relatches += 1
+        self.qp.stance_excess = slip.yield_excess
+        if slip.react:
+            st.slip_reactions += 1
+            self._react_until = t + self.config.slip.react_hold_s
+            self._begin_hold(self._tcp(), "stance lost: holding the current pose")
 
     def _begin_hold(self, T: np.ndarray, why: str) -> None:
         self.trajectory.hold(T, self._width)
@@ -490,12 +539,14 @@ class WholeBodyController:
         if not self._started:
             self._start(low_state, est)
         self.model.write(est.T_odom_base, est.v_base, est.w_base, q, dq)
+        if self._compiled:
+            self.qp.prepare()  # the core's kinematics: the tcp and the feet of this tick
         t2 = time.perf_counter()
 
         # Trajectory: empty -> hold the current pose; watchdog -> hold the last target.
         traj = self.trajectory
         if traj.empty:
-            self._begin_hold(self.model.frame("tcp"), "empty trajectory: holding the current pose")
+            self._begin_hold(self._tcp(), "empty trajectory: holding the current pose")
         elif (
             not self._watchdog_fired
             and traj.last_chunk_time is not None
@@ -503,16 +554,32 @@ class WholeBodyController:
         ):
             self._watchdog_fired = True
             self.stats.watchdog_timeouts += 1
-            T_hold = self.last_target if self.last_target is not None else self.model.frame("tcp")
+            T_hold = self.last_target if self.last_target is not None else self._tcp()
             self._begin_hold(T_hold, "watchdog: no chunk, holding the last pose")
-        if self.slip is not None:
-            self._slip_tick(t, low_state, est)
-        s = traj.sample(t)
-        if s.rate_limited:
-            self.stats.shaped += 1
-        T = self._clamp(s.T)
+        if self._compiled:
+            if self.slip is not None:
+                self._slip_tick_compiled(t, low_state)
+            sp = traj.sampler
+            if sp.sample(t) != 0:
+                raise TrajectoryTimeError(f"the trajectory is not finite at t = {t}")
+            flags = int(sp.out[26])
+            if flags & 1:
+                self.stats.shaped += 1
+            if flags & 2:
+                self.stats.clamped += 1
+            T = sp.T.copy()
+            s_v, s_w, s_a = sp.v.copy(), sp.w.copy(), sp.a.copy()
+            self._width = float(sp.out[25])
+        else:
+            if self.slip is not None:
+                self._slip_tick(t, low_state, est)
+            s = traj.sample(t)
+            if s.rate_limited:
+                self.stats.shaped += 1
+            T = self._clamp(s.T)
+            s_v, s_w, s_a = s.v, s.w, s.a
+            self._width = float(s.gripper_width)
         self.last_target = T
-        self._width = float(s.gripper_width)
         t3 = time.perf_counter()
 
         mi = self._mi
@@ -522,18 +589,18 @@ class WholeBodyController:
         q_des, dq_des, kp, kd, tau_ff = block
         if self.config.mode == "dynamic":
             qp = self.qp
-            a = s.a
+            a = s_a
             an = math.sqrt(float(a @ a))
             if an > self.config.max_ff_acc:
                 a = a * (self.config.max_ff_acc / an)
-            p_tcp = self.model.frame("tcp")[:3, 3]
+            p_tcp = qp.T_tcp_out[:3, 3] if self._compiled else self.model.frame("tcp")[:3, 3]
             e = T[:3, 3] - p_tcp
             en = math.sqrt(float(e @ e))
             T_qp = T
             if en > self.config.max_pos_err:
                 T_qp = T.copy()
                 T_qp[:3, 3] = p_tcp + e * (self.config.max_pos_err / en)
-            qp.set_ee_target(T_qp, s.v, s.w, a)
+            qp.set_ee_target(T_qp, s_v, s_w, a)
             try:
                 res = qp.solve()
                 self.last_qp = res

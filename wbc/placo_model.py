@@ -124,6 +124,22 @@ class PlacoModel:
         self.q[6] = 1.0
         self.qd = np.zeros(self.nv)
         self.T_base = np.eye(4)
+        #: write the state into PlaCo only when something reads the model (the compiled
+        #: core has its own kinematics; a tick that never asks PlaCo saves its update)
+        self.deferred = False
+        self._dirty = False
+
+    @property
+    def robot(self) -> placo.RobotWrapper:
+        """The PlaCo robot, at the last written state."""
+        if self._dirty:
+            self._flush()
+        return self._robot
+
+    @robot.setter
+    def robot(self, value: placo.RobotWrapper) -> None:
+        self._robot = value
+        self._dirty = False
 
     def write(
         self,
@@ -146,13 +162,21 @@ class PlacoModel:
         qdv[0:3] = v_base
         qdv[3:6] = w_base
         qdv[6:] = dq[self.spec_idx]
-        st = self.robot.state
-        st.q = qv
+        if self.deferred:
+            self._dirty = True
+            return
+        self._flush()
+
+    def _flush(self) -> None:
+        self._dirty = False
+        robot = self._robot
+        st = robot.state
+        st.q = self.q
         # The base pose goes in as a matrix (PlaCo converts it in C++: 1 us instead of the
         # ~25 us of a Python quaternion round trip); :meth:`base_q` is the wxyz -> xyzw path.
-        self.robot.set_T_world_fbase(T_odom_base)
-        st.qd = qdv
-        self.robot.update_kinematics()
+        robot.set_T_world_fbase(self.T_base)
+        st.qd = self.qd
+        robot.update_kinematics()
 
     @staticmethod
     def base_q(T_odom_base: np.ndarray) -> np.ndarray:

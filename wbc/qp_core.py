@@ -314,7 +314,12 @@ class CoreDynamicsQP(DynamicsQP):
         self._o_T_tcp = take(16, (4, 4))
         self._o_T_base = take(16, (4, 4))
         self._o_info = take(6)
+        #: (n_feet, 3) the contact frames in odom after :meth:`prepare` (floating base)
+        self.feet_out = take(3 * nf, (nf, 3))
         assert o == n_out, (o, n_out)
+        #: (4, 4) the tcp frame in odom after :meth:`prepare`
+        self.T_tcp_out = self._o_T_tcp
+        self._prepared = False
         self._i_T_ee[...] = m.frame("tcp")
         self._i_ee_f[0] = 1.0
         self._i_wp[0] = cfg.trunk_pos_weight
@@ -374,10 +379,20 @@ class CoreDynamicsQP(DynamicsQP):
         self._i_qj[:] = m.q[7:]
         self._i_qd[:] = m.qd
 
-    def solve(self) -> QPResult:
-        """Solve at the model's current state (the controller wrote it)."""
+    def prepare(self) -> None:
+        """Kinematics and dynamics at the model's current state now (the controller then reads
+        the tcp and the feet from :attr:`T_tcp_out` and :attr:`feet_out`); the next
+        :meth:`solve` uses them instead of computing again."""
         self._write_state()
         self._compute(self._h)
+        self._prepared = True
+
+    def solve(self) -> QPResult:
+        """Solve at the model's current state (the controller wrote it; or prepared)."""
+        if not self._prepared:
+            self._write_state()
+            self._compute(self._h)
+        self._prepared = False
         if self.floating:
             self._balance()
         return self._solve_backend()

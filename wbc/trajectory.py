@@ -356,7 +356,7 @@ _State = tuple[Vec3, Vec3, Vec3, Quat, Vec3, float]
 class _Piece:
     """One chunk, interpolated (see the module docstring). Immutable after construction."""
 
-    __slots__ = ("t", "n", "coef", "p_end", "q", "phi", "w", "g")
+    __slots__ = ("t", "n", "coef", "p_end", "q", "phi", "w", "g", "_pack")
 
     def __init__(self, t: np.ndarray, p: np.ndarray, q: np.ndarray, g: np.ndarray) -> None:
         """Fit the piece.
@@ -369,6 +369,7 @@ class _Piece:
         """
         n = t.shape[0]
         self.n = n
+        self._pack: np.ndarray | None = None
         self.t: list[float] = t.tolist()
         self.g: list[float] = g.tolist()
         self.p_end: Vec3 = tuple(p[-1].tolist())
@@ -409,6 +410,22 @@ class _Piece:
     @property
     def t_end(self) -> float:
         return self.t[-1]
+
+    def packed(self) -> np.ndarray:
+        """The piece as the compiled sampler reads it (wbc/core/wbc_tick.cpp): t, the
+        spline's (p, b, c, d) per interval, p_end, q, phi, w, g (made once)."""
+        if self._pack is None:
+            flat = [*self.t]
+            for c in self.coef:
+                for v in c:
+                    flat += v
+            flat += self.p_end
+            for seq in (self.q, self.phi, self.w):
+                for v in seq:
+                    flat += v
+            flat += self.g
+            self._pack = np.array(flat, dtype=float)
+        return self._pack
 
     def eval(self, t: float) -> _State:
         ts = self.t
@@ -581,6 +598,25 @@ class TrajectoryBuffer:
         self._jmax = _limit(config.max_lin_jerk)
         self._shaping = config.shaping
         self._wz = 1.0 / (config.vertical_acc_scale or 1.0)
+        self._sampler = None  # a wbc.tick_core.CompiledSampler, once attached
+
+    def attach_sampler(self, sampler) -> None:
+        """Sample with a compiled sampler from now on (:class:`wbc.tick_core.CompiledSampler`
+        made with this buffer's config): :meth:`sample` then runs in the library, with the
+        same results; the buffer hands it its layers whenever they change. The limiter
+        starts afresh."""
+        self._sampler = sampler
+        self._lim = None
+        sampler.set_layers(self._layers, keep_limiter=False)
+
+    @property
+    def sampler(self):
+        """The attached compiled sampler, or None."""
+        return self._sampler
+
+    def _sync(self, keep_limiter: bool) -> None:
+        if self._sampler is not None:
+            self._sampler.set_layers(self._layers, keep_limiter)
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -618,6 +654,7 @@ class TrajectoryBuffer:
         self._last_seq = None
         self._last_chunk_time = None
         self._lim = None
+        self._sync(False)
 
     def hold(self, T: np.ndarray, gripper_width: float) -> None:
         """Replace the trajectory with a constant hold of ``T`` and reset the rate limiter.
@@ -642,6 +679,7 @@ class TrajectoryBuffer:
         piece = _Piece.constant(c.T_odom_tcp[0, :3, 3], q[0], float(c.gripper_width[0]))
         self._layers = [(piece, -math.inf)]
         self._lim = None
+        self._sync(False)
 
     def add(self, chunk: EEChunk, now: float) -> None:
         """Merge a chunk into the trajectory (see the module docstring).
@@ -732,6 +770,7 @@ class TrajectoryBuffer:
         self._layers = layers
         self._last_seq = chunk.seq
         self._last_chunk_time = now
+        self._sync(True)
 
     # -- sampling ------------------------------------------------------------------------------
 
@@ -862,6 +901,8 @@ class TrajectoryBuffer:
             TrajectoryEmptyError: if the buffer is empty.
         """
         t = _check_time(t)
+        if self._sampler is not None:
+            return self._sample_compiled(t)
         p, v, a, q, w, g = self._eval(t)
         cfg = self.config
         vmax, wmax = cfg.max_lin_speed, cfg.max_ang_speed
@@ -918,4 +959,23 @@ class TrajectoryBuffer:
             a=np.array(a),
             gripper_width=g,
             rate_limited=limited,
+        )
+
+    def _sample_compiled(self, t: float) -> EESample:
+        sp = self._sampler
+        st = sp.sample(t)
+        if st == 1:
+            raise TrajectoryEmptyError("the trajectory buffer is empty (no chunk, no hold)")
+        if st == 2:
+            raise TrajectoryTimeError(f"the trajectory is not finite at t = {t}")
+        T = sp.T.copy()
+        T[:3, 3] = sp.p_raw
+        return EESample(
+            t=t,
+            T=T,
+            v=sp.v.copy(),
+            w=sp.w.copy(),
+            a=sp.a.copy(),
+            gripper_width=sp.gripper_width,
+            rate_limited=sp.rate_limited,
         )

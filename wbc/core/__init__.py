@@ -20,9 +20,12 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["BuildError", "SOURCE", "build", "ensure", "library_path", "is_current"]
+__all__ = ["BuildError", "SOURCE", "SOURCES", "build", "ensure", "library_path", "is_current"]
 
 SOURCE = Path(__file__).resolve().parent / "wbc_core.cpp"
+#: every translation unit of the library: the QP core and the estimator (wbc_core.cpp), the
+#: trajectory sample and the slip monitor (wbc_tick.cpp)
+SOURCES = (SOURCE, SOURCE.parent / "wbc_tick.cpp")
 FLAGS = ["-O3", "-std=c++17", "-fPIC", "-shared", "-DNDEBUG", "-fvisibility=hidden"]
 
 
@@ -37,7 +40,10 @@ def library_path() -> Path:
 
 
 def _digest() -> str:
-    return hashlib.sha256(SOURCE.read_bytes() + " ".join(FLAGS).encode()).hexdigest()
+    h = hashlib.sha256()
+    for src in SOURCES:
+        h.update(src.read_bytes())
+    return hashlib.sha256(h.digest() + " ".join(FLAGS).encode()).hexdigest()
 
 
 def _stamp(lib: Path) -> Path:
@@ -90,14 +96,15 @@ def build(out: Path | None = None, compiler: str | None = None, verbose: bool = 
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".wbc_core.", suffix=".so", dir=out.parent)
     os.close(fd)
-    cmd = [*cmd0, *FLAGS, *incs, str(SOURCE), "-o", tmp]
+    cmd = [*cmd0, *FLAGS, *incs, *map(str, SOURCES), "-o", tmp]
     if verbose:
         print(" ".join(cmd), flush=True)
     t0 = time.monotonic()
     try:
         r = subprocess.run(cmd, capture_output=True, text=True)
         if r.returncode != 0:
-            raise BuildError(f"compiling {SOURCE.name} failed:\n{r.stderr[-4000:]}")
+            names = ", ".join(src.name for src in SOURCES)
+            raise BuildError(f"compiling {names} failed:\n{r.stderr[-4000:]}")
         os.replace(tmp, out)
     finally:
         if os.path.exists(tmp):

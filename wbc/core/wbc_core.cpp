@@ -313,7 +313,7 @@ struct Core {
   int in_T_base, in_qj, in_qd, in_T_ee, in_v_ee, in_w_ee, in_a_ee, in_com_w, in_com_t, in_wp,
       in_wr, in_ee_f, in_R_ref, in_trunk_t, in_size;
   int out_tau, out_qdd, out_f, out_com, out_vcom, out_T_tcp, out_T_base_frame, out_info,
-      out_size;
+      out_feet, out_size;
   bool com_ready = false;
 };
 
@@ -487,6 +487,7 @@ WBC_API void* wbc_core_new(int njoints, const int* types, const int* parents, co
     c->out_T_tcp = o; o += 16;
     c->out_T_base_frame = o; o += 16;
     c->out_info = o; o += 6;  // status, iterations, relaxed, active set size, assembly [s], solve [s]
+    c->out_feet = o; o += 3 * c->nf;  // the contact frames' positions in odom
     c->out_size = o;
   } catch (...) {
     delete c;
@@ -554,6 +555,8 @@ WBC_API void wbc_core_compute(void* h) {
   }
   set_mat4(out + c->out_T_tcp, d.oMf[c->tcp]);
   set_mat4(out + c->out_T_base_frame, d.oMf[c->base]);
+  for (int k = 0; k < c->nf; ++k)
+    for (int i = 0; i < 3; ++i) out[c->out_feet + 3 * k + i] = d.oMf[c->feet[k]].translation()[i];
   c->com_ready = true;
 }
 
