@@ -285,6 +285,7 @@ class WholeBodyController:
         else:
             self.slip = SlipMonitor(cfg.slip, sp.feet) if sp.floating else None
         self._last_slip = None
+        self._cmd = None  # the compiled command (wbc.tick_core), made with the QP
         self._react_until = -math.inf
 
     @property
@@ -411,6 +412,13 @@ class WholeBodyController:
             self._floor_z = -math.inf
         if self._compiled:
             self.trajectory.sampler.set_reach(self._reach[0], self._reach[1], self._floor_z)
+            if self._cmd is None:
+                from wbc.tick_core import CompiledCommand
+
+                self._cmd = CompiledCommand(
+                    self.qp, self._n, self._mi, self._gi, self._kd_damp, self._lim_m,
+                    self.gripper, self.config.control_dt,
+                )  # fmt: skip
         self._width = self._measured_width(q)
         self._started = True
 
@@ -615,6 +623,23 @@ class WholeBodyController:
                 tm.update(estimator=t1 - t0, state=t2 - t1, trajectory=t3 - t2, qp=t4 - t3)
                 return cmd
             self._hold_q = None
+            if self._cmd is not None:
+                c = self._cmd
+                flags = c.run(q, dq, self._width)
+                if flags & 1:
+                    self.stats.torque_clipped += 1
+                self._last_tau = c.last_tau.copy()
+                block = c.block.copy()
+                if flags & 2:  # not finite: the validating constructor raises, step holds
+                    q_des, dq_des, kp, kd, tau_ff = block
+                    return LowCmd(joint_names=self._names, q_des=q_des, dq_des=dq_des, kp=kp,
+                                  kd=kd, tau_ff=tau_ff)  # fmt: skip
+                cmd = self._make_cmd(*block, block)
+                t5 = time.perf_counter()
+                tm.update(estimator=t1 - t0, state=t2 - t1, trajectory=t3 - t2, qp=t4 - t3,
+                          command=t5 - t4)  # fmt: skip
+                tm["qp_solve"] = qp.last_solve_s
+                return cmd
             dqm = dq[mi]
             step_v = res.qdd[6:] * self.config.control_dt
             dq_des[mi] = dqm + step_v

@@ -26,7 +26,7 @@ import numpy as np
 from wbc.qp_core import CoreUnavailable, core_library
 from wbc.slip import SlipConfig, SlipReport
 
-__all__ = ["CompiledSampler", "CompiledSlipMonitor", "CoreUnavailable"]
+__all__ = ["CompiledCommand", "CompiledSampler", "CompiledSlipMonitor", "CoreUnavailable"]
 
 _log = logging.getLogger("wbc.slip")
 _dp = ctypes.POINTER(ctypes.c_double)
@@ -62,6 +62,14 @@ def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.wbc_traj_reset.restype = None
     lib.wbc_traj_sample.argtypes = [vp, c_double]
     lib.wbc_traj_sample.restype = c_int
+    lib.wbc_cmd_new.restype = vp
+    lib.wbc_cmd_new.argtypes = [c_int, c_int, ip, ip, _dp, _dp, _dp, _dp, _dp, _dp]
+    lib.wbc_cmd_free.argtypes = [vp]
+    lib.wbc_cmd_free.restype = None
+    lib.wbc_cmd_bind.argtypes = [vp, _dp, _dp, _dp, _dp]
+    lib.wbc_cmd_bind.restype = None
+    lib.wbc_cmd_dynamic.argtypes = [vp]
+    lib.wbc_cmd_dynamic.restype = c_int
     lib.wbc_slip_new.restype = vp
     lib.wbc_slip_new.argtypes = [c_int, _dp]
     lib.wbc_slip_free.argtypes = [vp]
@@ -177,6 +185,74 @@ class CompiledSampler:
     @property
     def clamped(self) -> bool:
         return int(self.out[26]) & 2 == 2
+
+
+class CompiledCommand:
+    """The dynamic mode's command after the QP, compiled: the controller's torque clipping and
+    velocity target for the QP's joints and :class:`~wbc.gripper.GripperController`'s finger
+    command, from the compiled QP core's output buffer.
+
+    After :meth:`run`, :attr:`block` (5, n) holds ``q_des, dq_des, kp, kd, tau_ff`` (spec
+    joint order) and :attr:`last_tau` (nj,) the clipped QP torques.
+
+    Args:
+        qp: the :class:`~wbc.qp_core.CoreDynamicsQP` whose output it reads.
+        n: number of spec joints; mi: (nj,) spec index of each QP joint; gi: (2,) the fingers'.
+        kd_damp, lim: (nj,) damping gains and torque limits of the QP joints.
+        gripper: the :class:`~wbc.gripper.GripperController` (its gains, limits).
+        control_dt: the tick period [s].
+    """
+
+    def __init__(self, qp, n: int, mi, gi, kd_damp, lim, gripper, control_dt: float) -> None:
+        self._lib = _declare(core_library())
+        self._h = None
+        mi = np.ascontiguousarray(np.arange(n)[mi], dtype=np.int32)
+        gi = np.ascontiguousarray(np.arange(n)[gi], dtype=np.int32)
+        if gi.shape != (2,):
+            raise ValueError(f"the compiled command drives two fingers, not {gi.size}")
+        nj = mi.size
+        g = gripper
+        self._keep = [
+            mi,
+            gi,
+            np.ascontiguousarray(kd_damp, dtype=float),
+            np.ascontiguousarray(lim, dtype=float),
+            np.ascontiguousarray(g._lo, dtype=float),
+            np.ascontiguousarray(g._hi, dtype=float),
+            np.ascontiguousarray(g._lim, dtype=float),
+            np.array([control_dt, g.config.kp, g.config.kd, g.force_limit, 1e-6], dtype=float),
+        ]
+        k = self._keep
+        ip = ctypes.POINTER(ctypes.c_int)
+        h = self._lib.wbc_cmd_new(
+            n, nj, mi.ctypes.data_as(ip), gi.ctypes.data_as(ip), *(_ptr(a) for a in k[2:])
+        )
+        if not h:
+            raise MemoryError("the compiled command could not be made")
+        self._h = h
+        self._in = np.zeros(2 * n + 1)
+        self._out = np.zeros(5 * n + nj)
+        self.q_in, self.dq_in = self._in[:n], self._in[n : 2 * n]
+        self.block = self._out[: 5 * n].reshape(5, n)
+        self.last_tau = self._out[5 * n :]
+        self._qp = qp  # its output buffer is read by the library
+        self._lib.wbc_cmd_bind(h, _ptr(self._in), _ptr(self._out), _ptr(qp._o_tau),
+                               _ptr(qp._o_qdd))  # fmt: skip
+        self._run = self._lib.wbc_cmd_dynamic
+
+    def __del__(self) -> None:
+        h, lib = getattr(self, "_h", None), getattr(self, "_lib", None)
+        if h and lib is not None:
+            lib.wbc_cmd_free(h)
+            self._h = None
+
+    def run(self, q: np.ndarray, dq: np.ndarray, width: float) -> int:
+        """The command at the measured ``q``, ``dq`` (n,) and the finger ``width`` [m];
+        returns bit 0: a torque was clipped, bit 1: the block is not finite."""
+        self.q_in[:] = q
+        self.dq_in[:] = dq
+        self._in[-1] = width
+        return self._run(self._h)
 
 
 class CompiledSlipMonitor:

@@ -154,28 +154,37 @@ def test_infeasible_limits_are_relaxed_and_counted():
 
 @pytest.mark.parametrize("robot", ["go2_saber", "ur5e"])
 def test_the_controller_runs_on_the_core_and_matches_placo(robot):
-    """The shipped tick recording's first 600 ticks (standing, stepping, a figure-8 start)
-    through two controllers, one per backend: the same commands to solver precision."""
+    """The shipped tick recording (standing, stepping, figure-8, approach, push) through two
+    controllers, one per backend (the core's runs the compiled estimator, trajectory sample,
+    slip monitor and command too): the same commands to solver precision, the same counts."""
     from wbc.bench import default_recording, load_recording
 
     rec = load_recording(default_recording(robot))
     spec = robot_spec(robot)
-    cmds = {}
+    cmds, stats = {}, {}
     for backend in ("placo", "core"):
         cfg = ControllerConfig(mode=rec.meta["mode"], qp_backend=backend)
         ctrl = WholeBodyController(spec, cfg, T_odom_base0=np.array(rec.meta["T_odom_base0"]))
         out = []
-        for i, (ls, poses) in enumerate(zip(rec.states[:600], rec.poses[:600], strict=True)):
+        for i, (ls, poses) in enumerate(zip(rec.states, rec.poses, strict=True)):
             for now, ch in rec.chunks.get(i, ()):
                 try:
                     ctrl.add_chunk(ch, now)
                 except ValueError:
                     pass
-            out.append(ctrl.step(ls, poses).tau_ff.copy())
-        assert ctrl.stats.qp_failures == 0
+            c = ctrl.step(ls, poses)
+            out.append(np.stack([c.q_des, c.dq_des, c.kp, c.kd, c.tau_ff]))
+        assert ctrl.stats.qp_failures == 0 and ctrl.stats.errors == 0
         assert ctrl.timing.get("qp_solve", 0.0) > 0.0
         cmds[backend] = np.array(out)
-    assert np.abs(cmds["placo"] - cmds["core"]).max() < 1e-6
+        st = ctrl.stats
+        stats[backend] = (st.holds, st.shaped, st.clamped, st.torque_clipped, st.slip_warnings,
+                          st.slip_reactions, st.relatches, st.contact_loss_ticks,
+                          st.refused_chunks, st.deferred_chunks)  # fmt: skip
+    d = np.abs(cmds["placo"] - cmds["core"])
+    assert d[:, 4].max() < 1e-6  # tau_ff [N·m]
+    assert d[:, :4].max() < 1e-9  # q_des, dq_des, kp, kd
+    assert stats["placo"] == stats["core"]
 
 
 def test_a_missing_or_stale_library_is_a_named_error(tmp_path, monkeypatch):

@@ -431,9 +431,127 @@ struct Slip {
   }
 };
 
+// ---------------------------------------------------------------------------------------
+// The dynamic mode's command (wbc.controller.WholeBodyController._step after the QP, and
+// wbc.gripper.GripperController.command): the QP's torques clipped so that feed-forward plus
+// the damping term stay within the limits, the velocity target one control step ahead, the
+// fingers' force-limited PD.
+// ---------------------------------------------------------------------------------------
+
+enum CmdParam { C_DT, C_GKP, C_GKD, C_FMAX, C_CLIP_TOL, N_CMD_PARAMS };
+
+struct Cmd {
+  int n = 0, nj = 0;
+  std::vector<int> mi;           // spec index of each QP joint
+  int gi[2] = {0, 0};            // spec index of each finger
+  std::vector<double> kd_damp, lim;
+  double glo[2] = {}, ghi[2] = {}, glim[2] = {};
+  double prm[N_CMD_PARAMS] = {};
+  double* in = nullptr;          // q (n), dq (n), width
+  double* out = nullptr;         // block (5 n: q_des, dq_des, kp, kd, tau_ff), last tau (nj)
+  const double* tau = nullptr;   // the QP core's output: tau (nj), qdd (nv)
+  const double* qdd = nullptr;
+};
+
 }  // namespace
 
 extern "C" {
+
+// ---- the command ---------------------------------------------------------------------------
+
+// n spec joints, nj QP joints at spec indices mi, fingers at gi (2); kd_damp, lim (nj);
+// gripper lo, hi, lim (2 each); params: dt, finger kp, kd, force limit, clip tolerance.
+WBC_API void* wbc_cmd_new(int n, int nj, const int* mi, const int* gi, const double* kd_damp,
+                          const double* lim, const double* glo, const double* ghi,
+                          const double* glim, const double* params) {
+  Cmd* c = new (std::nothrow) Cmd();
+  if (!c) return nullptr;
+  c->n = n;
+  c->nj = nj;
+  c->mi.assign(mi, mi + nj);
+  c->kd_damp.assign(kd_damp, kd_damp + nj);
+  c->lim.assign(lim, lim + nj);
+  for (int i = 0; i < 2; ++i) {
+    c->gi[i] = gi[i];
+    c->glo[i] = glo[i];
+    c->ghi[i] = ghi[i];
+    c->glim[i] = glim[i];
+  }
+  for (int i = 0; i < N_CMD_PARAMS; ++i) c->prm[i] = params[i];
+  return c;
+}
+
+WBC_API void wbc_cmd_free(void* h) { delete static_cast<Cmd*>(h); }
+
+WBC_API void wbc_cmd_bind(void* h, double* in, double* out, const double* tau, const double* qdd) {
+  Cmd* c = static_cast<Cmd*>(h);
+  c->in = in;
+  c->out = out;
+  c->tau = tau;
+  c->qdd = qdd;
+}
+
+// Returns bit 0: a torque was clipped; bit 1: the block is not finite.
+WBC_API int wbc_cmd_dynamic(void* h) {
+  Cmd* c = static_cast<Cmd*>(h);
+  const int n = c->n, nj = c->nj;
+  const double* q = c->in;
+  const double* dq = c->in + n;
+  const double width = c->in[2 * n];
+  double* q_des = c->out;
+  double* dq_des = q_des + n;
+  double* kp = dq_des + n;
+  double* kd = kp + n;
+  double* tau_ff = kd + n;
+  double* last = tau_ff + n;
+  for (int i = 0; i < 5 * n; ++i) c->out[i] = 0.0;
+  const double dt = c->prm[C_DT];
+  double worst = 0.0, lim_max = 0.0;
+  for (int k = 0; k < nj; ++k) {
+    const int j = c->mi[k];
+    double sv = c->qdd[6 + k] * dt;
+    dq_des[j] = dq[j] + sv;
+    kd[j] = c->kd_damp[k];
+    double damp = c->kd_damp[k] * sv;
+    double t = c->tau[k];
+    double lo = -c->lim[k] - damp, hi = c->lim[k] - damp;
+    double tf = std::min(std::max(t, lo), hi);
+    tau_ff[j] = tf;
+    worst = std::max(worst, std::fabs(tf - t));
+    lim_max = std::max(lim_max, c->lim[k]);
+    q_des[j] = q[j];
+    last[k] = tf;
+  }
+  int flags = worst > c->prm[C_CLIP_TOL] * lim_max ? 1 : 0;
+  // The fingers (wbc.gripper.GripperController.command).
+  const double half = std::isfinite(width) ? 0.5 * width : 0.0;
+  const double gkp = c->prm[C_GKP], gkd = c->prm[C_GKD], fmax = c->prm[C_FMAX];
+  for (int i = 0; i < 2; ++i) {
+    const int j = c->gi[i];
+    double qi = q[j], dqi = dq[j];
+    if (!(std::isfinite(qi) && std::isfinite(dqi))) {
+      q_des[j] = dq_des[j] = kp[j] = kd[j] = 0.0;
+      continue;
+    }
+    kp[j] = gkp;
+    kd[j] = gkd;
+    double li = c->glim[i];
+    double damp = std::min(std::max(-gkd * dqi, -li), li);
+    dq_des[j] = gkd > 0.0 ? dqi + damp / gkd : 0.0;
+    double target = std::min(std::max(half, c->glo[i]), c->ghi[i]);
+    double f = gkp * (target - qi);
+    f = std::min(std::max(f, std::max(-fmax, -li - damp)), std::min(fmax, li - damp));
+    q_des[j] = qi + f / gkp;
+  }
+  for (int i = 0; i < 5 * n; ++i) {
+    if (!std::isfinite(c->out[i])) {
+      flags |= 2;
+      break;
+    }
+  }
+  return flags;
+}
+
 
 // ---- trajectory ---------------------------------------------------------------------------
 
