@@ -534,6 +534,7 @@ def _compare_qp(ctrl: WholeBodyController, shadow) -> tuple[float, float, bool]:
         whether both solved).
     """
     qp = ctrl.qp
+    ctrl.model.sync()  # the core's controller writes PlaCo's model only when it is read
     if qp.floating:
         shadow.feet_targets = qp.feet_targets.copy()
         shadow.R_trunk, shadow.trunk_ref = qp.R_trunk, qp.trunk_ref

@@ -13,6 +13,11 @@ frozen :class:`ControllerConfig`. Each tick (500 Hz)::
               ─▶ fingers: GripperController (force limit)
               ─▶ LowCmd
 
+Where the compiled core runs the QP (``qp_backend`` ``core``, or ``auto`` with the library
+built) in the dynamic mode, the estimator, the slip monitor, the sample, the clamp and the
+command run in the same library (:mod:`wbc.estimator_core`, :mod:`wbc.tick_core`) with the same
+results; the decisions and the counting stay here.
+
 Safety: nothing raises out of :meth:`WholeBodyController.step`. An empty trajectory (no chunk
 yet) and a watchdog timeout (no chunk for ``watchdog_s``) replace the trajectory by a hold of
 the current pose (the QP keeps the robot standing there); a failed or raising QP gives, for

@@ -167,6 +167,12 @@ class PlacoModel:
             return
         self._flush()
 
+    def sync(self) -> None:
+        """Bring PlaCo's robot to the last written state now (a PlaCo solver built on it reads
+        its state directly, not through :attr:`robot`)."""
+        if self._dirty:
+            self._flush()
+
     def _flush(self) -> None:
         self._dirty = False
         robot = self._robot
