@@ -14,7 +14,8 @@ Prints (and with ``--json FILE`` writes):
 4. ``--fuzz N`` hostile messages (wbc.wire_fuzz) at serve's chunk link at the first rate:
    the loop rate during the flood, the link's counters, and whether serve survived;
 5. ``--hygiene``: the first rate again with the garbage collector left running
-   (``--gc-live``) and pinned to one CPU (``--cpu 1``), against 3. (GC frozen, unpinned).
+   (``--gc-live``), pinned to one CPU (``--cpu 1``), and pinned and polling between ticks
+   instead of sleeping (``--spin --cpu 1``), against 3. (GC frozen, unpinned, sleeping).
    SCHED_FIFO (``--fifo``) is not measured here: on a shared machine it would take the
    CPU from everyone else's processes.
 """
@@ -42,7 +43,10 @@ from wbc.robot_link_dds import DdsRobotLink, DdsRobotSide
 from wbc.robots import robot_spec
 
 DOMAIN = 61
-STATUS = re.compile(r"rate\s+([\d.]+) Hz \| tick p50\s+(\d+) us p99\s+(\d+) us")
+STATUS = re.compile(
+    r"rate\s+([\d.]+) Hz \| tick p50\s+(\d+) us p99\s+(\d+) us"
+    r" \(controller p50\s+(\d+) p99\s+(\d+)\)"
+)
 
 
 def _pct(x, q=(50, 99)) -> list[float]:
@@ -197,7 +201,7 @@ def rtt_client(endpoint: str, n: int) -> int:
     return 0
 
 
-def _status(log: Path) -> list[tuple[float, float, float]]:
+def _status(log: Path) -> list[tuple[float, ...]]:
     return [tuple(map(float, m.groups())) for m in STATUS.finditer(log.read_text())]
 
 
@@ -209,6 +213,8 @@ def _median_status(lines) -> dict:
         "serve_rate_hz": round(float(np.median(a[:, 0])), 1),
         "tick_p50_us": round(float(np.median(a[:, 1])), 1),
         "tick_p99_us": round(float(np.median(a[:, 2])), 1),
+        "controller_p50_us": round(float(np.median(a[:, 3])), 1),
+        "controller_p99_us": round(float(np.median(a[:, 4])), 1),
     }
 
 
@@ -351,7 +357,11 @@ def main() -> int:
         print(f"serve at {rate:g} Hz:", json.dumps(r), flush=True)
     if a.hygiene:
         res["hygiene"] = {}
-        for name, extra in (("gc_live", ("--gc-live",)), ("cpu_pinned", ("--cpu", "1"))):
+        for name, extra in (
+            ("gc_live", ("--gc-live",)),
+            ("cpu_pinned", ("--cpu", "1")),
+            ("spin_pinned", ("--spin", "--cpu", "1")),
+        ):
             r = serve_figures(a.rates[0], a.seconds, 0, a.out, extra)
             res["hygiene"][name] = r
             print(f"serve at {a.rates[0]:g} Hz, {name}:", json.dumps(r), flush=True)

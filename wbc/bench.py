@@ -1,7 +1,7 @@
 """``python -m wbc.bench``: the controller's tick, timed where it runs, without a simulator.
 
-    python -m wbc.bench --robot go2_saber [--recording FILE] [--repeats 3]
-        [--qp-backend placo|osqp] [--json OUT]
+    python -m wbc.bench --robot go2_saber [--recording FILE] [--repeats 3] [--pace none|sleep|spin]
+        [--qp-backend placo|osqp|core] [--gc frozen|live|both] [--json OUT]
 
 The robot's computer (a Jetson Orin) has ``pip install -e .[wbc]`` and no simulator, so the
 controller is timed on a *tick recording*: every input the controller received in a closed-loop
@@ -45,6 +45,7 @@ from wbc.robots import robot_spec, robots_dir
 FORMAT = "wbc-tick-recording"
 VERSION = 1
 TERMS = ("estimator", "state", "trajectory", "qp", "qp_solve", "command")
+PACES = ("none", "sleep", "spin")
 GOAL_US = {"p50": 150.0, "p99": 400.0}
 """The tick an Orin's slower cores need here for 500 Hz with margin (the onboard issue's)."""
 _STATE = ("q", "dq", "tau", "imu_quat", "gyro", "accel", "foot_force")
@@ -207,7 +208,8 @@ def load_recording(path: Path | str) -> Recording:
     return Recording(meta=meta, states=states, poses=[tuple(p) for p in poses], chunks=chunks)
 
 
-def replay(rec: Recording, config: ControllerConfig | None = None, gc_frozen: bool = True) -> dict:
+def replay(rec: Recording, config: ControllerConfig | None = None, gc_frozen: bool = True,
+           pace: str = "none") -> dict:  # fmt: skip
     """Feed a recording to a fresh controller once; per-tick times and the commands check.
 
     Args:
@@ -215,6 +217,10 @@ def replay(rec: Recording, config: ControllerConfig | None = None, gc_frozen: bo
         gc_frozen: as ``wbc.serve`` runs (its default): the collector frozen and disabled while
             ticking, a young-generation collection once a second of robot time between ticks.
             False: the collector live, running inside ticks as it likes.
+        pace: ``none``: the ticks back to back (hot caches); ``sleep``: each tick at its slot
+            of the controller's rate in real time, sleeping in between as ``wbc.serve`` does
+            (the tick then starts on cold caches and a core waking from idle); ``spin``:
+            the same, busy-waiting (``wbc.serve --spin``).
 
     Returns:
         ``tick_us`` (per-tick array), ``terms_us`` (name -> array), ``commands_match`` (True /
@@ -243,7 +249,7 @@ def replay(rec: Recording, config: ControllerConfig | None = None, gc_frozen: bo
         gc.freeze()
         gc.disable()
     try:
-        _ticks(ctrl, rec, tick, terms, sha, per_s if gc_frozen else 0)
+        _ticks(ctrl, rec, tick, terms, sha, per_s if gc_frozen else 0, pace, cfg.control_dt)
     finally:
         if gc_frozen:
             gc.enable()
@@ -260,8 +266,11 @@ def replay(rec: Recording, config: ControllerConfig | None = None, gc_frozen: bo
     }
 
 
-def _ticks(ctrl, rec: Recording, tick, terms, sha, collect_every: int) -> None:
+def _ticks(ctrl, rec: Recording, tick, terms, sha, collect_every: int, pace: str = "none",
+           period: float = 0.002) -> None:  # fmt: skip
     perf = time.perf_counter
+    sleep = time.sleep
+    next_t = perf()
     for i, (ls, poses) in enumerate(zip(rec.states, rec.poses, strict=True)):
         if collect_every and i % collect_every == collect_every - 1:
             gc.collect(0)  # wbc.serve's once-a-second young collection, between ticks
@@ -270,6 +279,15 @@ def _ticks(ctrl, rec: Recording, tick, terms, sha, collect_every: int) -> None:
                 ctrl.add_chunk(ch, now)
             except ValueError:  # ChunkError / ChunkDeferred: counted, as in the recorded run
                 pass
+        if pace != "none":  # real time: wait for the tick's slot as the served loop does
+            next_t += period
+            if pace == "sleep":
+                d = next_t - perf()
+                if d > 0:
+                    sleep(d)
+            else:
+                while perf() < next_t:
+                    pass
         t0 = perf()
         cmd = ctrl.step(ls, poses)
         tick[i] = perf() - t0
@@ -284,11 +302,13 @@ def _pct(a: np.ndarray, q: float) -> float:
 
 
 def bench(rec: Recording, config: ControllerConfig | None = None, repeats: int = 3,
-          warmup: int = 50, gc_frozen: bool = True) -> dict:  # fmt: skip
+          warmup: int = 50, gc_frozen: bool = True, pace: str = "none") -> dict:  # fmt: skip
     """``repeats`` replays; the JSON-ready summary (medians over the repeats)."""
+    if pace not in PACES:
+        raise ValueError(f"pace must be one of {PACES}, got {pace!r}")
     runs = []
     for _ in range(repeats):
-        r = replay(rec, config, gc_frozen=gc_frozen)
+        r = replay(rec, config, gc_frozen=gc_frozen, pace=pace)
         tk = r["tick_us"][warmup:]
         runs.append(
             {
@@ -311,6 +331,7 @@ def bench(rec: Recording, config: ControllerConfig | None = None, repeats: int =
         "terms_p50_us": {k: round(med(r["terms_p50"][k] for r in runs), 1) for k in TERMS},
         "commands_match": runs[0]["commands_match"],
         "gc": "frozen" if gc_frozen else "live",
+        "pace": pace,
     }
 
 
@@ -326,6 +347,13 @@ def main(argv: list[str] | None = None) -> int:
         default="frozen",
         choices=("frozen", "live", "both"),
         help="the garbage collector as wbc.serve runs it (frozen), live, or both in turn",
+    )
+    p.add_argument(
+        "--pace",
+        default="none",
+        choices=PACES,
+        help="none: ticks back to back; sleep / spin: each at its slot in real time, sleeping "
+        "(as wbc.serve) or busy-waiting (wbc.serve --spin) in between",
     )
     p.add_argument("--json", type=Path, default=None, help="write the summary here")
     a = p.parse_args(argv)
@@ -345,7 +373,7 @@ def main(argv: list[str] | None = None) -> int:
         if backend != rec.meta["qp_backend"]:
             cfg = ControllerConfig(mode=rec.meta["mode"], qp_backend=backend)
         modes = {"frozen": (True,), "live": (False,), "both": (True, False)}[a.gc]
-        outs = [bench(rec, cfg, repeats=a.repeats, gc_frozen=g) for g in modes]
+        outs = [bench(rec, cfg, repeats=a.repeats, gc_frozen=g, pace=a.pace) for g in modes]
     except RecordingError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -373,7 +401,8 @@ def _report(out: dict, rate: float) -> None:
         print(f"replay {i}: tick p50 {r['tick_p50']:7.1f} p99 {r['tick_p99']:7.1f} us")
     t = out["tick_us"]
     print(
-        f"{out['robot']}, {out['qp_backend']}, gc {out['gc']}, {out['ticks']} ticks x "
+        f"{out['robot']}, {out['qp_backend']}, gc {out['gc']}, pace {out['pace']}, "
+        f"{out['ticks']} ticks x "
         f"{len(out['repeats'])}: tick p50 {t['p50']:.1f} us, p99 {t['p99']:.1f} us (budget at "
         f"{rate:g} Hz: {out['budget_us']:.0f} us)"
     )

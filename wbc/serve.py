@@ -26,6 +26,10 @@ Safety:
 Real-time hygiene: the garbage collector is frozen after start-up (young generation
 collected once a second, at the status print), link buffers are preallocated, and
 ``--cpu N`` / ``--fifo PRIO`` pin the process and ask for SCHED_FIFO where permitted.
+``--spin`` polls the links between ticks instead of sleeping: a process that sleeps between
+ticks wakes to cold caches and an idle core (``python -m wbc.bench --pace sleep`` measures
+what that costs a tick), so on a core of its own (``--cpu`` on an isolated CPU) spinning
+keeps the tick at its replayed time; it takes that whole core.
 Needs only ``pip install -e .[wbc,robot]`` (no mujoco, no torch).
 """
 
@@ -73,6 +77,7 @@ class ServeConfig:
             :attr:`wbc.controller.ControllerConfig.qp_backend`).
         gc_freeze: freeze the start-up objects and keep the garbage collector off between
             the once-a-second status reports (False: leave it running, to measure its cost).
+        spin: poll the links between ticks instead of sleeping (a core of its own).
     """
 
     robot: str = "go2_saber"
@@ -85,6 +90,7 @@ class ServeConfig:
     ee_rot_kp: float | None = None
     qp_backend: str | None = None
     gc_freeze: bool = True
+    spin: bool = False
 
     def __post_init__(self) -> None:
         if self.qp_backend not in (None, "auto", "core", "osqp", "placo"):
@@ -119,6 +125,7 @@ class ServeStatus:
         estop: True once an e-stop was asked.
         robot_link_lost: times the robot link was lost.
         robot_link_ok: whether the robot link is up now.
+        controller_p50_us, controller_p99_us: the controller's step alone in those ticks [µs].
         tick_p50_us, tick_p99_us: one tick, robot link included (reading the LowState,
             the controller step, writing the LowCmd) over the last status period [µs].
         rate_hz: ticks per second over the last status period.
@@ -133,6 +140,8 @@ class ServeStatus:
     robot_link_ok: bool = False
     tick_p50_us: float = float("nan")
     tick_p99_us: float = float("nan")
+    controller_p50_us: float = float("nan")
+    controller_p99_us: float = float("nan")
     rate_hz: float = 0.0
     fallbacks: dict = field(default_factory=dict)
 
@@ -163,6 +172,7 @@ class Server:
             joint_names=self.spec.joint_names, q_des=z, dq_des=z, kp=z, kd=kd, tau_ff=z
         )
         self._ring = np.zeros(max(16, int(2 * config.rate_hz * config.status_period_s)))
+        self._ring_ctrl = np.zeros_like(self._ring)  # the controller's step alone
         self._nring = 0
         self._t: float | None = None  # robot clock of the last state [s] (None: since reset)
         self._last_state: LowState | None = None
@@ -170,6 +180,7 @@ class Server:
         self._lost = False
         self._t_status, self._ticks_status = time.monotonic(), 0
         self._read_s = 0.0  # [s] the last robot.read
+        self._ctrl_s = 0.0  # [s] the last controller step
 
     # -- the loop ------------------------------------------------------------------------
 
@@ -230,13 +241,16 @@ class Server:
                     flush=True,
                 )
             self._maybe_report(time.monotonic())
-            self.robot.wait(slice_s)
+            if not self.config.spin:
+                self.robot.wait(slice_s)
         return None
 
     def tick(self, ls: LowState) -> LowCmd:
         """One controller tick on a fresh LowState (command written to the robot)."""
         self._t = float(ls.t)
+        t0 = time.perf_counter()
         cmd = self._damping if self.status.estop else self.controller.step(ls)
+        self._ctrl_s = time.perf_counter() - t0
         self.robot.write(cmd)
         self._last_state = ls
         self.status.ticks += 1
@@ -262,7 +276,9 @@ class Server:
                     break
                 t0 = time.perf_counter()
                 self.tick(ls)
-                self._ring[self._nring % self._ring.size] = time.perf_counter() - t0 + self._read_s
+                k = self._nring % self._ring.size
+                self._ring[k] = time.perf_counter() - t0 + self._read_s
+                self._ring_ctrl[k] = self._ctrl_s
                 self._nring += 1
                 if self.chunks.peers:
                     self.chunks.publish(self._robot_state(ls))
@@ -285,7 +301,8 @@ class Server:
             left = t_end - time.monotonic()
             if left <= 0:
                 return
-            time.sleep(min(left, 0.0005))
+            if not self.config.spin:
+                time.sleep(min(left, 0.0005))
 
     def _maybe_report(self, now: float) -> None:
         if now - self._t_status >= self.config.status_period_s:
@@ -299,6 +316,8 @@ class Server:
         if n:
             p50, p99 = np.percentile(self._ring[:n], [50, 99]) * 1e6
             st.tick_p50_us, st.tick_p99_us = float(p50), float(p99)
+            c50, c99 = np.percentile(self._ring_ctrl[:n], [50, 99]) * 1e6
+            st.controller_p50_us, st.controller_p99_us = float(c50), float(c99)
         self._nring = 0
         st.rate_hz = ticks / dt if dt > 0 else 0.0
         cs = self.controller.stats
@@ -314,6 +333,7 @@ class Server:
         line = (
             f"rate {st.rate_hz:6.1f} Hz | tick p50 {st.tick_p50_us:5.0f} us"
             f" p99 {st.tick_p99_us:5.0f} us"
+            f" (controller p50 {st.controller_p50_us:5.0f} p99 {st.controller_p99_us:5.0f})"
             f" | chunks {st.chunks} received, {st.chunks_refused} refused"
             f" ({ls.malformed} malformed, {ls.rate_limited} over rate, {ls.auth_failures} auth)"
             f" | fallbacks holds {cs.holds} watchdog {cs.watchdog_timeouts} qp {cs.qp_failures}"
@@ -386,6 +406,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="leave the garbage collector running in the loop (to measure what freezing saves)",
     )
+    ap.add_argument(
+        "--spin",
+        action="store_true",
+        help="poll between ticks instead of sleeping (warm caches; takes a whole core: with --cpu)",
+    )
     ap.add_argument("--log", type=Path, default=Path("wbc_serve.log"), help="log file")
     ap.add_argument("--cpu", type=int, default=None, help="pin to this CPU")
     ap.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority (1-99)")
@@ -403,6 +428,7 @@ def main(argv: list[str] | None = None) -> int:
             ee_rot_kp=args.ee_rot_kp,
             qp_backend=args.qp_backend,
             gc_freeze=not args.gc_live,
+            spin=args.spin,
         )
         spec = robot_spec(cfg.robot)
         chunks = ChunkLinkServer(ChunkLinkConfig(endpoint=args.chunk_link, keys_dir=args.keys))

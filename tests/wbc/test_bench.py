@@ -111,3 +111,19 @@ def test_bad_recordings_are_named_errors(tmp_path, capsys):
     assert main(["--robot", "ur5e", "--recording", str(path), "--repeats", "1"]) == 0
     out = capsys.readouterr().out
     assert "tick p50" in out and "identical to the recorded run's" in out and "goal" in out
+
+
+def test_a_paced_replay_runs_in_real_time_and_gives_the_same_commands(tmp_path):
+    """--pace sleep / spin: each tick at its slot of the controller's rate (wbc.serve's way
+    of ticking), the commands unchanged; an unknown pace is refused."""
+    import time
+
+    rec = load_recording(_record(tmp_path / "r.npz", ticks=150))
+    fast = replay(rec)
+    for pace in ("sleep", "spin"):
+        t0 = time.monotonic()
+        r = replay(rec, pace=pace)
+        assert time.monotonic() - t0 >= 0.95 * 150 * 0.002
+        assert r["commands_match"] is True and fast["commands_match"] is True
+    with pytest.raises(ValueError, match="pace"):
+        bench(rec, repeats=1, pace="nap")

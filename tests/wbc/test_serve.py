@@ -65,7 +65,8 @@ class _Robot:
                 self.answers.append(self.side.answered[0])
 
 
-def test_serve_process_end_to_end(tmp_path) -> None:
+@pytest.mark.parametrize("spin", [False, True], ids=["sleeping", "spinning"])
+def test_serve_process_end_to_end(tmp_path, spin) -> None:
     port = _free_port()
     log = tmp_path / "serve.log"
     proc = subprocess.Popen(
@@ -87,6 +88,7 @@ def test_serve_process_end_to_end(tmp_path) -> None:
             str(log),
             "--robot-timeout",
             "0.1",
+            *(["--spin"] if spin else []),
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -136,6 +138,7 @@ def test_serve_process_end_to_end(tmp_path) -> None:
     assert proc.returncode == 0, out
     assert "robot link lost" in out, out
     assert "E-STOP" in out and "rate" in out and "tick p50" in out, out
+    assert "(controller p50" in out, out
     assert "stopped after" in out, out
     text = log.read_text()
     assert "E-STOP requested" in text and "robot link lost" in text
