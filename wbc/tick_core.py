@@ -86,7 +86,21 @@ def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
     return lib
 
 
-class CompiledSampler:
+class _Owned:
+    """A handle made by the library, freed with it (``_free``: the library's free function)."""
+
+    _free = ""
+    _h = None
+    _lib = None
+
+    def __del__(self) -> None:
+        h, lib = self._h, self._lib
+        if h and lib is not None:
+            getattr(lib, self._free)(h)
+            self._h = None
+
+
+class CompiledSampler(_Owned):
     """The compiled sample of a :class:`~wbc.trajectory.TrajectoryBuffer` (its config's limits).
 
     After :meth:`sample` the views hold the result: :attr:`T` (4, 4, reach-clamped when a
@@ -101,6 +115,8 @@ class CompiledSampler:
     Raises:
         CoreUnavailable: the compiled core's library is not built.
     """
+
+    _free = "wbc_traj_free"
 
     def __init__(self, config, reach: tuple[np.ndarray, float, float] | None = None) -> None:
         self._lib = _declare(core_library())
@@ -132,12 +148,6 @@ class CompiledSampler:
         self.p_raw = o[27:30]
         self._keep: list[np.ndarray] = []
         self._sample = self._lib.wbc_traj_sample
-
-    def __del__(self) -> None:
-        h, lib = getattr(self, "_h", None), getattr(self, "_lib", None)
-        if h and lib is not None:
-            lib.wbc_traj_free(h)
-            self._h = None
 
     def set_layers(self, layers, keep_limiter: bool) -> None:
         """Hand over the buffer's layers ``[(piece, t_cut), ...]`` (oldest first).
@@ -187,7 +197,7 @@ class CompiledSampler:
         return int(self.out[26]) & 2 == 2
 
 
-class CompiledCommand:
+class CompiledCommand(_Owned):
     """The dynamic mode's command after the QP, compiled: the controller's torque clipping and
     velocity target for the QP's joints and :class:`~wbc.gripper.GripperController`'s finger
     command, from the compiled QP core's output buffer.
@@ -202,6 +212,8 @@ class CompiledCommand:
         gripper: the :class:`~wbc.gripper.GripperController` (its gains, limits).
         control_dt: the tick period [s].
     """
+
+    _free = "wbc_cmd_free"
 
     def __init__(self, qp, n: int, mi, gi, kd_damp, lim, gripper, control_dt: float) -> None:
         self._lib = _declare(core_library())
@@ -240,12 +252,6 @@ class CompiledCommand:
                                _ptr(qp._o_qdd))  # fmt: skip
         self._run = self._lib.wbc_cmd_dynamic
 
-    def __del__(self) -> None:
-        h, lib = getattr(self, "_h", None), getattr(self, "_lib", None)
-        if h and lib is not None:
-            lib.wbc_cmd_free(h)
-            self._h = None
-
     def run(self, q: np.ndarray, dq: np.ndarray, width: float) -> int:
         """The command at the measured ``q``, ``dq`` (n,) and the finger ``width`` [m];
         returns bit 0: a torque was clipped, bit 1: the block is not finite."""
@@ -255,7 +261,7 @@ class CompiledCommand:
         return self._run(self._h)
 
 
-class CompiledSlipMonitor:
+class CompiledSlipMonitor(_Owned):
     """:class:`wbc.slip.SlipMonitor` compiled: the same interface, reports and log lines.
 
     The fast path (the controller's): write the feet into :attr:`feet_in` (n, 3) and call
@@ -265,6 +271,8 @@ class CompiledSlipMonitor:
         CoreUnavailable: the compiled core's library is not built.
         ValueError: more than 8 feet.
     """
+
+    _free = "wbc_slip_free"
 
     def __init__(self, config: SlipConfig, feet: tuple[str, ...]) -> None:
         self._lib = _declare(core_library())
@@ -296,12 +304,6 @@ class CompiledSlipMonitor:
         self._which = np.zeros(n)
         self._update = self._lib.wbc_slip_update
         self._latched = np.zeros(2 * n)
-
-    def __del__(self) -> None:
-        h, lib = getattr(self, "_h", None), getattr(self, "_lib", None)
-        if h and lib is not None:
-            lib.wbc_slip_free(h)
-            self._h = None
 
     def latch(self, feet_odom: np.ndarray, which: np.ndarray | None = None) -> None:
         """Take the feet (n, 3) in odom as the latched stance (all, or the ``which`` mask)."""
