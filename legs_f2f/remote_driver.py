@@ -12,11 +12,17 @@ The simulation process is then the robot and the policy side::
 
 With the bridge's lockstep clock and :meth:`RemoteDriver.add` waiting for the controller
 to confirm each chunk (a ``sync``), the chunk is in the controller's trajectory before the
-state of the tick it is added at, as in-process: the run is deterministic.
+state of the tick it is added at, as in-process; and :meth:`RemoteDriver.robot_state`
+syncs too, which the controller answers with its RobotState of the last tick first (the
+controller's estimate of its last step, as in-process; before the episode's first tick, the
+true pose in the controller's odom): the run is deterministic, a learned policy's included.
 
 Odom: the served controller has no pose sensor; its odom is where the base stood, gravity
-aligned, when it was last reset (:meth:`RemoteDriver.reset` sends ``reset``).
-:meth:`T_world_odom_at` is that frame (privileged, for the expert and the scoring).
+aligned, when it was last reset (:meth:`RemoteDriver.reset` sends ``reset``). The policy
+side sees the frame the in-process driver gives it without a pose sensor, the world at the
+episode's start: states coming up and chunks going down are mapped between the two frames
+here (a learned policy, trained on the in-process frame, reads absolute positions), and
+:meth:`T_world_odom_at` is the identity.
 """
 
 from __future__ import annotations
@@ -52,12 +58,16 @@ class RemoteStats:
     Attributes:
         chunks_sent: chunks handed to the chunk link.
         sync_timeouts: chunks the controller did not confirm in time (it may be gone).
+        state_timeouts: lockstep: reads of the robot state whose RobotState of the last
+            tick did not come with the controller's sync answer in time (the newest one
+            there was is used).
         answered, timeouts, holds, bad_commands: the bridge's counters (lockstep answers,
             waits that ran out, damping holds begun, refused LowCmd samples).
     """
 
     chunks_sent: int = 0
     sync_timeouts: int = 0
+    state_timeouts: int = 0
     answered: int = 0
     timeouts: int = 0
     holds: int = 0
@@ -94,9 +104,11 @@ class RemoteDriver:
         self.sync_timeout_s = sync_timeout_s
         self.connect_timeout_s = connect_timeout_s
         self.spec_floating = scene.sim.scene.embodiment == "go2_saber"
-        self._T_world_odom = np.eye(4)
+        self._T_world_odom = np.eye(4)  # the controller's odom in world (set at reset)
+        self._T_odom_world = np.eye(4)
         self._counts = RemoteStats()
         self._reset_done = False
+        self._tick: int | None = None  # the LowState tick last exchanged in this episode
 
     # --- episode ----------------------------------------------------------------------------
 
@@ -112,18 +124,29 @@ class RemoteDriver:
             self._T_world_odom[:3, 3] = T[:3, 3]
         else:
             self._T_world_odom = np.eye(4)
+        self._T_odom_world = inv_T(self._T_world_odom)
         if self.link is not None:
             self.link.reset()
             wait = self.sync_timeout_s if self._reset_done else self.connect_timeout_s
             if not self.link.sync(wait):
                 self._counts.sync_timeouts += 1
+            self.link.latest = None  # the last episode's states say nothing of this one
+        self._tick = None
         self._reset_done = True
 
     def add(self, chunk: EEChunk, now: float) -> None:
-        """Send a chunk (odom frame) and wait until the controller has taken it in."""
+        """Send a chunk (the policy's odom: the world at the episode's start) in the
+        controller's odom, and wait until the controller has taken it in."""
         self._check()
         if self.link is None:
             return
+        if self.spec_floating:
+            chunk = EEChunk(
+                seq=chunk.seq,
+                timestamps=chunk.timestamps,
+                T_odom_tcp=self._T_odom_world @ chunk.T_odom_tcp,
+                gripper_width=chunk.gripper_width,
+            )
         self.link.send_chunk(chunk)
         self._counts.chunks_sent += 1
         if not self.link.sync(self.sync_timeout_s):
@@ -133,6 +156,7 @@ class RemoteDriver:
         """Publish the state at ``t`` and apply the controller's answer (or the damping hold)."""
         self._check()
         self.bridge.exchange()
+        self._tick = self.bridge.tick_ms_published
 
     def drop_chunk_link(self) -> None:
         """Close the chunk link (what losing the network to the controller looks like)."""
@@ -152,37 +176,58 @@ class RemoteDriver:
         return float(sum(ls.q[ls.index(j)] for j in FINGER_JOINTS))
 
     def robot_state(self) -> RobotState:
-        """The newest RobotState the controller sent (its own estimate); before its first
-        one (or without the chunk link), the true pose in the controller's odom, where its
-        estimator starts after :meth:`reset`."""
-        if self.link is not None:
-            self.link.poll(0.0)
-            if self.link.latest is not None:
-                return self.link.latest
+        """The controller's RobotState of the last tick exchanged (lockstep; realtime: the
+        newest it sent), its own estimate; before the episode's first tick (or without the
+        chunk link), the true pose in the controller's odom, where its estimator starts after
+        :meth:`reset`."""
+        link = self.link
+        if link is not None and self._tick is not None:
+            if self.bridge.config.clock == "lockstep":
+                # The controller answers a sync with its RobotState of the last tick first.
+                want = self._tick * 1e-3
+                ok = link.sync(self.sync_timeout_s)
+                if not ok or link.latest is None or abs(link.latest.t - want) > 2.5e-4:
+                    self._counts.state_timeouts += 1
+            else:
+                link.poll(0.0)
+            st = link.latest
+            if st is not None:
+                if not self.spec_floating:
+                    return st
+                T = self._T_world_odom
+                return RobotState(
+                    t=st.t,
+                    T_odom_tcp=T @ st.T_odom_tcp,
+                    gripper_width=st.gripper_width,
+                    T_odom_base=T @ st.T_odom_base,
+                    joint_names=st.joint_names,
+                    q=st.q,
+                )
         truth = self.scene.sim.truth()
-        T_odom_world = inv_T(self._T_world_odom)
         ls = self.scene.sim.robot.read()
         return RobotState(
             t=float(self.scene.time),
-            T_odom_tcp=T_odom_world @ truth.T_world_tcp,
+            T_odom_tcp=truth.T_world_tcp.copy(),
             gripper_width=self.width(),
-            T_odom_base=T_odom_world @ truth.T_world_base,
+            T_odom_base=truth.T_world_base.copy(),
             joint_names=ls.joint_names,
             q=ls.q,
         )
 
     def T_world_odom_at(self, t: float) -> np.ndarray:
-        """(4, 4) the controller's odom in world (privileged: expert and scoring)."""
-        return self._T_world_odom.copy()
+        """(4, 4) the policy's odom in world (privileged: expert and scoring): the identity
+        (the controller's own odom is mapped to the world at the episode's start here)."""
+        return np.eye(4)
 
     def T_odom_world_at(self, t: float) -> np.ndarray:
         """(4, 4) the inverse of :meth:`T_world_odom_at`."""
-        return inv_T(self._T_world_odom)
+        return np.eye(4)
 
     @property
     def drifts(self) -> bool:
-        """True: the policy must be given :meth:`T_odom_world_at` (odom is not the world)."""
-        return self.spec_floating
+        """False: the policy's odom is the world at the episode's start, as the in-process
+        driver's without a pose sensor (the served controller has none)."""
+        return False
 
     @property
     def T_world_odom(self) -> np.ndarray:

@@ -27,41 +27,38 @@ import numpy as np
 
 from legs_f2f.scenes.base import Scene
 from legs_f2f.sim.pose_sensor import PoseSensor, PoseSensorConfig
-from wbc.controller import ControllerConfig, ControllerStats, WholeBodyController
+from wbc.controller import (
+    GO2_EE_KP,
+    GO2_EE_ROT_KP,
+    UR5E_MAX_ANG_SPEED,
+    ControllerConfig,
+    ControllerStats,
+    WholeBodyController,
+    robot_defaults,
+)
 from wbc.frames import RobotFrames
 from wbc.messages import ChunkError, EEChunk, RobotState
-from wbc.qp_tasks import QPConfig
 from wbc.robots import robot_spec
 from wbc.se3 import inv_T
-from wbc.trajectory import TrajectoryConfig
 
-__all__ = ["SENSOR_STREAM", "WbcDriver", "WbcDriverConfig", "WbcDriverError", "default_controller"]
+__all__ = [
+    "GO2_EE_KP",
+    "GO2_EE_ROT_KP",
+    "SENSOR_STREAM",
+    "UR5E_MAX_ANG_SPEED",
+    "WbcDriver",
+    "WbcDriverConfig",
+    "WbcDriverError",
+    "default_controller",
+]
 
 SENSOR_STREAM = 2  # [-] second key of the pose sensor's generator: default_rng([seed, 2])
 
-# EE gains of the Go2 + Saber in the scenes [1/s²] (critically damped). The controller's
-# defaults (900 / 600) track free motion well, but a torque-level task's stiffness against a
-# force on the object is kp times the small task-space inertia of the wrist: in
-# tape_measure_hold a 2-7 N pull at the case's mouth turned the TCP by ~3° (the rule's limit)
-# in 24 of 100 seeds. 2500 / 2500 keeps the turn near 1.2°.
-GO2_EE_KP = 2500.0
-GO2_EE_ROT_KP = 2500.0
-
-# Angular speed limit of the UR5e's EE target [rad/s]. The trajectory buffer's default (6 rad/s)
-# is twice what the wrist can turn (3.14 rad/s per joint): on a grasp-yaw flip by ~π the QP
-# made up the rest with the shoulder pan (also at its 3.14 rad/s limit), swinging the TCP
-# 0.3 m away from a target moving at 1 m/s, and the 3 cm max_pos_err then let it catch up at
-# only kp·0.03/kd ≈ 0.45 m/s (0.57 m behind the chunk on moving_banana seed 0).
-UR5E_MAX_ANG_SPEED = 2.5
-
 
 def default_controller(robot: str) -> ControllerConfig:
-    """The controller settings the driver uses for ``robot`` unless told otherwise."""
-    if robot == "go2_saber":
-        return ControllerConfig(qp=QPConfig(ee_kp=GO2_EE_KP, ee_rot_kp=GO2_EE_ROT_KP))
-    if robot == "ur5e":
-        return ControllerConfig(trajectory=TrajectoryConfig(max_ang_speed=UR5E_MAX_ANG_SPEED))
-    return ControllerConfig()
+    """The controller settings the driver uses for ``robot`` unless told otherwise (the
+    robot's own, :func:`wbc.controller.robot_defaults`: ``wbc.serve`` runs the same)."""
+    return robot_defaults(robot)
 
 
 class WbcDriverError(RuntimeError):

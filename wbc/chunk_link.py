@@ -316,12 +316,22 @@ class ChunkLinkServer:
             out.append(msg)
         return out
 
-    def flush_syncs(self) -> int:
+    def flush_syncs(self, state: RobotState | None = None) -> int:
         """Answer the ``sync`` Controls of the last polls (call once their messages are
-        handled: a client's sync then means "all I sent before it is in"); how many."""
+        handled: a client's sync then means "all I sent before it is in"); how many.
+
+        Args:
+            state: the controller's RobotState of its last tick, sent to each syncing client
+                just before its answer (so a client that syncs holds that state when the
+                answer comes, whatever the rate limit of :meth:`publish` let through).
+        """
         n = 0
+        data = encode(state) if state is not None and self._syncs else None
         for ident, msg in self._syncs:
             try:
+                if data is not None:
+                    self._sock.send_multipart((ident, data), zmq.NOBLOCK)
+                    self.stats.states_sent += 1
                 self._sock.send_multipart((ident, encode(msg)), zmq.NOBLOCK)
                 n += 1
             except zmq.ZMQError:

@@ -61,6 +61,33 @@ class ChunkDeferred(ChunkError):
 QP_BACKENDS = ("auto", "core", "osqp", "placo")
 
 
+# EE gains of the Go2 + Saber carrying things [1/s²] (critically damped). The controller's
+# defaults (900 / 600) track free motion well, but a torque-level task's stiffness against a
+# force on the object is kp times the small task-space inertia of the wrist: in
+# tape_measure_hold a 2-7 N pull at the case's mouth turned the TCP by ~3° (the rule's limit)
+# in 24 of 100 seeds. 2500 / 2500 keeps the turn near 1.2°.
+GO2_EE_KP = 2500.0
+GO2_EE_ROT_KP = 2500.0
+
+# Angular speed limit of the UR5e's EE target [rad/s]. The trajectory buffer's default (6 rad/s)
+# is twice what the wrist can turn (3.14 rad/s per joint): on a grasp-yaw flip by ~π the QP
+# made up the rest with the shoulder pan (also at its 3.14 rad/s limit), swinging the TCP
+# 0.3 m away from a target moving at 1 m/s, and the 3 cm max_pos_err then let it catch up at
+# only kp·0.03/kd ≈ 0.45 m/s (0.57 m behind the chunk on moving_banana seed 0).
+UR5E_MAX_ANG_SPEED = 2.5
+
+
+def robot_defaults(robot: str) -> ControllerConfig:
+    """The controller settings of ``robot`` (the simulation's driver and ``wbc.serve`` both
+    start from them): stiffer EE gains on the Go2 + Saber, the wrist's angular speed limit on
+    the UR5e; the plain defaults for any other robot."""
+    if robot == "go2_saber":
+        return ControllerConfig(qp=QPConfig(ee_kp=GO2_EE_KP, ee_rot_kp=GO2_EE_ROT_KP))
+    if robot == "ur5e":
+        return ControllerConfig(trajectory=TrajectoryConfig(max_ang_speed=UR5E_MAX_ANG_SPEED))
+    return ControllerConfig()
+
+
 def resolve_qp_backend(name: str) -> str:
     """The backend ``name`` stands for: ``"auto"`` is ``"core"`` where the compiled core loads
     (:func:`wbc.qp_core.core_library`), else ``"placo"``; the others are themselves."""

@@ -43,17 +43,16 @@ import os
 import signal
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from wbc.chunk_link import ChunkLinkConfig, ChunkLinkError, ChunkLinkServer
-from wbc.controller import ControllerConfig, WholeBodyController
+from wbc.controller import ControllerConfig, WholeBodyController, robot_defaults
 from wbc.frames import RobotFrames
 from wbc.messages import ChunkError, Control, EEChunk, RobotState
 from wbc.protocol import LowCmd, LowState
-from wbc.qp_tasks import QPConfig
 from wbc.robots import robot_spec
 
 __all__ = ["ServeConfig", "ServeStatus", "Server", "main"]
@@ -72,7 +71,8 @@ class ServeConfig:
         status_period_s: status line period [s].
         damping_kd: e-stop / shutdown damping per N·m of effort limit [N·m·s/rad per N·m].
         shutdown_cmds: damping commands sent on the way out.
-        ee_kp, ee_rot_kp: EE gains of the controller (None: the controller's defaults).
+        ee_kp, ee_rot_kp: EE gains of the controller (None: the robot's,
+            :func:`wbc.controller.robot_defaults`).
         qp_backend: the controller's QP backend (None: the controller's default;
             :attr:`wbc.controller.ControllerConfig.qp_backend`).
         gc_freeze: freeze the start-up objects and keep the garbage collector off between
@@ -105,13 +105,16 @@ class ServeConfig:
                 raise ValueError(f"ServeConfig.{name} must be finite and > 0, got {v!r}")
 
     def controller_config(self) -> ControllerConfig:
+        """The robot's controller settings (:func:`wbc.controller.robot_defaults`, as the
+        simulation's in-process driver runs them) with this server's rate, gains and backend."""
+        base = robot_defaults(self.robot)
         qp = {}
         if self.ee_kp is not None:
             qp["ee_kp"] = self.ee_kp
         if self.ee_rot_kp is not None:
             qp["ee_rot_kp"] = self.ee_rot_kp
         kw = {} if self.qp_backend is None else {"qp_backend": self.qp_backend}
-        return ControllerConfig(control_dt=1.0 / self.rate_hz, qp=QPConfig(**qp), **kw)
+        return replace(base, control_dt=1.0 / self.rate_hz, qp=replace(base.qp, **qp), **kw)
 
 
 @dataclass
@@ -208,7 +211,8 @@ class Server:
                 self.status.estop = True
                 log.error("E-STOP requested over the chunk link (%s): joint damping", m.reason)
                 print(f"E-STOP ({m.reason or 'no reason given'}): joint damping", flush=True)
-        self.chunks.flush_syncs()
+        ls = self._last_state
+        self.chunks.flush_syncs(self._robot_state(ls) if ls is not None else None)
 
     def _robot_state(self, ls: LowState) -> RobotState:
         est = self.controller.last_estimate

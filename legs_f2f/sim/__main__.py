@@ -98,7 +98,8 @@ class SimCommandConfig:
         default=None,
         metadata=_h(
             "tcp://HOST:PORT: the controller out of process (python -m wbc.serve); this "
-            "process bridges the robot on DDS lo (expert only)"
+            "process bridges the robot on DDS lo (lockstep) and runs the policy, the expert's "
+            "or a learned one through the runtime"
         ),
     )
 
@@ -195,12 +196,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.timeout_s is not None:
         scene_config = replace(cls.config_cls(), timeout_s=args.timeout_s)
     if spec != "expert":
-        if args.controller:
-            print(
-                "error: --controller runs the scripted expert only; add --policy expert",
-                file=sys.stderr,
-            )
-            return 2
         return _learned(args, robot, spec, scene_config)
     if args.mode is not None or args.latency is not None:
         print(
@@ -300,9 +295,21 @@ def _learned(args: SimCommandConfig, robot: str, spec: str, scene_config: object
     out = args.out or Path("out") / args.scene
     out.mkdir(parents=True, exist_ok=True)
     scene = make_scene(args.scene, robot=robot, config=scene_config)
+    remote = None
+    if args.controller:  # lockstep bridge + chunk link in place of the in-process driver
+        from legs_f2f.remote_driver import RemoteDriver, RemoteDriverError
+
+        try:
+            remote = RemoteDriver(scene, args.controller)
+        except (RemoteDriverError, ValueError) as e:
+            scene.close()
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     view = EpisodeConfig().view_size  # (height, width) of the third-person view, as the expert's
     tail_s = EpisodeConfig().tail_s if args.video else 0.0
-    runner = AsyncRunner(scene, policy, mode, RunnerConfig(render=True, tail_s=tail_s))
+    runner = AsyncRunner(
+        scene, policy, mode, RunnerConfig(render=True, tail_s=tail_s), driver=remote
+    )
     fps = round(1.0 / scene.config.sim.camera_dt)
     details, videos = [], []
     bar = tqdm(
@@ -342,8 +349,12 @@ def _learned(args: SimCommandConfig, robot: str, spec: str, scene_config: object
         print(f"error: {e}", file=sys.stderr)
         return 2
     finally:
+        if remote is not None:
+            remote.close()
         scene.close()
     extra = {"bundle": _shown(Path(spec)), "mode": mode_name, "latency_s": latency.as_dict()}
+    if args.controller:
+        extra["controller"] = args.controller
     _summarise(args.scene, robot, name, extra, out, details, videos)
     return 0
 

@@ -123,6 +123,8 @@ class MujocoBridge:
         self._damping = LowCmd(joint_names=self.names, q_des=z, dq_des=z, kp=z, kd=kd, tau_ff=z)
         self.holding = True
         self._last_cmd = -math.inf  # [monotonic s] last command applied
+        #: the tick of the last state published (None before the first)
+        self.tick_ms_published: int | None = None
         self.sim.robot.write(self._damping)
 
     def tick_ms(self) -> int:
@@ -137,6 +139,7 @@ class MujocoBridge:
             tick, ls.q, ls.dq, ls.tau, ls.imu_quat, ls.gyro, ls.accel, foot_force=ls.foot_force
         )
         self.stats.states += 1
+        self.tick_ms_published = tick
         return tick
 
     def _apply(self) -> None:

@@ -12,6 +12,7 @@ Needs the robot extra (skipped without it; ``make venv`` installs it).
 
 from __future__ import annotations
 
+import json
 import re
 import signal
 import socket
@@ -99,6 +100,7 @@ def test_carrot_handover_with_the_controller_in_another_process(tmp_path) -> Non
     st = r.controller_stats
     assert r.evaluation.success, (r.to_dict(), st, out[-2000:])
     assert st["timeouts"] == 0 and st["holds"] == 0 and st["bad_commands"] == 0, st
+    assert st["state_timeouts"] == 0, st
     assert st["sync_timeouts"] == 0 and st["chunks_sent"] == r.chunks
     assert rc == 0 and "stopped after" in out, out[-2000:]
     # The served controller gets the feet's contact forces as in-process, so its stance monitor
@@ -243,3 +245,41 @@ def test_sim_cli_runs_the_episode_with_the_controller_out_of_process(tmp_path) -
     refusals = [ln for ln in (tmp_path / "serve.log").read_text().splitlines() if "refused:" in ln]
     assert len(refusals) == int(m.group(2))
     assert all("chunk deferred" in ln for ln in refusals), refusals
+
+
+def test_sim_cli_runs_the_learned_policy_with_the_controller_out_of_process(tmp_path) -> None:
+    """The shipped F2F-AP bundle through the runtime with the controller in wbc.serve (a short
+    episode): the policy's chunks reach the controller and the run completes; the served
+    controller runs the robot's settings, as in-process."""
+    port = _free_port()
+    proc = _serve(0, port, tmp_path / "serve.log")
+    try:
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "legs_f2f.sim",
+                "carrot_handover",
+                "--no-video",
+                "--timeout-s",
+                "2",
+                "--out",
+                str(tmp_path / "out"),
+                "--controller",
+                f"tcp://127.0.0.1:{port}",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+    finally:
+        rc, out = _finish(proc)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "running the shipped F2F-AP bundle" in r.stdout, r.stdout[-2000:]
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["policy"] == "f2f_ap" and s["controller"] == f"tcp://127.0.0.1:{port}"
+    d = s["episodes_detail"][0]
+    assert d["success"] or d["failure"] in ("timeout", "missed", "dropped"), d  # not fell
+    assert rc == 0 and "stopped after" in out, out[-2000:]
+    m = re.search(r"(\d+) chunks, (\d+) refused", out)
+    assert m and int(m.group(1)) >= 5, out[-2000:]  # 2 s at a chunk per 0.2 s

@@ -202,3 +202,17 @@ def test_serve_config_selects_the_qp_backend() -> None:
     with pytest.raises(ValueError, match="qp_backend"):
         ServeConfig(qp_backend="qpoases")
     assert ServeConfig().gc_freeze and not ServeConfig(gc_freeze=False).gc_freeze
+
+
+def test_serve_runs_the_robots_controller_settings() -> None:
+    """The served controller starts from the robot's settings, as the simulation's in-process
+    driver does (wbc.controller.robot_defaults), so a policy meets the same controller."""
+    from wbc.controller import GO2_EE_KP, UR5E_MAX_ANG_SPEED, robot_defaults
+    from wbc.serve import ServeConfig
+
+    c = ServeConfig(robot="go2_saber").controller_config()
+    assert (c.qp.ee_kp, c.qp.ee_rot_kp) == (GO2_EE_KP, robot_defaults("go2_saber").qp.ee_rot_kp)
+    assert ServeConfig(robot="go2_saber", ee_kp=900.0).controller_config().qp.ee_kp == 900.0
+    u = ServeConfig(robot="ur5e").controller_config()
+    assert u.trajectory.max_ang_speed == UR5E_MAX_ANG_SPEED
+    assert ServeConfig(rate_hz=1000.0).controller_config().control_dt == pytest.approx(0.001)
