@@ -2,10 +2,10 @@
 ``python benchmarks/onboard_figure8.py [--robot go2_saber] [--scale 0.5]``.
 
 Both runs use the same simulation (``wbc.bench``'s robot alone, no push), the same reference
-(hold, step, figure-8 of ``wbc.bench.ReferenceGenerator`` at ``--scale``), the controller's
-default settings, no pose sensor (``wbc.serve`` has none: odom is where the base stood,
-gravity aligned), and chunks merged at the robot time of the last state, as ``wbc.serve``
-does. The only differences are the process boundary and float32 on the wire:
+(hold, step, figure-8 of ``wbc.bench.ReferenceGenerator`` at ``--scale``), the robot's
+controller settings (``wbc.controller.robot_defaults``, which ``wbc.serve`` runs), no pose
+sensor (``wbc.serve`` has none: odom is where the base stood, gravity aligned), and chunks
+merged at the robot time of the last state, as ``wbc.serve`` does. The only differences are the process boundary and float32 on the wire:
 
 - ``inproc``: ``WholeBodyController.step`` on ``MujocoRobot.read()`` (float64);
 - ``remote``: ``python -m wbc.serve`` through the lockstep DDS bridge and the chunk link.
@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from legs_f2f.wbc_bench import CHUNK_DT, ReferenceGenerator
-from wbc.controller import ControllerConfig, WholeBodyController
+from wbc.controller import WholeBodyController, robot_defaults
 from wbc.robots import robot_spec
 from wbc.se3 import inv_T, rot_z
 
@@ -62,7 +62,7 @@ def run(mode: str, robot: str, scale: float, endpoint: str | None = None) -> dic
     ctrl = bridge = client = None
     if mode == "inproc":
         T0 = np.eye(4) if spec.floating else truth0.T_world_base
-        ctrl = WholeBodyController(spec, ControllerConfig(), T_odom_base0=T0)
+        ctrl = WholeBodyController(spec, robot_defaults(spec.name), T_odom_base0=T0)
     else:
         from legs_f2f.sim.bridge import BridgeConfig, MujocoBridge
         from wbc.chunk_link import ChunkLinkClient
