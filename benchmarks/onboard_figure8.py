@@ -5,7 +5,8 @@ Both runs use the same simulation (``wbc.bench``'s robot alone, no push), the sa
 (hold, step, figure-8 of ``wbc.bench.ReferenceGenerator`` at ``--scale``), the robot's
 controller settings (``wbc.controller.robot_defaults``, which ``wbc.serve`` runs), no pose
 sensor (``wbc.serve`` has none: odom is where the base stood, gravity aligned), and chunks
-merged at the robot time of the last state, as ``wbc.serve`` does. The only differences are the process boundary and float32 on the wire:
+merged at the robot time of the last state, as ``wbc.serve`` does. The only differences are
+the process boundary and float32 on the wire:
 
 - ``inproc``: ``WholeBodyController.step`` on ``MujocoRobot.read()`` (float64);
 - ``remote``: ``python -m wbc.serve`` through the lockstep DDS bridge and the chunk link.
