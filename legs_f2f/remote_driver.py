@@ -48,7 +48,8 @@ __all__ = ["RemoteDriver", "RemoteDriverError", "RemoteStats", "run_remote_episo
 
 
 class RemoteDriverError(RuntimeError):
-    """The remote driver cannot run (floating gripper, used before reset)."""
+    """The remote driver cannot run (floating gripper, used before reset, no controller
+    answering at the first reset)."""
 
 
 @dataclass
@@ -100,6 +101,7 @@ class RemoteDriver:
             raise RemoteDriverError("the floating gripper has no controller to serve")
         self.scene = scene
         self.bridge = MujocoBridge(scene.sim, bridge)
+        self.endpoint = endpoint
         self.link: ChunkLinkClient | None = ChunkLinkClient(endpoint, keys_dir=keys_dir)
         self.sync_timeout_s = sync_timeout_s
         self.connect_timeout_s = connect_timeout_s
@@ -129,6 +131,11 @@ class RemoteDriver:
             self.link.reset()
             wait = self.sync_timeout_s if self._reset_done else self.connect_timeout_s
             if not self.link.sync(wait):
+                if not self._reset_done:
+                    raise RemoteDriverError(
+                        f"no controller answers at {self.endpoint} within {wait:g} s "
+                        "(is `python -m wbc.serve` running there, on the same DDS domain?)"
+                    )
                 self._counts.sync_timeouts += 1
             self.link.latest = None  # the last episode's states say nothing of this one
         self._tick = None

@@ -218,9 +218,14 @@ def main(argv: list[str] | None = None) -> int:
     ep_cfg = EpisodeConfig(record_video=args.video)
     remote = None
     if args.controller:  # lockstep bridge + chunk link in place of the in-process driver
-        from legs_f2f.remote_driver import RemoteDriver
+        from legs_f2f.remote_driver import RemoteDriver, RemoteDriverError
 
-        remote = RemoteDriver(scene, args.controller)
+        try:
+            remote = RemoteDriver(scene, args.controller)
+        except (RemoteDriverError, ValueError) as e:
+            scene.close()
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     fps = round(1.0 / scene.config.sim.camera_dt)
     details, videos = [], []
     bar = tqdm(
@@ -230,6 +235,13 @@ def main(argv: list[str] | None = None) -> int:
         try:
             r = run_episode(scene, policy, seed, ep_cfg, driver=remote)
         except EpisodeError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        except RuntimeError as e:  # legs_f2f.remote_driver.RemoteDriverError
+            if remote is None:
+                raise
+            remote.close()
+            scene.close()
             print(f"error: {e}", file=sys.stderr)
             return 2
         details.append(r.to_dict())
@@ -345,7 +357,8 @@ def _learned(args: SimCommandConfig, robot: str, spec: str, scene_config: object
             d.pop("runtime", None)
             details.append(d)
             bar.set_postfix(success=f"{sum(d['success'] for d in details)}/{len(details)}")
-    except (DriverError, LearnedPolicyError, Flow2FutureProviderError) as e:
+    except (DriverError, LearnedPolicyError, Flow2FutureProviderError, RuntimeError) as e:
+        # RuntimeError: legs_f2f.remote_driver.RemoteDriverError (no controller answering)
         print(f"error: {e}", file=sys.stderr)
         return 2
     finally:

@@ -57,8 +57,22 @@ def test_learned_policy_flags_are_checked(tmp_path, capsys):
     (bundle / "umi").symlink_to((CARROT / "umi").resolve())
     assert main(["carrot_handover", "--policy", str(bundle), "--out", out]) == 2
     assert "has no 'f2f_ap' checkpoint (needed by mode 'f2f')" in capsys.readouterr().err
-    assert main(["carrot_handover", "--controller", "tcp://127.0.0.1:1", "--out", out]) == 2
-    assert "--controller runs the scripted expert only" in capsys.readouterr().err
+    # the floating gripper has no controller to serve
+    assert (
+        main(
+            [
+                "carrot_handover",
+                "--robot",
+                "gripper",
+                "--controller",
+                "tcp://127.0.0.1:1",
+                "--out",
+                out,
+            ]
+        )  # fmt: skip
+        == 2
+    )
+    assert "the floating gripper has no controller to serve" in capsys.readouterr().err
 
 
 def test_expert_keeps_todays_behaviour(tmp_path, capsys):

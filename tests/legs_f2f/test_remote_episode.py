@@ -283,3 +283,23 @@ def test_sim_cli_runs_the_learned_policy_with_the_controller_out_of_process(tmp_
     assert rc == 0 and "stopped after" in out, out[-2000:]
     m = re.search(r"(\d+) chunks, (\d+) refused", out)
     assert m and int(m.group(1)) >= 5, out[-2000:]  # 2 s at a chunk per 0.2 s
+
+
+def test_no_controller_answering_is_a_named_error() -> None:
+    from legs_f2f.remote_driver import RemoteDriverError
+
+    scene = SCENES["carrot_handover"](robot="go2_saber")
+    port = _free_port()  # nothing listens there
+    drv = RemoteDriver(
+        scene,
+        f"tcp://127.0.0.1:{port}",
+        BridgeConfig(clock="lockstep", timeout_s=1.0, domain_id=53),
+        connect_timeout_s=0.5,
+    )
+    try:
+        scene.reset(0)
+        with pytest.raises(RemoteDriverError, match="no controller answers"):
+            drv.reset()
+    finally:
+        drv.close()
+        scene.close()
