@@ -311,22 +311,13 @@ class StateEstimator:
         self._hist.clear()
         self._contacts[:] = False
 
-    def update(
-        self, low_state: LowState, pose_measurements: Sequence[PoseMeasurement] = ()
-    ) -> BaseEstimate:
-        """One tick of estimation.
-
-        Args:
-            low_state: this tick's state; its joints must be ``spec.joint_names`` in order.
-            pose_measurements: measurements that arrived since the last update (any order).
-
-        Returns:
-            The estimate at ``low_state.t``.
+    def _checked_time(self, low_state: LowState) -> float:
+        """The reading's time after the checks every update makes (reset done, the robot's
+        joints, a finite number, not backwards nor too far ahead, or the resync after
+        ``resync_ticks`` refusals in a row).
 
         Raises:
-            EstimatorError: before :meth:`reset`, for joints that do not match the robot,
-                non-finite readings, time running backwards, or a measurement captured after
-                ``low_state.t``.
+            EstimatorError: naming the problem.
         """
         if self._T0 is None:
             raise EstimatorError("StateEstimator.update called before reset(T_odom_base)")
@@ -352,9 +343,33 @@ class StateEstimator:
                 )
             # The one recovery path: the clock jumped for good; re-anchor on it.
             self._t = t
-            self._hist.clear()
+            self._resync()
             self.n_resyncs += 1
         self._bad_time = 0
+        return t
+
+    def _resync(self) -> None:
+        """Forget the history after a clock jump (a subclass with more state clears it too)."""
+        self._hist.clear()
+
+    def update(
+        self, low_state: LowState, pose_measurements: Sequence[PoseMeasurement] = ()
+    ) -> BaseEstimate:
+        """One tick of estimation.
+
+        Args:
+            low_state: this tick's state; its joints must be ``spec.joint_names`` in order.
+            pose_measurements: measurements that arrived since the last update (any order).
+
+        Returns:
+            The estimate at ``low_state.t``.
+
+        Raises:
+            EstimatorError: before :meth:`reset`, for joints that do not match the robot,
+                non-finite readings, time running backwards, or a measurement captured after
+                ``low_state.t``.
+        """
+        t = self._checked_time(low_state)
         if not self.spec.floating:
             self._t = t
             return BaseEstimate(

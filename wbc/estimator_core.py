@@ -171,36 +171,14 @@ class CompiledStateEstimator(StateEstimator):
         self._st[_R0 : _R0 + 9] = self._T0[:3, :3].ravel()
         self._lib.wbc_est_clear(self._h)
 
+    def _resync(self) -> None:
+        super()._resync()
+        self._lib.wbc_est_clear(self._h)
+
     def update(self, low_state: LowState, pose_measurements: Sequence = ()) -> BaseEstimate:
         """One tick of estimation (:meth:`StateEstimator.update`; the same checks, errors and
         result)."""
-        if self._T0 is None:
-            raise EstimatorError("StateEstimator.update called before reset(T_odom_base)")
-        if low_state.joint_names != self._names:
-            raise EstimatorError(
-                f"LowState joints {low_state.joint_names} do not match {self.spec.name}'s "
-                f"{self._names}"
-            )
-        t = low_state.t
-        if isinstance(t, bool) or not isinstance(t, int | float | np.integer | np.floating):
-            raise EstimatorError(f"LowState.t must be a number [s], got {type(t).__name__}")
-        t = float(t)
-        if not math.isfinite(t):
-            raise EstimatorError(f"LowState.t must be finite, got {t}")
-        t_last = self._t
-        if t_last is not None and (t < t_last or t - t_last > self.config.max_time_jump_s):
-            self._bad_time += 1
-            if self._bad_time < self.config.resync_ticks:
-                raise EstimatorError(
-                    f"LowState.t must be non-decreasing and at most max_time_jump_s = "
-                    f"{self.config.max_time_jump_s} s ahead of the estimator's clock "
-                    f"({t_last} s), got {t} s (refused {self._bad_time} times in a row)"
-                )
-            self._t = t
-            self._hist.clear()
-            self._lib.wbc_est_clear(self._h)
-            self.n_resyncs += 1
-        self._bad_time = 0
+        t = self._checked_time(low_state)
         if not self.spec.floating:
             self._t = t
             return BaseEstimate(
