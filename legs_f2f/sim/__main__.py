@@ -216,16 +216,10 @@ def main(argv: list[str] | None = None) -> int:
     scene = cls(robot=robot, config=scene_config)
     policy = make_expert(args.scene)
     ep_cfg = EpisodeConfig(record_video=args.video)
-    remote = None
-    if args.controller:  # lockstep bridge + chunk link in place of the in-process driver
-        from legs_f2f.remote_driver import RemoteDriver, RemoteDriverError
-
-        try:
-            remote = RemoteDriver(scene, args.controller)
-        except (RemoteDriverError, ValueError) as e:
-            scene.close()
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+    made = _remote_driver(scene, args.controller)
+    if made is None:
+        return 2
+    remote, remote_errors = made
     fps = round(1.0 / scene.config.sim.camera_dt)
     details, videos = [], []
     bar = tqdm(
@@ -237,9 +231,7 @@ def main(argv: list[str] | None = None) -> int:
         except EpisodeError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-        except RuntimeError as e:  # legs_f2f.remote_driver.RemoteDriverError
-            if remote is None:
-                raise
+        except remote_errors as e:  # the controller stopped answering
             remote.close()
             scene.close()
             print(f"error: {e}", file=sys.stderr)
@@ -255,6 +247,24 @@ def main(argv: list[str] | None = None) -> int:
     scene.close()
     _summarise(args.scene, robot, "expert", {}, out, details, videos)
     return 0
+
+
+def _remote_driver(scene: object, endpoint: str | None):
+    """``--controller``'s driver: ``(RemoteDriver, (RemoteDriverError,))`` (the lockstep bridge
+    and the chunk link in place of the in-process driver, and the error it raises when the
+    controller does not answer), ``(None, ())`` without an endpoint, or None when it cannot be
+    made (the error printed, the scene closed). Imported only when asked for: the bridge needs
+    the robot extra."""
+    if not endpoint:
+        return None, ()
+    from legs_f2f.remote_driver import RemoteDriver, RemoteDriverError
+
+    try:
+        return RemoteDriver(scene, endpoint), (RemoteDriverError,)
+    except (RemoteDriverError, ValueError) as e:
+        scene.close()
+        print(f"error: {e}", file=sys.stderr)
+        return None
 
 
 def _shown(p: Path) -> str:
@@ -307,16 +317,10 @@ def _learned(args: SimCommandConfig, robot: str, spec: str, scene_config: object
     out = args.out or Path("out") / args.scene
     out.mkdir(parents=True, exist_ok=True)
     scene = make_scene(args.scene, robot=robot, config=scene_config)
-    remote = None
-    if args.controller:  # lockstep bridge + chunk link in place of the in-process driver
-        from legs_f2f.remote_driver import RemoteDriver, RemoteDriverError
-
-        try:
-            remote = RemoteDriver(scene, args.controller)
-        except (RemoteDriverError, ValueError) as e:
-            scene.close()
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+    made = _remote_driver(scene, args.controller)
+    if made is None:
+        return 2
+    remote, remote_errors = made
     view = EpisodeConfig().view_size  # (height, width) of the third-person view, as the expert's
     tail_s = EpisodeConfig().tail_s if args.video else 0.0
     runner = AsyncRunner(
@@ -357,8 +361,7 @@ def _learned(args: SimCommandConfig, robot: str, spec: str, scene_config: object
             d.pop("runtime", None)
             details.append(d)
             bar.set_postfix(success=f"{sum(d['success'] for d in details)}/{len(details)}")
-    except (DriverError, LearnedPolicyError, Flow2FutureProviderError, RuntimeError) as e:
-        # RuntimeError: legs_f2f.remote_driver.RemoteDriverError (no controller answering)
+    except (DriverError, LearnedPolicyError, Flow2FutureProviderError, *remote_errors) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     finally:
