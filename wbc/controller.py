@@ -655,33 +655,25 @@ class WholeBodyController:
                 tm.update(estimator=t1 - t0, state=t2 - t1, trajectory=t3 - t2, qp=t4 - t3)
                 return cmd
             self._hold_q = None
-            if self._cmd is not None:
+            if self._cmd is not None:  # the compiled command: the fingers' rows too
                 c = self._cmd
-                flags = c.run(q, dq, self._width)
-                if flags & 1:
+                if c.run(q, dq, self._width) & 1:
                     self.stats.torque_clipped += 1
                 self._last_tau = c.last_tau.copy()
-                block = c.block.copy()
-                if flags & 2:  # not finite: the validating constructor raises, step holds
-                    q_des, dq_des, kp, kd, tau_ff = block
-                    return LowCmd(joint_names=self._names, q_des=q_des, dq_des=dq_des, kp=kp,
-                                  kd=kd, tau_ff=tau_ff)  # fmt: skip
-                cmd = self._make_cmd(*block, block)
-                t5 = time.perf_counter()
-                tm.update(estimator=t1 - t0, state=t2 - t1, trajectory=t3 - t2, qp=t4 - t3,
-                          command=t5 - t4)  # fmt: skip
-                tm["qp_solve"] = qp.last_solve_s
-                return cmd
-            dqm = dq[mi]
-            step_v = res.qdd[6:] * self.config.control_dt
-            dq_des[mi] = dqm + step_v
-            kd[mi] = self._kd_damp
-            damp = self._kd_damp * step_v  # the damping term at this state: kd (dq_des - dq)
-            tau_ff[mi] = np.minimum(np.maximum(res.tau, self._neg_lim_m - damp), self._lim_m - damp)
-            if np.abs(tau_ff[mi] - res.tau).max() > 1e-6 * self._lim_m.max():
-                self.stats.torque_clipped += 1
-            q_des[mi] = q[mi]
-            self._last_tau = tau_ff[mi].copy()
+                block[...] = c.block
+            else:
+                dqm = dq[mi]
+                step_v = res.qdd[6:] * self.config.control_dt
+                dq_des[mi] = dqm + step_v
+                kd[mi] = self._kd_damp
+                damp = self._kd_damp * step_v  # the damping term at this state: kd (dq_des - dq)
+                tau_ff[mi] = np.minimum(
+                    np.maximum(res.tau, self._neg_lim_m - damp), self._lim_m - damp
+                )
+                if np.abs(tau_ff[mi] - res.tau).max() > 1e-6 * self._lim_m.max():
+                    self.stats.torque_clipped += 1
+                q_des[mi] = q[mi]
+                self._last_tau = tau_ff[mi].copy()
         else:
             ik = self.ik
             q_ref, dq_ref = ik.step(T, est.T_odom_base)
@@ -698,9 +690,10 @@ class WholeBodyController:
             self._limit_pd(q_des, dq_des, kp, kd, tau_ff, q, dq)
             self._last_tau = tau_ff[mi].copy()
 
-        gi = self._gi
-        gq, gdq, gkp, gkd, gff = self.gripper.command(self._width, q[gi], dq[gi])
-        q_des[gi], dq_des[gi], kp[gi], kd[gi], tau_ff[gi] = gq, gdq, gkp, gkd, gff
+        if self._cmd is None:
+            gi = self._gi
+            gq, gdq, gkp, gkd, gff = self.gripper.command(self._width, q[gi], dq[gi])
+            q_des[gi], dq_des[gi], kp[gi], kd[gi], tau_ff[gi] = gq, gdq, gkp, gkd, gff
         cmd = self._make_cmd(q_des, dq_des, kp, kd, tau_ff, block)
         t5 = time.perf_counter()
         tm.update(estimator=t1 - t0, state=t2 - t1, trajectory=t3 - t2, qp=t4 - t3, command=t5 - t4)

@@ -254,7 +254,8 @@ class CompiledCommand(_Owned):
 
     def run(self, q: np.ndarray, dq: np.ndarray, width: float) -> int:
         """The command at the measured ``q``, ``dq`` (n,) and the finger ``width`` [m];
-        returns bit 0: a torque was clipped, bit 1: the block is not finite."""
+        returns 1 if a torque was clipped, else 0 (the caller checks the block's finiteness,
+        as for the Python command)."""
         self.q_in[:] = q
         self.dq_in[:] = dq
         self._in[-1] = width

@@ -80,6 +80,24 @@ def _finish(proc: subprocess.Popen) -> tuple[int, str]:
     return proc.returncode, out
 
 
+def _sim_cli_served(tmp_path, *args: str) -> tuple[int, subprocess.CompletedProcess, int, str]:
+    """``python -m legs_f2f.sim carrot_handover ARGS --controller`` against a wbc.serve of its
+    own: (port, the CLI's result, serve's exit code, serve's output)."""
+    port = _free_port()
+    proc = _serve(0, port, tmp_path / "serve.log")  # the CLI's bridge uses DDS domain 0 on lo
+    try:
+        r = subprocess.run(
+            [sys.executable, "-m", "legs_f2f.sim", "carrot_handover", *args,
+             "--out", str(tmp_path / "out"), "--controller", f"tcp://127.0.0.1:{port}"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )  # fmt: skip
+    finally:
+        rc, out = _finish(proc)
+    return port, r, rc, out
+
+
 def test_carrot_handover_with_the_controller_in_another_process(tmp_path) -> None:
     port, domain = _free_port(), 51
     proc = _serve(domain, port, tmp_path / "serve.log")
@@ -212,29 +230,7 @@ def test_bridge_dies_and_the_controller_stops_commanding(tmp_path) -> None:
 
 
 def test_sim_cli_runs_the_episode_with_the_controller_out_of_process(tmp_path) -> None:
-    port = _free_port()
-    proc = _serve(0, port, tmp_path / "serve.log")  # the CLI's bridge uses DDS domain 0 on lo
-    try:
-        r = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "legs_f2f.sim",
-                "carrot_handover",
-                "--policy",
-                "expert",
-                "--no-video",
-                "--out",
-                str(tmp_path / "out"),
-                "--controller",
-                f"tcp://127.0.0.1:{port}",
-            ],
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-    finally:
-        rc, out = _finish(proc)
+    _, r, rc, out = _sim_cli_served(tmp_path, "--policy", "expert", "--no-video")
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "success rate 1.00" in r.stdout, r.stdout[-2000:]
     assert rc == 0 and "stopped after" in out, out[-2000:]
@@ -251,29 +247,7 @@ def test_sim_cli_runs_the_learned_policy_with_the_controller_out_of_process(tmp_
     """The shipped F2F-AP bundle through the runtime with the controller in wbc.serve (a short
     episode): the policy's chunks reach the controller and the run completes; the served
     controller runs the robot's settings, as in-process."""
-    port = _free_port()
-    proc = _serve(0, port, tmp_path / "serve.log")
-    try:
-        r = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "legs_f2f.sim",
-                "carrot_handover",
-                "--no-video",
-                "--timeout-s",
-                "2",
-                "--out",
-                str(tmp_path / "out"),
-                "--controller",
-                f"tcp://127.0.0.1:{port}",
-            ],
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-    finally:
-        rc, out = _finish(proc)
+    port, r, rc, out = _sim_cli_served(tmp_path, "--no-video", "--timeout-s", "2")
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "running the shipped F2F-AP bundle" in r.stdout, r.stdout[-2000:]
     s = json.loads((tmp_path / "out" / "summary.json").read_text())

@@ -491,7 +491,7 @@ WBC_API void wbc_cmd_bind(void* h, double* in, double* out, const double* tau, c
   c->qdd = qdd;
 }
 
-// Returns bit 0: a torque was clipped; bit 1: the block is not finite.
+// Returns 1 if a torque was clipped, else 0.
 WBC_API int wbc_cmd_dynamic(void* h) {
   Cmd* c = static_cast<Cmd*>(h);
   const int n = c->n, nj = c->nj;
@@ -542,12 +542,6 @@ WBC_API int wbc_cmd_dynamic(void* h) {
     double f = gkp * (target - qi);
     f = std::min(std::max(f, std::max(-fmax, -li - damp)), std::min(fmax, li - damp));
     q_des[j] = qi + f / gkp;
-  }
-  for (int i = 0; i < 5 * n; ++i) {
-    if (!std::isfinite(c->out[i])) {
-      flags |= 2;
-      break;
-    }
   }
   return flags;
 }
