@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import urlsplit
@@ -58,6 +59,44 @@ __all__ = [
 ]
 
 _LOOPBACK_HOSTS = frozenset(("127.0.0.1", "localhost", "::1"))
+
+
+class _ZmqResources:
+    """One end's context, sockets and authenticator, released together.
+
+    The owner (server or client) registers :meth:`release` with ``weakref.finalize``, so an
+    end that is dropped without ``close()`` (a test that fails half way, an exception in the
+    caller) still closes its sockets before its context terminates. Left to the garbage
+    collector, a context and its sockets die in one cycle: the context's weak set of sockets
+    is cleared first, and ``term()`` then waits forever on a socket it no longer sees.
+    """
+
+    def __init__(self) -> None:
+        self.ctx: zmq.Context | None = zmq.Context()
+        self.sockets: list[zmq.Socket] = []
+        self.auth = None
+
+    def socket(self, kind: int) -> zmq.Socket:
+        s = self.ctx.socket(kind)
+        s.setsockopt(zmq.LINGER, 0)
+        self.sockets.append(s)
+        return s
+
+    def release(self) -> None:
+        """Close every socket (the newest first), stop the authenticator, end the context."""
+        while self.sockets:
+            s = self.sockets.pop()
+            try:
+                s.disable_monitor()
+            except zmq.ZMQError:
+                pass
+            s.close(0)
+        if self.auth is not None:
+            self.auth.stop()
+            self.auth = None
+        if self.ctx is not None:
+            self.ctx.term()
+            self.ctx = None
 _AUTH_EVENTS = (
     zmq.EVENT_HANDSHAKE_FAILED_AUTH
     | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
@@ -223,11 +262,10 @@ class ChunkLinkServer:
                 "loopback needs CurveZMQ keys (--keys DIR; make them with `python -m wbc.keys DIR`)"
             )
         self.stats = LinkStats()
-        self._ctx = zmq.Context()
-        self._auth = None
+        self._zmq = z = _ZmqResources()
+        self._release = weakref.finalize(self, z.release)
         try:
-            self._sock = s = self._ctx.socket(zmq.ROUTER)
-            s.setsockopt(zmq.LINGER, 0)
+            self._sock = s = z.socket(zmq.ROUTER)
             s.setsockopt(zmq.MAXMSGSIZE, cfg.max_message_bytes)
             s.setsockopt(zmq.RCVHWM, 256)
             s.setsockopt(zmq.SNDHWM, 64)
@@ -235,11 +273,12 @@ class ChunkLinkServer:
                 from zmq.auth.thread import ThreadAuthenticator
 
                 pub, sec, auth_dir = _server_keys(cfg.keys_dir)
-                self._auth = ThreadAuthenticator(self._ctx)
-                self._auth.start()
-                self._auth.configure_curve(domain="*", location=str(auth_dir))
+                z.auth = ThreadAuthenticator(z.ctx)
+                z.auth.start()
+                z.auth.configure_curve(domain="*", location=str(auth_dir))
                 s.curve_secretkey, s.curve_publickey, s.curve_server = sec, pub, True
             self._mon = s.get_monitor_socket(_AUTH_EVENTS)
+            z.sockets.append(self._mon)
             s.bind(cfg.endpoint)
         except zmq.ZMQError as e:
             self.close()
@@ -377,22 +416,7 @@ class ChunkLinkServer:
 
     def close(self) -> None:
         """Close the socket and stop the authenticator (idempotent)."""
-        for name in ("_mon", "_sock"):
-            s = getattr(self, name, None)
-            if s is not None:
-                if name == "_sock":
-                    try:
-                        s.disable_monitor()
-                    except zmq.ZMQError:
-                        pass
-                s.close(0)
-                setattr(self, name, None)
-        if self._auth is not None:
-            self._auth.stop()
-            self._auth = None
-        if self._ctx is not None:
-            self._ctx.term()
-            self._ctx = None
+        self._release()
 
     def __enter__(self) -> ChunkLinkServer:
         return self
@@ -424,9 +448,9 @@ class ChunkLinkClient:
     ) -> None:
         is_loopback(endpoint)
         self.endpoint = endpoint
-        self._ctx = zmq.Context()
-        self._sock = s = self._ctx.socket(zmq.DEALER)
-        s.setsockopt(zmq.LINGER, 0)
+        self._zmq = _ZmqResources()
+        self._release = weakref.finalize(self, self._zmq.release)
+        self._sock = s = self._zmq.socket(zmq.DEALER)
         s.setsockopt(zmq.MAXMSGSIZE, 1 << 20)
         s.setsockopt(zmq.SNDHWM, 64)
         if keys_dir is not None:
@@ -536,12 +560,7 @@ class ChunkLinkClient:
 
     def close(self) -> None:
         """Close the socket (idempotent)."""
-        if self._sock is not None:
-            self._sock.close(0)
-            self._sock = None
-        if self._ctx is not None:
-            self._ctx.term()
-            self._ctx = None
+        self._release()
 
     def __enter__(self) -> ChunkLinkClient:
         return self

@@ -171,15 +171,19 @@ def test_hostile_flood_keeps_the_loop_rate() -> None:
                     time.sleep(d)
                 assert time.perf_counter() - t0 < 90.0, "the attacker did not finish"
             out = attacker.communicate(timeout=30)[0]
+            st = srv.stats
+            state_flowed = legit.poll(0.1) is not None or legit.latest is not None
         finally:
+            legit.close()
             if attacker.poll() is None:
                 attacker.kill()
                 attacker.communicate()
-        st = srv.stats
         assert f"sent {n_msgs} of {n_msgs}" in out, out
-        # The link's share of a tick: its budget (0.3 ms) plus one decode, with margin.
+        # The link's share of a tick: its budget (0.3 ms) plus one decode (0.35-0.4 ms p99 on
+        # a quiet core here, 0.61 ms seen on a loaded one), bounded at half the tick; an
+        # unbounded decode (a hostile array took 350-470 ms) is far over it.
         p99 = float(np.percentile(poll_s, 99))
-        assert p99 < 0.3 * period, f"poll p99 {p99 * 1e3:.2f} ms of CPU"
+        assert p99 < 0.5 * period, f"poll p99 {p99 * 1e3:.2f} ms of CPU"
         # The link's whole work in a tick (poll, publish, a chunk now and then) fits the
         # tick with room for the controller, so the loop can hold its rate.
         mean_tick = float(np.mean(tick_s))
@@ -187,5 +191,33 @@ def test_hostile_flood_keeps_the_loop_rate() -> None:
         assert st.received > 0 and st.malformed + st.rate_limited > 0.5 * st.received
         assert st.chunks + st.controls + st.malformed + st.rate_limited == st.received
         assert legit_seen, "no legitimate chunk got through during the flood"
-        assert legit.poll(0.1) is not None or legit.latest is not None  # state kept flowing
-        legit.close()
+        assert state_flowed, "no RobotState reached the legitimate client during the flood"
+
+
+_DROPPED_IN_A_CYCLE = """
+import gc
+from wbc.chunk_link import ChunkLinkClient, ChunkLinkConfig, ChunkLinkServer
+
+srv = ChunkLinkServer(ChunkLinkConfig(endpoint="tcp://127.0.0.1:0"))
+cli = ChunkLinkClient(srv.endpoint)
+srv.me, cli.me = srv, cli  # what a failed test's traceback does: a cycle through the ends
+del srv, cli
+gc.collect()
+print("collected")
+"""
+
+
+def test_ends_dropped_without_close_are_collected_without_hanging() -> None:
+    """A server and client left in a reference cycle, unclosed, are freed by the collector.
+
+    Before the ends released their sockets through a finalizer, the collector cleared the
+    context's weak set of sockets and then ``term()`` waited on them forever (a failed test's
+    client hung the next test for its whole timeout).
+    """
+    out = subprocess.run(
+        [sys.executable, "-c", _DROPPED_IN_A_CYCLE],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert out.returncode == 0 and "collected" in out.stdout, out.stderr
