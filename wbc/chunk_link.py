@@ -97,6 +97,8 @@ class _ZmqResources:
         if self.ctx is not None:
             self.ctx.term()
             self.ctx = None
+
+
 _AUTH_EVENTS = (
     zmq.EVENT_HANDSHAKE_FAILED_AUTH
     | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
