@@ -17,12 +17,21 @@ syncs too, which the controller answers with its RobotState of the last tick fir
 controller's estimate of its last step, as in-process; before the episode's first tick, the
 true pose in the controller's odom): the run is deterministic, a learned policy's included.
 
-Odom: the served controller has no pose sensor; its odom is where the base stood, gravity
-aligned, when it was last reset (:meth:`RemoteDriver.reset` sends ``reset``). The policy
-side sees the frame the in-process driver gives it without a pose sensor, the world at the
-episode's start: states coming up and chunks going down are mapped between the two frames
-here (a learned policy, trained on the in-process frame, reads absolute positions), and
-:meth:`T_world_odom_at` is the identity.
+Odom, with the pose sensor (the default on the Go2, as in-process): the simulated VIO
+(:class:`~legs_f2f.sim.pose_sensor.PoseSensor`, the same generator as the in-process
+driver's) is polled here every tick, and its readings go to the controller over the chunk
+link (:class:`wbc.messages.PoseReading`, then a ``sync`` in lockstep, so each reaches the
+controller's tick it arrives at in-process). At reset the controller is told where the base
+starts in the sensor's odom (the reading sent just before ``reset``: the truth, as the
+in-process driver starts its controller), so the controller's odom is the sensor's, as
+in-process, and :meth:`T_world_odom_at` is the sensor's drift.
+
+Without the pose sensor (``pose_sensor=PoseSensorConfig(enabled=False)``, or a fixed base)
+the served controller's odom is where the base stood, gravity aligned, when it was last
+reset. The policy side sees the frame the in-process driver gives it without a pose sensor,
+the world at the episode's start: states coming up and chunks going down are mapped between
+the two frames here (a learned policy, trained on the in-process frame, reads absolute
+positions), and :meth:`T_world_odom_at` is the identity.
 """
 
 from __future__ import annotations
@@ -35,8 +44,10 @@ import numpy as np
 
 from legs_f2f.scenes.base import Scene
 from legs_f2f.sim.bridge import BridgeConfig, MujocoBridge
+from legs_f2f.sim.pose_sensor import PoseSensor, PoseSensorConfig
+from legs_f2f.wbc_driver import SENSOR_STREAM
 from wbc.chunk_link import ChunkLinkClient
-from wbc.messages import EEChunk, RobotState
+from wbc.messages import EEChunk, PoseReading, RobotState
 from wbc.robots import FINGER_JOINTS
 from wbc.se3 import inv_T, rot_z
 
@@ -58,6 +69,7 @@ class RemoteStats:
 
     Attributes:
         chunks_sent: chunks handed to the chunk link.
+        poses_sent: pose sensor readings handed to the chunk link.
         sync_timeouts: chunks the controller did not confirm in time (it may be gone).
         state_timeouts: lockstep: reads of the robot state whose RobotState of the last
             tick did not come with the controller's sync answer in time (the newest one
@@ -67,6 +79,7 @@ class RemoteStats:
     """
 
     chunks_sent: int = 0
+    poses_sent: int = 0
     sync_timeouts: int = 0
     state_timeouts: int = 0
     answered: int = 0
@@ -86,6 +99,8 @@ class RemoteDriver:
         sync_timeout_s: longest wait for the controller to confirm a chunk [s].
         connect_timeout_s: longest wait for the controller at the first reset [s] (it may
             still be starting).
+        pose_sensor: the simulated VIO of the floating base, whose readings go to the
+            controller (ignored on a fixed base); None: the in-process driver's default.
     """
 
     def __init__(
@@ -96,6 +111,7 @@ class RemoteDriver:
         keys_dir: Path | str | None = None,
         sync_timeout_s: float = 1.0,
         connect_timeout_s: float = 60.0,
+        pose_sensor: PoseSensorConfig | None = None,
     ) -> None:
         if scene.robot == "gripper":
             raise RemoteDriverError("the floating gripper has no controller to serve")
@@ -106,8 +122,11 @@ class RemoteDriver:
         self.sync_timeout_s = sync_timeout_s
         self.connect_timeout_s = connect_timeout_s
         self.spec_floating = scene.sim.scene.embodiment == "go2_saber"
-        self._T_world_odom = np.eye(4)  # the controller's odom in world (set at reset)
-        self._T_odom_world = np.eye(4)
+        self.pose_sensor = PoseSensorConfig() if pose_sensor is None else pose_sensor
+        self.sensor: PoseSensor | None = None
+        # The controller's odom in the policy's (identity with the pose sensor; set at reset).
+        self._T_map = np.eye(4)
+        self._T_map_inv = np.eye(4)
         self._counts = RemoteStats()
         self._reset_done = False
         self._tick: int | None = None  # the LowState tick last exchanged in this episode
@@ -116,18 +135,27 @@ class RemoteDriver:
 
     def reset(self) -> None:
         """Start an episode (after ``scene.reset(seed)``): the controller forgets its
-        trajectory and re-zeroes odom at the base pose it will read next."""
-        truth = self.scene.sim.truth()
+        trajectory and starts odom at the base pose in the pose sensor's frame (without one:
+        re-zeroes odom at the base pose it will read next)."""
+        s = self.scene
+        truth = s.sim.truth()
         T = truth.T_world_base
-        if self.spec_floating:  # gravity-aligned odom at the base: yaw and position only
+        self._T_map = np.eye(4)
+        self.sensor = None
+        start: PoseReading | None = None
+        if self.spec_floating and self.pose_sensor.enabled:
+            seed = 0 if s.seed is None else s.seed
+            self.sensor = PoseSensor(self.pose_sensor, np.random.default_rng([seed, SENSOR_STREAM]))
+            T_odom_base0 = inv_T(self.sensor.T_world_odom(s.time)) @ T
+            start = PoseReading(t_capture=float(s.time), T_odom_base=T_odom_base0)
+        elif self.spec_floating:  # gravity-aligned odom at the base: yaw and position only
             yaw = float(np.arctan2(T[1, 0], T[0, 0]))
-            self._T_world_odom = np.eye(4)
-            self._T_world_odom[:3, :3] = rot_z(yaw)
-            self._T_world_odom[:3, 3] = T[:3, 3]
-        else:
-            self._T_world_odom = np.eye(4)
-        self._T_odom_world = inv_T(self._T_world_odom)
+            self._T_map[:3, :3] = rot_z(yaw)
+            self._T_map[:3, 3] = T[:3, 3]
+        self._T_map_inv = inv_T(self._T_map)
         if self.link is not None:
+            if start is not None:  # the controller starts odom at the newest fresh reading
+                self.link.send_pose(start)
             self.link.reset()
             wait = self.sync_timeout_s if self._reset_done else self.connect_timeout_s
             if not self.link.sync(wait):
@@ -147,11 +175,11 @@ class RemoteDriver:
         self._check()
         if self.link is None:
             return
-        if self.spec_floating:
+        if self.spec_floating and self.sensor is None:
             chunk = EEChunk(
                 seq=chunk.seq,
                 timestamps=chunk.timestamps,
-                T_odom_tcp=self._T_odom_world @ chunk.T_odom_tcp,
+                T_odom_tcp=self._T_map_inv @ chunk.T_odom_tcp,
                 gripper_width=chunk.gripper_width,
             )
         self.link.send_chunk(chunk)
@@ -160,8 +188,21 @@ class RemoteDriver:
             self._counts.sync_timeouts += 1
 
     def tick(self, t: float) -> None:
-        """Publish the state at ``t`` and apply the controller's answer (or the damping hold)."""
+        """Send the pose readings that arrive at ``t``, publish the state at ``t`` and apply
+        the controller's answer (or the damping hold)."""
         self._check()
+        if self.sensor is not None:
+            readings = self.sensor.poll(t, self.scene.sim.truth().T_world_base)
+            if readings and self.link is not None:
+                for m in readings:
+                    self.link.send_pose(
+                        PoseReading(t_capture=m.t_capture, T_odom_base=m.T_odom_base)
+                    )
+                    self._counts.poses_sent += 1
+                if self.bridge.config.clock == "lockstep" and not self.link.sync(
+                    self.sync_timeout_s
+                ):
+                    self._counts.sync_timeouts += 1
         self.bridge.exchange()
         self._tick = self.bridge.tick_ms_published
 
@@ -199,9 +240,9 @@ class RemoteDriver:
                 link.poll(0.0)
             st = link.latest
             if st is not None:
-                if not self.spec_floating:
+                if not self.spec_floating or self.sensor is not None:
                     return st
-                T = self._T_world_odom
+                T = self._T_map
                 return RobotState(
                     t=st.t,
                     T_odom_tcp=T @ st.T_odom_tcp,
@@ -212,29 +253,33 @@ class RemoteDriver:
                 )
         truth = self.scene.sim.truth()
         ls = self.scene.sim.robot.read()
+        T_odom_world = self.T_odom_world_at(self.scene.time)
         return RobotState(
             t=float(self.scene.time),
-            T_odom_tcp=truth.T_world_tcp.copy(),
+            T_odom_tcp=T_odom_world @ truth.T_world_tcp,
             gripper_width=self.width(),
-            T_odom_base=truth.T_world_base.copy(),
+            T_odom_base=T_odom_world @ truth.T_world_base,
             joint_names=ls.joint_names,
             q=ls.q,
         )
 
     def T_world_odom_at(self, t: float) -> np.ndarray:
-        """(4, 4) the policy's odom in world (privileged: expert and scoring): the identity
-        (the controller's own odom is mapped to the world at the episode's start here)."""
-        return np.eye(4)
+        """(4, 4) the policy's odom in world (privileged: expert and scoring): the pose
+        sensor's drifting frame; without it the identity (the controller's own odom is
+        mapped to the world at the episode's start here)."""
+        if self.sensor is None:
+            return np.eye(4)
+        return self.sensor.T_world_odom(float(t))
 
     def T_odom_world_at(self, t: float) -> np.ndarray:
         """(4, 4) the inverse of :meth:`T_world_odom_at`."""
-        return np.eye(4)
+        return inv_T(self.T_world_odom_at(t))
 
     @property
     def drifts(self) -> bool:
-        """False: the policy's odom is the world at the episode's start, as the in-process
-        driver's without a pose sensor (the served controller has none)."""
-        return False
+        """True when the policy's odom drifts from the world (the pose sensor on, as the
+        in-process driver's); else it is the world at the episode's start."""
+        return self.spec_floating and self.pose_sensor.enabled
 
     @property
     def T_world_odom(self) -> np.ndarray:

@@ -5,6 +5,7 @@ DEALER (:class:`ChunkLinkClient`). Every frame is one :mod:`wbc.messages` messag
 no pickle)::
 
     policy ── EEChunk / Control("hello" | "estop") ──▶ controller   (any time)
+    VIO    ── PoseReading ───────────────────────────▶ controller   (sensor rate)
     policy ◀── RobotState ───────────────────────────── controller   (state_rate_hz)
     policy ◀── Control("sync") ──────────────────────── controller   (answer to a sync, once
                                                                       all before it is handled)
@@ -44,6 +45,7 @@ from wbc.messages import (
     Control,
     EEChunk,
     MessageError,
+    PoseReading,
     RobotState,
     decode,
     encode,
@@ -192,6 +194,7 @@ class LinkStats:
         received: frames read from the socket.
         chunks: EEChunks accepted by the link (the controller may still refuse them).
         controls: Control messages accepted.
+        poses: PoseReading messages accepted.
         malformed: frames dropped as malformed (wrong framing or refused by the codec).
         rate_limited: frames dropped by the rate limits (not decoded).
         auth_failures: handshakes that failed (wrong or unknown CURVE key, plain text to a
@@ -204,6 +207,7 @@ class LinkStats:
     received: int = 0
     chunks: int = 0
     controls: int = 0
+    poses: int = 0
     malformed: int = 0
     rate_limited: int = 0
     auth_failures: int = 0
@@ -309,13 +313,13 @@ class ChunkLinkServer:
         setattr(self.stats, field, getattr(self.stats, field) + 1)
         self.stats.last_error = why
 
-    def poll(self) -> list[EEChunk | Control]:
+    def poll(self) -> list[EEChunk | Control | PoseReading]:
         """Read what has arrived (at most ``max_per_poll`` frames); never blocks or raises.
 
         Returns:
-            The accepted messages in arrival order (EEChunk and Control only).
+            The accepted messages in arrival order (EEChunk, Control and PoseReading).
         """
-        out: list[EEChunk | Control] = []
+        out: list[EEChunk | Control | PoseReading] = []
         st, cfg = self.stats, self.config
         self._drain_monitor()
         t_end = time.perf_counter() + cfg.poll_budget_s
@@ -350,6 +354,8 @@ class ChunkLinkServer:
                 self._peers[ident] = now
             if isinstance(msg, EEChunk):
                 st.chunks += 1
+            elif isinstance(msg, PoseReading):
+                st.poses += 1
             else:
                 st.controls += 1
                 if msg.command == "sync" and len(self._syncs) < cfg.max_per_poll:
@@ -475,7 +481,7 @@ class ChunkLinkClient:
         self._synced = ""
         self.hello()
 
-    def send(self, msg: EEChunk | Control) -> bool:
+    def send(self, msg: EEChunk | Control | PoseReading) -> bool:
         """Queue one message; False if the queue is full (nothing connected yet, or slow)."""
         try:
             self._sock.send(encode(msg), zmq.NOBLOCK)
@@ -487,6 +493,10 @@ class ChunkLinkClient:
     def send_chunk(self, chunk: EEChunk) -> bool:
         """Send a chunk (robot clock timestamps, odom poses)."""
         return self.send(chunk)
+
+    def send_pose(self, reading: PoseReading) -> bool:
+        """Send a pose sensor's reading of the trunk (see :mod:`wbc.serve` for its use)."""
+        return self.send(reading)
 
     def hello(self) -> bool:
         """Register with the controller so that RobotState comes."""

@@ -266,6 +266,7 @@ class WholeBodyController:
                 estimator = StateEstimator(sp, cfg.estimator)
         self.estimator = estimator
         self._T0 = np.eye(4) if T_odom_base0 is None else np.array(T_odom_base0, dtype=float)
+        self._T0_default = self._T0
         self.model = PlacoModel(sp, motor_dynamics=cfg.motor_dynamics)
         self.qp: DynamicsQP | None = None
         self.ik: KinematicIK | None = None
@@ -356,8 +357,23 @@ class WholeBodyController:
             raise ChunkError(self.stats.last_error) from e
         self._watchdog_fired = False
 
-    def reset(self) -> None:
-        """Forget the trajectory and the stance; the next step starts afresh."""
+    def reset(self, T_odom_base0: np.ndarray | None = None) -> None:
+        """Forget the trajectory and the stance; the next step starts afresh.
+
+        Args:
+            T_odom_base0: (4, 4) where the base stands in odom now (a pose sensor's reading:
+                odom becomes the sensor's frame); None: the pose given at construction.
+
+        Raises:
+            ValueError: if ``T_odom_base0`` is not a finite (4, 4) array.
+        """
+        if T_odom_base0 is None:
+            self._T0 = self._T0_default
+        else:
+            T = np.array(T_odom_base0, dtype=float)
+            if T.shape != (4, 4) or not np.isfinite(T).all():
+                raise ValueError(f"T_odom_base0 must be a finite (4, 4) transform, got {T!r}")
+            self._T0 = T
         self.trajectory.clear()
         self._started = False
         self._hold_q = None

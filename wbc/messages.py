@@ -1,13 +1,16 @@
 """Policy side <-> controller interface: ``EEChunk`` goes down, ``RobotState`` comes up.
 
-A third, small message, :class:`Control`, carries link requests down (``hello``, ``estop``).
+A third, small message, :class:`Control`, carries link requests down (``hello``, ``estop``),
+and a fourth, :class:`PoseReading`, brings the controller a pose sensor's (VIO's) reading of
+the trunk when that sensor is not on the robot link.
 
 Both messages are frozen dataclasses that validate themselves on construction, so an
 instance that exists is well formed. Their arrays are float64 copies marked read-only.
 
 On the wire (:func:`encode` / :func:`decode`) a message is one msgpack map::
 
-    {"v": SCHEMA_VERSION, "type": "EEChunk" | "RobotState" | "Control", <fields>}
+    {"v": SCHEMA_VERSION, "type": "EEChunk" | "RobotState" | "Control" | "PoseReading",
+     <fields>}
 
 with every array written as ``{"shape": [d0, d1, ...], "data": <raw little-endian float64>}``
 and scalars as msgpack ints / floats (float64, so the round trip is bit-exact). Decoding
@@ -324,6 +327,44 @@ class Control:
             raise ControlError(f"reason must be a str of at most {MAX_REASON_LEN} characters")
 
 
+class PoseReadingError(ValueError):
+    """A PoseReading that is malformed."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class PoseReading:
+    """One pose-sensor (VIO) reading of the trunk, sent to the controller.
+
+    The controller's odom becomes the sensor's frame: a reading that arrives before the
+    first tick after a ``reset`` is where the estimator starts; later ones correct its drift
+    (:class:`wbc.estimator.PoseMeasurement`, arriving at the tick they are handed over at).
+
+    Attributes:
+        t_capture: robot clock at which the pose was true [s].
+        T_odom_base: (4, 4) the measured trunk pose in the sensor's odom frame.
+
+    Raises:
+        PoseReadingError: on construction, naming the problem.
+    """
+
+    t_capture: float
+    T_odom_base: np.ndarray
+
+    def __post_init__(self) -> None:
+        v = self.t_capture
+        if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+            raise PoseReadingError(f"t_capture must be a float, got {type(v).__name__}")
+        if not math.isfinite(float(v)):
+            raise PoseReadingError(f"t_capture is not finite: {v!r}")
+        object.__setattr__(self, "t_capture", float(v))
+        a = _frozen_f64(self.T_odom_base, "T_odom_base", PoseReadingError)
+        if a.shape != (4, 4):
+            raise PoseReadingError(f"T_odom_base must have shape (4, 4), got {a.shape}")
+        _check_finite(a, "T_odom_base", PoseReadingError)
+        _check_transforms(a, "T_odom_base", PoseReadingError)
+        object.__setattr__(self, "T_odom_base", a)
+
+
 # --------------------------------------------------------------------------------------------
 # Wire codec
 # --------------------------------------------------------------------------------------------
@@ -332,8 +373,14 @@ _ARRAY_FIELDS = {
     "EEChunk": ("timestamps", "T_odom_tcp", "gripper_width"),
     "RobotState": ("T_odom_tcp", "T_odom_base", "q"),
     "Control": (),
+    "PoseReading": ("T_odom_base",),
 }
-_TYPES: dict[str, type] = {"EEChunk": EEChunk, "RobotState": RobotState, "Control": Control}
+_TYPES: dict[str, type] = {
+    "EEChunk": EEChunk,
+    "RobotState": RobotState,
+    "Control": Control,
+    "PoseReading": PoseReading,
+}
 _STR_FIELDS = frozenset(("command", "reason"))
 _MAX_NDIM = 3
 
@@ -343,15 +390,15 @@ def _pack_array(a: np.ndarray) -> dict[str, Any]:
     return {"shape": list(a.shape), "data": a.tobytes()}
 
 
-Message = EEChunk | RobotState | Control
+Message = EEChunk | RobotState | Control | PoseReading
 
 
 def encode(msg: Message) -> bytes:
     """Encode a message as msgpack bytes (see the module docstring for the layout).
 
     Args:
-        msg: an :class:`EEChunk`, a :class:`RobotState` or a :class:`Control` (already
-            validated by construction).
+        msg: an :class:`EEChunk`, a :class:`RobotState`, a :class:`Control` or a
+            :class:`PoseReading` (already validated by construction).
 
     Returns:
         The encoded bytes, at most MAX_MESSAGE_BYTES long.
@@ -360,8 +407,8 @@ def encode(msg: Message) -> bytes:
         MessageError: if ``msg`` is of another type or too large to send.
     """
     tag = type(msg).__name__
-    if type(msg) not in (EEChunk, RobotState, Control):
-        raise MessageError(f"cannot encode a {tag}; expected EEChunk, RobotState or Control")
+    if type(msg) not in _TYPES.values():
+        raise MessageError(f"cannot encode a {tag}; expected one of {sorted(_TYPES)}")
     body: dict[str, Any] = {"v": SCHEMA_VERSION, "type": tag}
     for f in fields(msg):
         v = getattr(msg, f.name)
@@ -605,7 +652,7 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
             kwargs[f.name] = v
     try:
         return cls(**kwargs)
-    except (ChunkError, RobotStateError, ControlError) as e:
+    except (ChunkError, RobotStateError, ControlError, PoseReadingError) as e:
         raise MessageError(f"invalid {tag}: {e}") from e
 
 

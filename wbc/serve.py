@@ -8,9 +8,19 @@
 Each tick, driven by the robot's LowState (at most ``--rate`` ticks a second)::
 
     chunk link ─▶ EEChunk ─▶ controller.add_chunk      Control("estop") ─▶ damping, latched
-                                                       Control("reset") ─▶ controller.reset
+               ─▶ PoseReading (VIO) ─┐                 Control("reset") ─▶ controller.reset
     robot link ─▶ LowState ─▶ controller.step ─▶ LowCmd ─▶ robot link
                               └─▶ RobotState (50 Hz) ─▶ chunk link
+
+Odom and the pose sensor: without pose readings, odom is where the base stood (gravity
+aligned) at the last ``reset``, and the estimate drifts with leg odometry. A pose sensor (a
+VIO) whose readings come over the chunk link (:class:`wbc.messages.PoseReading`, from any
+client) makes odom its own frame: a ``reset`` with a reading received in the last
+``pose_fresh_s`` starts the estimator at the newest one (the robot stands still at a reset),
+and from then on every reading is handed to the estimator at the first tick whose state is
+not older than its capture (it corrects the drift). Readings while odom is the legs' own
+frame only count (``poses_unused``) until a reset adopts the newest (switching frames under
+a moving robot would move its targets).
 
 Safety:
 
@@ -50,8 +60,9 @@ import numpy as np
 
 from wbc.chunk_link import ChunkLinkConfig, ChunkLinkError, ChunkLinkServer
 from wbc.controller import ControllerConfig, WholeBodyController, robot_defaults
+from wbc.estimator import PoseMeasurement
 from wbc.frames import RobotFrames
-from wbc.messages import ChunkError, Control, EEChunk, RobotState
+from wbc.messages import ChunkError, Control, EEChunk, PoseReading, RobotState
 from wbc.protocol import LowCmd, LowState
 from wbc.robots import robot_spec
 
@@ -78,6 +89,9 @@ class ServeConfig:
         gc_freeze: freeze the start-up objects and keep the garbage collector off between
             the once-a-second status reports (False: leave it running, to measure its cost).
         spin: poll the links between ticks instead of sleeping (a core of its own).
+        pose_fresh_s: a ``reset`` starts odom at the newest pose reading if it came within
+            this long [s of wall time] (see the module docstring).
+        max_pending_poses: most pose readings waiting for their tick (the oldest go first).
     """
 
     robot: str = "go2_saber"
@@ -91,6 +105,8 @@ class ServeConfig:
     qp_backend: str | None = None
     gc_freeze: bool = True
     spin: bool = False
+    pose_fresh_s: float = 0.25
+    max_pending_poses: int = 64
 
     def __post_init__(self) -> None:
         if self.qp_backend not in (None, "auto", "core", "osqp", "placo"):
@@ -99,7 +115,13 @@ class ServeConfig:
             )
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 5000.0):
             raise ValueError(f"rate_hz must be in [1, 5000], got {self.rate_hz!r}")
-        for name in ("robot_timeout_s", "status_period_s", "damping_kd"):
+        if isinstance(self.max_pending_poses, bool) or not (
+            isinstance(self.max_pending_poses, int) and self.max_pending_poses >= 1
+        ):
+            raise ValueError(
+                f"max_pending_poses must be an int >= 1, got {self.max_pending_poses!r}"
+            )
+        for name in ("robot_timeout_s", "status_period_s", "damping_kd", "pose_fresh_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"ServeConfig.{name} must be finite and > 0, got {v!r}")
@@ -133,6 +155,11 @@ class ServeStatus:
             the controller step, writing the LowCmd) over the last status period [µs].
         rate_hz: ticks per second over the last status period.
         fallbacks: the controller's holds, watchdog timeouts, QP failures and errors.
+        poses: pose readings handed to the estimator.
+        poses_unused: pose readings that came while odom was the legs' own frame (each is
+            only a candidate start for the next reset).
+        poses_dropped: pose readings dropped because ``max_pending_poses`` were waiting.
+        pose_odom: whether odom is the pose sensor's frame now.
     """
 
     ticks: int = 0
@@ -147,6 +174,10 @@ class ServeStatus:
     controller_p99_us: float = float("nan")
     rate_hz: float = 0.0
     fallbacks: dict = field(default_factory=dict)
+    poses: int = 0
+    poses_unused: int = 0
+    poses_dropped: int = 0
+    pose_odom: bool = False
 
 
 class Server:
@@ -184,6 +215,8 @@ class Server:
         self._t_status, self._ticks_status = time.monotonic(), 0
         self._read_s = 0.0  # [s] the last robot.read
         self._ctrl_s = 0.0  # [s] the last controller step
+        self._pose_newest: tuple[float, PoseReading] | None = None  # (monotonic s, reading)
+        self._poses: list[PoseReading] = []  # readings waiting for their tick
 
     # -- the loop ------------------------------------------------------------------------
 
@@ -191,7 +224,35 @@ class Server:
         """Ask :meth:`run` to finish after the current tick (a signal handler)."""
         self._stop = True
 
+    def _reset(self) -> None:
+        """The chunk link's reset: odom at the newest pose reading if fresh, else re-zeroed."""
+        newest = self._pose_newest
+        fresh = newest is not None and time.monotonic() - newest[0] <= self.config.pose_fresh_s
+        self._poses.clear()
+        self._t = None
+        self.status.pose_odom = fresh
+        if fresh:
+            self.controller.reset(T_odom_base0=newest[1].T_odom_base)
+            log.info("reset over the chunk link: odom is the pose sensor's frame")
+        else:
+            self.controller.reset()
+            log.info("reset over the chunk link: odom re-zeroed at the current base pose")
+
+    def _due_poses(self, t: float) -> list[PoseMeasurement]:
+        """The waiting readings captured at or before ``t``, as arriving at ``t``."""
+        if not self._poses:
+            return []
+        due = [m for m in self._poses if m.t_capture <= t]
+        if due:
+            self._poses = [m for m in self._poses if m.t_capture > t]
+            self.status.poses += len(due)
+        return [
+            PoseMeasurement(t_capture=m.t_capture, t_arrival=t, T_odom_base=m.T_odom_base)
+            for m in due
+        ]
+
     def _service_link(self) -> None:
+        cfg = self.config
         for m in self.chunks.poll():
             if isinstance(m, EEChunk):
                 # Merged at the robot time of the last state (before any: the chunk's start).
@@ -203,10 +264,16 @@ class Server:
                     log.warning("chunk %d refused: %s", m.seq, e)
                 else:
                     self.status.chunks += 1
+            elif isinstance(m, PoseReading):
+                self._pose_newest = (time.monotonic(), m)
+                if not self.status.pose_odom:
+                    self.status.poses_unused += 1
+                elif len(self._poses) >= cfg.max_pending_poses:
+                    self.status.poses_dropped += 1
+                else:
+                    self._poses.append(m)
             elif isinstance(m, Control) and m.command == "reset":
-                self.controller.reset()
-                self._t = None
-                log.info("reset over the chunk link: odom re-zeroed at the current base pose")
+                self._reset()
             elif isinstance(m, Control) and m.command == "estop" and not self.status.estop:
                 self.status.estop = True
                 log.error("E-STOP requested over the chunk link (%s): joint damping", m.reason)
@@ -253,7 +320,8 @@ class Server:
         """One controller tick on a fresh LowState (command written to the robot)."""
         self._t = float(ls.t)
         t0 = time.perf_counter()
-        cmd = self._damping if self.status.estop else self.controller.step(ls)
+        poses = self._due_poses(self._t)
+        cmd = self._damping if self.status.estop else self.controller.step(ls, poses)
         self._ctrl_s = time.perf_counter() - t0
         self.robot.write(cmd)
         self._last_state = ls
@@ -341,7 +409,14 @@ class Server:
             f" | chunks {st.chunks} received, {st.chunks_refused} refused"
             f" ({ls.malformed} malformed, {ls.rate_limited} over rate, {ls.auth_failures} auth)"
             f" | fallbacks holds {cs.holds} watchdog {cs.watchdog_timeouts} qp {cs.qp_failures}"
-            f" errors {cs.errors} | robot {robot}" + (" | E-STOP" if st.estop else "")
+            f" errors {cs.errors} | robot {robot}"
+            + (f" | VIO {st.poses} used, {st.poses_dropped} dropped" if st.pose_odom else "")
+            + (
+                " | VIO readings coming: odom is the legs' until a reset"
+                if not st.pose_odom and st.poses_unused
+                else ""
+            )
+            + (" | E-STOP" if st.estop else "")
         )
         print(line, flush=True)
         log.info(line)

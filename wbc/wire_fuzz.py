@@ -144,7 +144,7 @@ def flood(endpoint: str, n: int, seed: int, duration_s: float) -> int:
 
     import zmq
 
-    from wbc.messages import Control, EEChunk, RobotState, encode
+    from wbc.messages import Control, EEChunk, PoseReading, RobotState, encode
 
     c = EEChunk.from_pos_quat(
         1, np.array([0.0, 0.1]), np.zeros((2, 3)), np.tile([1.0, 0, 0, 0], (2, 1)), np.zeros(2)
@@ -157,7 +157,8 @@ def flood(endpoint: str, n: int, seed: int, duration_s: float) -> int:
         joint_names=("a",),
         q=np.zeros(1),
     )
-    good = [encode(c), encode(s), encode(Control(command="hello"))]
+    p = PoseReading(t_capture=0.0, T_odom_base=np.eye(4))
+    good = [encode(c), encode(s), encode(Control(command="hello")), encode(p)]
     msgs = [m for _, m in hostile_messages(np.random.default_rng(seed), n, good)]
     ctx = zmq.Context()
     sock = ctx.socket(zmq.DEALER)

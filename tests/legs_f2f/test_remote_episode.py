@@ -20,6 +20,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 pytest.importorskip(
@@ -111,16 +112,25 @@ def test_carrot_handover_with_the_controller_in_another_process(tmp_path) -> Non
         r = run_remote_episode(
             scene, make_expert("carrot_handover"), 0, drv, EpisodeConfig(record_video=False)
         )
+        # The served controller's odom is the simulated VIO's (its readings came over the
+        # chunk link), as in-process: the policy's frame is the sensor's drifting odom.
+        state = drv.robot_state()
+        T_true = drv.T_odom_world_at(scene.time) @ scene.sim.truth().T_world_base
+        err = float(np.linalg.norm(state.T_odom_base[:3, 3] - T_true[:3, 3]))
+        drift = float(np.linalg.norm(drv.T_world_odom_at(scene.time)[:3, 3]))
     finally:
         drv.close()
         scene.close()
         rc, out = _finish(proc)
     st = r.controller_stats
     assert r.evaluation.success, (r.to_dict(), st, out[-2000:])
+    assert drv.drifts and drift > 0.0 and st["poses_sent"] > 100, (drift, st)
+    assert err < 0.03, f"the served estimate is {err * 100:.1f} cm from the base in the VIO's odom"
     assert st["timeouts"] == 0 and st["holds"] == 0 and st["bad_commands"] == 0, st
     assert st["state_timeouts"] == 0, st
     assert st["sync_timeouts"] == 0 and st["chunks_sent"] == r.chunks
     assert rc == 0 and "stopped after" in out, out[-2000:]
+    assert re.search(r"VIO [1-9]\d* used, 0 dropped", out), out[-2000:]
     # The served controller gets the feet's contact forces as in-process, so its stance monitor
     # may defer chunks as the in-process one does (a foot unloaded while the trunk leans);
     # every refusal is such a deferral, none a bad chunk.

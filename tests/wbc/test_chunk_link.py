@@ -189,7 +189,7 @@ def test_hostile_flood_keeps_the_loop_rate() -> None:
         mean_tick = float(np.mean(tick_s))
         assert mean_tick < 0.5 * period, f"link work {mean_tick * 1e3:.2f} ms of CPU a tick"
         assert st.received > 0 and st.malformed + st.rate_limited > 0.5 * st.received
-        assert st.chunks + st.controls + st.malformed + st.rate_limited == st.received
+        assert st.chunks + st.controls + st.poses + st.malformed + st.rate_limited == st.received
         assert legit_seen, "no legitimate chunk got through during the flood"
         assert state_flowed, "no RobotState reached the legitimate client during the flood"
 

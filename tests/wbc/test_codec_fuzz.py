@@ -24,6 +24,7 @@ from wbc.messages import (
     SCHEMA_VERSION,
     EEChunk,
     MessageError,
+    PoseReading,
     RobotState,
     decode,
     encode,
@@ -64,7 +65,12 @@ def _state(seed: int = 0) -> RobotState:
     )
 
 
-GOOD = [encode(_chunk(8, 0)), encode(_chunk(256, 1)), encode(_state(0))]
+GOOD = [
+    encode(_chunk(8, 0)),
+    encode(_chunk(256, 1)),
+    encode(_state(0)),
+    encode(PoseReading(t_capture=0.5, T_odom_base=_state(1).T_odom_tcp)),
+]
 
 
 def _decode_once(data) -> tuple[object, float]:
@@ -153,7 +159,7 @@ def test_duplicate_keys_are_refused() -> None:
 @given(st.binary(min_size=0, max_size=4096))
 def test_random_bytes_end_in_the_codec_error(data: bytes) -> None:
     out, dt = _decode_timed(data)
-    assert isinstance(out, MessageError | EEChunk | RobotState)
+    assert isinstance(out, MessageError | EEChunk | RobotState | PoseReading)
     assert dt < DECODE_BOUND_S
 
 
@@ -189,7 +195,7 @@ def test_a_valid_message_with_one_field_replaced(i: int, data) -> None:
     key = data.draw(st.sampled_from(sorted(body)))
     body[key] = data.draw(_tree)
     out, dt = _decode_timed(msgpack.packb(body, use_bin_type=True))
-    assert isinstance(out, MessageError | EEChunk | RobotState)
+    assert isinstance(out, MessageError | EEChunk | RobotState | PoseReading)
     assert dt < DECODE_BOUND_S
 
 
@@ -205,7 +211,7 @@ def test_truncated_or_flipped_valid_messages(i: int, data) -> None:
             st.integers(min_value=0, max_value=255)
         )
     out, dt = _decode_timed(bytes(b))
-    assert isinstance(out, MessageError | EEChunk | RobotState)
+    assert isinstance(out, MessageError | EEChunk | RobotState | PoseReading)
     assert dt < DECODE_BOUND_S
 
 
@@ -226,7 +232,7 @@ def test_every_hostile_kind_is_refused_in_time(kind: str) -> None:
     for _, data in hostile_messages(rng, 40, GOOD, kinds=(kind,)):
         out, dt = _decode_timed(data)
         worst = max(worst, dt)
-        assert isinstance(out, MessageError | EEChunk | RobotState)
+        assert isinstance(out, MessageError | EEChunk | RobotState | PoseReading)
         if isinstance(out, MessageError):
             assert len(str(out)) <= MAX_ERROR_TEXT
     assert worst < DECODE_BOUND_S, f"{kind}: worst decode {worst * 1e3:.1f} ms"

@@ -16,6 +16,8 @@ from wbc.messages import (
     ChunkError,
     EEChunk,
     MessageError,
+    PoseReading,
+    PoseReadingError,
     RobotState,
     RobotStateError,
     decode,
@@ -224,6 +226,35 @@ def test_robot_state_round_trip_is_exact() -> None:
         joint_names=(), q=np.zeros(0),
     )  # fmt: skip
     assert decode(encode(empty)).joint_names == ()
+
+
+def test_pose_reading_round_trip_is_exact_and_validated() -> None:
+    rng = np.random.default_rng(4)
+    T = np.eye(4)
+    T[:3, :3] = se3.so3_exp(rng.normal(size=3))
+    T[:3, 3] = rng.normal(size=3)
+    r = PoseReading(t_capture=1.5, T_odom_base=T)
+    d = decode(encode(r))
+    assert isinstance(d, PoseReading) and d.t_capture == 1.5
+    assert d.T_odom_base.tobytes() == r.T_odom_base.tobytes()
+    assert not d.T_odom_base.flags.writeable
+    assert PoseReading(t_capture=2, T_odom_base=T).t_capture == 2.0  # an int time is a float
+    bad_rot = T.copy()
+    bad_rot[:3, :3] *= 1.01
+    for kw, match in (
+        ({"t_capture": float("nan")}, "not finite"),
+        ({"t_capture": True}, "must be a float"),
+        ({"T_odom_base": np.eye(3)}, "shape"),
+        ({"T_odom_base": np.full((4, 4), np.inf)}, "finite"),
+        ({"T_odom_base": bad_rot}, "rotation"),
+    ):
+        with pytest.raises(PoseReadingError, match=match):
+            PoseReading(**{"t_capture": 0.0, "T_odom_base": T, **kw})
+    # On the wire a malformed reading ends in the codec's own error.
+    body = msgpack.unpackb(encode(r), raw=False)
+    body["T_odom_base"]["data"] = np.full(16, np.nan).tobytes()
+    with pytest.raises(MessageError, match="invalid PoseReading"):
+        decode(msgpack.packb(body, use_bin_type=True))
 
 
 def test_wire_layout() -> None:
