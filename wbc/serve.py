@@ -92,6 +92,9 @@ class ServeConfig:
         pose_fresh_s: a ``reset`` starts odom at the newest pose reading if it came within
             this long [s of wall time] (see the module docstring).
         max_pending_poses: most pose readings waiting for their tick (the oldest go first).
+        pose_gate_m: a reading farther than this from the estimate of the base [m] is
+            refused as an outlier (counted in ``poses_dropped``); the base moves a few cm in
+            a VIO's latency.
     """
 
     robot: str = "go2_saber"
@@ -107,6 +110,7 @@ class ServeConfig:
     spin: bool = False
     pose_fresh_s: float = 0.25
     max_pending_poses: int = 64
+    pose_gate_m: float = 0.5
 
     def __post_init__(self) -> None:
         if self.qp_backend not in (None, "auto", "core", "osqp", "placo"):
@@ -121,7 +125,13 @@ class ServeConfig:
             raise ValueError(
                 f"max_pending_poses must be an int >= 1, got {self.max_pending_poses!r}"
             )
-        for name in ("robot_timeout_s", "status_period_s", "damping_kd", "pose_fresh_s"):
+        for name in (
+            "robot_timeout_s",
+            "status_period_s",
+            "damping_kd",
+            "pose_fresh_s",
+            "pose_gate_m",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"ServeConfig.{name} must be finite and > 0, got {v!r}")
@@ -158,7 +168,8 @@ class ServeStatus:
         poses: pose readings handed to the estimator.
         poses_unused: pose readings that came while odom was the legs' own frame (each is
             only a candidate start for the next reset).
-        poses_dropped: pose readings dropped because ``max_pending_poses`` were waiting.
+        poses_dropped: pose readings dropped: ``max_pending_poses`` were waiting, or one
+            was farther than ``pose_gate_m`` from the estimate.
         pose_odom: whether odom is the pose sensor's frame now.
     """
 
@@ -243,9 +254,20 @@ class Server:
         if not self._poses:
             return []
         due = [m for m in self._poses if m.t_capture <= t]
-        if due:
-            self._poses = [m for m in self._poses if m.t_capture > t]
-            self.status.poses += len(due)
+        if not due:
+            return []
+        self._poses = [m for m in self._poses if m.t_capture > t]
+        est = self.controller.last_estimate
+        if est is not None:
+            p, gate = est.T_odom_base[:3, 3], self.config.pose_gate_m
+            n = len(due)
+            due = [m for m in due if np.linalg.norm(m.T_odom_base[:3, 3] - p) <= gate]
+            if len(due) < n:
+                self.status.poses_dropped += n - len(due)
+                log.warning(
+                    "%d pose reading(s) over %.2f m from the estimate refused", n - len(due), gate
+                )
+        self.status.poses += len(due)
         return [
             PoseMeasurement(t_capture=m.t_capture, t_arrival=t, T_odom_base=m.T_odom_base)
             for m in due
@@ -296,7 +318,7 @@ class Server:
             if ls is not None:
                 if self._lost:
                     self._lost = False
-                    self.controller.reset()
+                    self._reset()
                     log.warning("robot link back: starting afresh from the pose found")
                     print("robot link back: holding the pose found", flush=True)
                 self.status.robot_link_ok = True

@@ -101,6 +101,13 @@ def test_a_reset_after_a_fresh_reading_starts_odom_there_and_later_readings_corr
         assert 1.5 < x <= 1.6 + 1e-9, x
         # The start reading came while odom was still the legs' (it only started odom).
         assert server.status.poses_unused == 1 and server.status.poses_dropped == 0
+
+        # An outlier (a reading 2 m away) is refused, not averaged in.
+        client.send_pose(PoseReading(t_capture=robot.t, T_odom_base=_T(3.6, -0.7, 0.4)))
+        _handled(server, client)
+        server.tick(robot.read())
+        assert server.status.poses_dropped == 1 and server.status.poses == 2
+        assert abs(server.controller.last_estimate.T_odom_base[0, 3] - x) < 0.01
     finally:
         client.close()
         chunks.close()
