@@ -45,7 +45,22 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _done(out: Path, args) -> dict | None:
+    """The summary of a finished run of these seeds in ``out``, or None."""
+    try:
+        s = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    seeds = [d["seed"] for d in s.get("episodes_detail", [])]
+    return s if seeds == list(range(args.seed, args.seed + args.episodes)) else None
+
+
 def _sim(args, out: Path, extra: list[str]) -> dict:
+    done = _done(out, args)
+    if done is not None:
+        print(f"(reusing {out / 'summary.json'}: the same seeds)", flush=True)
+        done.setdefault("wall_s", float("nan"))
+        return done
     cmd = [sys.executable, "-m", "legs_f2f.sim", args.scene, "--no-video", "--out", str(out),
            "--episodes", str(args.episodes), "--seed", str(args.seed), *extra]  # fmt: skip
     t0 = time.monotonic()
@@ -54,6 +69,7 @@ def _sim(args, out: Path, extra: list[str]) -> dict:
         raise SystemExit(f"{' '.join(cmd)} failed ({r.returncode}):\n{r.stderr[-3000:]}")
     summary = json.loads((out / "summary.json").read_text())
     summary["wall_s"] = time.monotonic() - t0
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 
@@ -71,21 +87,23 @@ def main(argv: list[str] | None = None) -> int:
     port = _free_port()
     log = out / "serve.log"
     log.parent.mkdir(parents=True, exist_ok=True)
-    serve = subprocess.Popen(
-        [sys.executable, "-m", "wbc.serve", "--robot", "go2_saber", "--robot-link", "dds:lo",
-         "--chunk-link", f"tcp://127.0.0.1:{port}", "--log", str(log), "--robot-timeout", "2"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-    try:
-        remote = _sim(args, out / "remote", ["--controller", f"tcp://127.0.0.1:{port}"])
-    finally:
-        serve.send_signal(signal.SIGINT)
+    console = out / "serve.out"  # a file, not a pipe: serve prints a status line a second
+    with console.open("w") as con:
+        serve = subprocess.Popen(
+            [sys.executable, "-m", "wbc.serve", "--robot", "go2_saber", "--robot-link", "dds:lo",
+             "--chunk-link", f"tcp://127.0.0.1:{port}", "--log", str(log), "--robot-timeout", "2"],
+            cwd=ROOT, stdout=con, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
         try:
-            serve_out = serve.communicate(timeout=20)[0]
-        except subprocess.TimeoutExpired:
-            serve.kill()
-            serve_out = serve.communicate()[0]
-    lines = [ln for ln in serve_out.splitlines() if ln.startswith("rate")]
+            remote = _sim(args, out / "remote", ["--controller", f"tcp://127.0.0.1:{port}"])
+        finally:
+            serve.send_signal(signal.SIGINT)
+            try:
+                serve.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                serve.kill()
+                serve.wait()
+    lines = [ln for ln in console.read_text().splitlines() if ln.startswith("rate")]
     a = {d["seed"]: d for d in inproc["episodes_detail"]}
     b = {d["seed"]: d for d in remote["episodes_detail"]}
     n = len(a)
