@@ -254,19 +254,23 @@ def test_sim_cli_runs_the_episode_with_the_controller_out_of_process(tmp_path) -
 
 
 def test_sim_cli_runs_the_learned_policy_with_the_controller_out_of_process(tmp_path) -> None:
-    """The shipped F2F-AP bundle through the runtime with the controller in wbc.serve (a short
-    episode): the policy's chunks reach the controller and the run completes; the served
-    controller runs the robot's settings, as in-process."""
-    port, r, rc, out = _sim_cli_served(tmp_path, "--no-video", "--timeout-s", "2")
+    """The shipped F2F-AP bundle hands the carrot over with the controller in wbc.serve.
+
+    Seed 10019 (no training used it) succeeds in-process in 3.48 s and served in 3.48 s
+    (``python benchmarks/remote_learned.py``: over seeds 10000-10049, 23/50 in-process and
+    24/50 served). The served controller runs the robot's settings and gets the simulated
+    VIO's readings, as in-process."""
+    port, r, rc, out = _sim_cli_served(tmp_path, "--no-video", "--seed", "10019")
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "running the shipped F2F-AP bundle" in r.stdout, r.stdout[-2000:]
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert s["policy"] == "f2f_ap" and s["controller"] == f"tcp://127.0.0.1:{port}"
     d = s["episodes_detail"][0]
-    assert d["success"] or d["failure"] in ("timeout", "missed", "dropped"), d  # not fell
+    assert d["seed"] == 10019 and d["success"], d
     assert rc == 0 and "stopped after" in out, out[-2000:]
     m = re.search(r"(\d+) chunks, (\d+) refused", out)
-    assert m and int(m.group(1)) >= 5, out[-2000:]  # 2 s at a chunk per 0.2 s
+    assert m and int(m.group(1)) >= 5, out[-2000:]
+    assert re.search(r"VIO [1-9]\d* used, 0 dropped", out), out[-2000:]
 
 
 def test_no_controller_answering_is_a_named_error() -> None:
