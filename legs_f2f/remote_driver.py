@@ -45,7 +45,7 @@ import numpy as np
 from legs_f2f.scenes.base import Scene
 from legs_f2f.sim.bridge import BridgeConfig, MujocoBridge
 from legs_f2f.sim.pose_sensor import PoseSensor, PoseSensorConfig
-from legs_f2f.wbc_driver import SENSOR_STREAM
+from legs_f2f.wbc_driver import episode_pose_sensor
 from wbc.chunk_link import ChunkLinkClient
 from wbc.messages import EEChunk, PoseReading, RobotState
 from wbc.robots import FINGER_JOINTS
@@ -144,9 +144,7 @@ class RemoteDriver:
         self.sensor = None
         start: PoseReading | None = None
         if self.spec_floating and self.pose_sensor.enabled:
-            seed = 0 if s.seed is None else s.seed
-            self.sensor = PoseSensor(self.pose_sensor, np.random.default_rng([seed, SENSOR_STREAM]))
-            T_odom_base0 = inv_T(self.sensor.T_world_odom(s.time)) @ T
+            self.sensor, T_odom_base0 = episode_pose_sensor(s, self.pose_sensor)
             start = PoseReading(t_capture=float(s.time), T_odom_base=T_odom_base0)
         elif self.spec_floating:  # gravity-aligned odom at the base: yaw and position only
             yaw = float(np.arctan2(T[1, 0], T[0, 0]))
@@ -170,8 +168,9 @@ class RemoteDriver:
         self._reset_done = True
 
     def add(self, chunk: EEChunk, now: float) -> None:
-        """Send a chunk (the policy's odom: the world at the episode's start) in the
-        controller's odom, and wait until the controller has taken it in."""
+        """Send a chunk (the policy's odom: the pose sensor's, or without one the world at
+        the episode's start) in the controller's odom, and wait until the controller has
+        taken it in."""
         self._check()
         if self.link is None:
             return

@@ -50,6 +50,7 @@ __all__ = [
     "WbcDriverConfig",
     "WbcDriverError",
     "default_controller",
+    "episode_pose_sensor",
 ]
 
 SENSOR_STREAM = 2  # [-] second key of the pose sensor's generator: default_rng([seed, 2])
@@ -59,6 +60,14 @@ def default_controller(robot: str) -> ControllerConfig:
     """The controller settings the driver uses for ``robot`` unless told otherwise (the
     robot's own, :func:`wbc.controller.robot_defaults`: ``wbc.serve`` runs the same)."""
     return robot_defaults(robot)
+
+
+def episode_pose_sensor(scene: Scene, config: PoseSensorConfig) -> tuple[PoseSensor, np.ndarray]:
+    """The episode's simulated VIO (generator ``[seed, SENSOR_STREAM]``) and the true base
+    pose in its odom now (4, 4), where the controller's estimate starts."""
+    seed = 0 if scene.seed is None else scene.seed
+    sensor = PoseSensor(config, np.random.default_rng([seed, SENSOR_STREAM]))
+    return sensor, inv_T(sensor.T_world_odom(scene.time)) @ scene.sim.truth().T_world_base
 
 
 class WbcDriverError(RuntimeError):
@@ -128,15 +137,11 @@ class WbcDriver:
         """Start an episode (after ``scene.reset(seed)``): a fresh controller, estimator and
         pose sensor; the robot holds its current pose until the first chunk."""
         s = self.scene
-        seed = 0 if s.seed is None else s.seed
-        truth = s.sim.truth()
         if self.spec.floating:
-            rng = np.random.default_rng([seed, SENSOR_STREAM])
-            self.sensor = PoseSensor(self.config.pose_sensor, rng)
-            T_odom_base0 = inv_T(self.sensor.T_world_odom(s.time)) @ truth.T_world_base
+            self.sensor, T_odom_base0 = episode_pose_sensor(s, self.config.pose_sensor)
         else:  # fixed base: odom is the world, the base stays where it is bolted
             self.sensor = None
-            T_odom_base0 = truth.T_world_base
+            T_odom_base0 = s.sim.truth().T_world_base
         self._T_odom_base0 = T_odom_base0
         self.controller = WholeBodyController(
             self.spec, self.controller_config, T_odom_base0=T_odom_base0

@@ -38,7 +38,7 @@ from typing import Literal
 
 import numpy as np
 
-from wbc.estimator import EstimatorConfig, StateEstimator
+from wbc.estimator import EstimatorConfig, StateEstimator, _check_T
 from wbc.gripper import GripperConfig, GripperController
 from wbc.ik_tasks import IKConfig, KinematicIK
 from wbc.messages import ChunkError, EEChunk
@@ -365,15 +365,13 @@ class WholeBodyController:
                 odom becomes the sensor's frame); None: the pose given at construction.
 
         Raises:
-            ValueError: if ``T_odom_base0`` is not a finite (4, 4) array.
+            wbc.estimator.EstimatorError: (a ValueError) if ``T_odom_base0`` is not a finite
+                rigid (4, 4) transform.
         """
         if T_odom_base0 is None:
             self._T0 = self._T0_default
         else:
-            T = np.array(T_odom_base0, dtype=float)
-            if T.shape != (4, 4) or not np.isfinite(T).all():
-                raise ValueError(f"T_odom_base0 must be a finite (4, 4) transform, got {T!r}")
-            self._T0 = T
+            self._T0 = _check_T(T_odom_base0, "T_odom_base0")  # the estimator's own check
         self.trajectory.clear()
         self._started = False
         self._hold_q = None
